@@ -1,0 +1,190 @@
+//! `spout`: run, validate and benchmark spouted-bed cases.
+
+mod alloc;
+mod bench;
+
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, Result, bail};
+use clap::{Parser, Subcommand};
+use indicatif::{ProgressBar, ProgressStyle};
+use spout_solver::result::{SettleReport, particles_csv};
+use spout_solver::{Case, CaseError, Control, Observer, Sample, Simulation};
+
+#[global_allocator]
+static ALLOC: alloc::CountingAlloc = alloc::CountingAlloc;
+
+#[derive(Parser)]
+#[command(
+    name = "spout",
+    version,
+    about = "Spouted-bed CFD-DEM: run, validate, benchmark"
+)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Validate a case and run it in-process; writes DIR/result.json and DIR/particles_final.csv.
+    Run {
+        /// Case file (JSON, case format v1).
+        case: PathBuf,
+        /// Output folder (created if missing).
+        #[arg(long, default_value = "out")]
+        out: PathBuf,
+        /// Solver threads (default: all cores).
+        #[arg(long)]
+        threads: Option<usize>,
+        /// No progress bar.
+        #[arg(long)]
+        quiet: bool,
+    },
+    /// Print the validated case with every default filled in, or the errors.
+    Validate {
+        /// Case file (JSON, case format v1).
+        case: PathBuf,
+    },
+    /// Benchmarks (see docs/performance.md).
+    Bench {
+        #[command(subcommand)]
+        which: bench::BenchCommand,
+    },
+}
+
+fn main() {
+    tracing_subscriber::fmt()
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env()
+                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("warn")),
+        )
+        .with_writer(std::io::stderr)
+        .init();
+    let cli = Cli::parse();
+    let outcome = match cli.command {
+        Command::Run {
+            case,
+            out,
+            threads,
+            quiet,
+        } => run(&case, &out, threads, quiet),
+        Command::Validate { case } => validate(&case),
+        Command::Bench { which } => bench::run(which),
+    };
+    if let Err(err) = outcome {
+        eprintln!("error: {err:#}");
+        std::process::exit(1);
+    }
+}
+
+fn read_case(path: &Path) -> Result<Case> {
+    let text =
+        std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+    Case::from_json(&text).map_err(|e| case_error(path, e))
+}
+
+fn case_error(path: &Path, err: CaseError) -> anyhow::Error {
+    let mut lines = vec![format!("{} is not a valid case:", path.display())];
+    match &err {
+        CaseError::Syntax { message } => lines.push(format!("  not JSON: {message}")),
+        CaseError::Schema { field, message } => lines.push(format!("  {field}: {message}")),
+        CaseError::Invalid(errors) => {
+            for e in errors {
+                lines.push(format!("  {}: {}", e.field, e.message));
+            }
+        }
+    }
+    anyhow::anyhow!(lines.join("\n"))
+}
+
+fn validate(path: &Path) -> Result<()> {
+    let case = read_case(path)?;
+    let scene = case.validate().map_err(|e| case_error(path, e))?;
+    println!("{}", serde_json::to_string_pretty(&scene.case)?);
+    eprintln!(
+        "ok: {} particles, dt_dem = {:.3e} s (t_c = {:.3e} s, t_c/dt = {:.1}), {} steps",
+        scene.particle_count(),
+        scene.dt,
+        scene.contact_time,
+        scene.contact_time / scene.dt,
+        (scene.duration / scene.dt).round()
+    );
+    Ok(())
+}
+
+/// Progress bar on stderr, driven by the run's samples.
+struct ProgressObserver {
+    bar: ProgressBar,
+}
+
+impl Observer for ProgressObserver {
+    fn settled(&mut self, report: &SettleReport) {
+        self.bar.set_message(format!(
+            "settled in {:.3} s sim ({:.1} s wall), bed {:.4} m",
+            report.time, report.wall_s, report.bed_height
+        ));
+    }
+
+    fn sample(&mut self, _sim: &Simulation, s: &Sample) -> Control {
+        self.bar.set_position((s.fraction * 1000.0).round() as u64);
+        self.bar.set_message(format!(
+            "t = {:.3} s  bed height {:.4} m  max speed {:.3e} m/s",
+            s.t, s.bed_height, s.max_speed
+        ));
+        Control::Continue
+    }
+}
+
+fn pool(threads: Option<usize>) -> Result<rayon::ThreadPool> {
+    let mut builder = rayon::ThreadPoolBuilder::new();
+    if let Some(t) = threads {
+        if t == 0 {
+            bail!("--threads must be at least 1");
+        }
+        builder = builder.num_threads(t);
+    }
+    builder.build().context("starting the solver threads")
+}
+
+fn run(path: &Path, out: &Path, threads: Option<usize>, quiet: bool) -> Result<()> {
+    let case = read_case(path)?;
+    let scene = case.validate().map_err(|e| case_error(path, e))?;
+    std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
+    let bar = if quiet {
+        ProgressBar::hidden()
+    } else {
+        ProgressBar::new(1000)
+    };
+    bar.set_style(
+        ProgressStyle::with_template("{spinner} [{elapsed_precise}] {bar:30} {percent:>3}% {msg}")
+            .unwrap_or_else(|_| ProgressStyle::default_bar()),
+    );
+    bar.set_message(format!(
+        "placing {} particles and settling the bed",
+        scene.particle_count()
+    ));
+    bar.enable_steady_tick(std::time::Duration::from_millis(200));
+    let mut observer = ProgressObserver { bar: bar.clone() };
+    let pool = pool(threads)?;
+    let (result, csv) = pool.install(|| {
+        let mut sim = Simulation::new(scene);
+        let result = sim.run(&mut observer);
+        (result, particles_csv(&sim))
+    });
+    bar.finish_and_clear();
+    let result = result.context("the run stopped")?;
+    let json = serde_json::to_string_pretty(&result)?;
+    std::fs::write(out.join("result.json"), json)?;
+    std::fs::write(out.join("particles_final.csv"), csv)?;
+    eprintln!(
+        "done: {:.3} s simulated in {:.1} s wall ({:.2e} particle-steps/s); bed height {:.4} m; \
+         wrote {}",
+        result.simulated_time,
+        result.timing.wall_s,
+        result.timing.particle_steps_per_s,
+        result.bed_height.mean,
+        out.display()
+    );
+    Ok(())
+}

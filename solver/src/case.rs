@@ -1,0 +1,431 @@
+//! Case format v1: the JSON a user writes (SI units throughout).
+//!
+//! Parsing is strict (unknown fields, wrong types and missing required
+//! fields are errors that name the field); [`Case::validate`] then checks the
+//! physics and turns the case into a [`Scene`](crate::scene::Scene) with every
+//! default resolved. The CLI and the server share this code.
+
+use serde::{Deserialize, Serialize};
+
+use crate::error::{CaseError, FieldError};
+
+/// A simulation case, as submitted.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Case {
+    /// Free-form label of the case (default `"case"`).
+    #[serde(default = "default_name")]
+    pub name: String,
+    /// Bed geometry.
+    pub bed: Bed,
+    /// Particle species, 1 to 8.
+    pub species: Vec<Species>,
+    /// Initial arrangement of the species (default `"segregated"`).
+    #[serde(default)]
+    pub initial: InitialLayout,
+    /// Gas properties and flow rate.
+    #[serde(default)]
+    pub gas: Gas,
+    /// Contact-model parameters.
+    #[serde(default)]
+    pub contact: Contact,
+    /// Which physics terms are on.
+    #[serde(default)]
+    pub physics: Physics,
+    /// Numerical choices; `null` means "choose for me".
+    #[serde(default)]
+    pub numerics: Numerics,
+    /// Run length, sampling and seed.
+    pub run: Run,
+    /// Mixing-index sampling grid.
+    #[serde(default)]
+    pub mixing: Mixing,
+}
+
+fn default_name() -> String {
+    "case".to_string()
+}
+
+/// Bed geometry: a box `width` (x) × `height` (y) × `depth` (z), gravity along −y.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Bed {
+    /// Bed width along x, m.
+    pub width: f64,
+    /// Bed height along y (the top is open), m.
+    pub height: f64,
+    /// Slab depth along z between front and back walls, m (default 0.015).
+    #[serde(default = "default_depth")]
+    pub depth: f64,
+    /// Gas inlet at the bottom (default: central jet 0.01 m wide).
+    #[serde(default)]
+    pub inlet: Inlet,
+}
+
+fn default_depth() -> f64 {
+    0.015
+}
+
+/// Gas inlet at the bed bottom.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Inlet {
+    /// `"jet"`: central orifice (spouted bed); `"uniform"`: whole bottom (fluidized bed).
+    pub kind: InletKind,
+    /// Orifice width along x, m (jet only; default 0.01).
+    #[serde(default)]
+    pub width: Option<f64>,
+}
+
+impl Default for Inlet {
+    fn default() -> Self {
+        Inlet {
+            kind: InletKind::Jet,
+            width: Some(0.01),
+        }
+    }
+}
+
+/// Kind of gas inlet.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum InletKind {
+    /// Central orifice of `inlet.width`: a spouted bed.
+    Jet,
+    /// Gas over the whole bottom: a conventional fluidized bed.
+    Uniform,
+}
+
+/// One particle species.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Species {
+    /// Name used in results (e.g. `"flotsam"`, `"jetsam"`).
+    pub name: String,
+    /// Particle diameter, m.
+    pub diameter: f64,
+    /// Particle density, kg/m³.
+    pub density: f64,
+    /// Number of particles.
+    pub count: usize,
+}
+
+/// Initial arrangement of the species.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum InitialLayout {
+    /// Layered by particle mass, heaviest species (the jetsam) at the bottom.
+    #[default]
+    Segregated,
+    /// Species drawn at random for every site.
+    Mixed,
+}
+
+/// Gas properties. Give at most one of `superficial_velocity`, `u_over_umf`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Gas {
+    /// Gas density, kg/m³ (default 1.205, air at 20 °C).
+    #[serde(default = "default_gas_density")]
+    pub density: f64,
+    /// Dynamic viscosity, Pa·s (default 1.8e-5, air at 20 °C).
+    #[serde(default = "default_gas_viscosity")]
+    pub viscosity: f64,
+    /// Volumetric gas flow / (width·depth), m/s.
+    #[serde(default)]
+    pub superficial_velocity: Option<f64>,
+    /// Superficial velocity as a multiple of the mixture's minimum fluidization velocity, −.
+    #[serde(default)]
+    pub u_over_umf: Option<f64>,
+}
+
+fn default_gas_density() -> f64 {
+    1.205
+}
+fn default_gas_viscosity() -> f64 {
+    1.8e-5
+}
+
+impl Default for Gas {
+    fn default() -> Self {
+        Gas {
+            density: default_gas_density(),
+            viscosity: default_gas_viscosity(),
+            superficial_velocity: None,
+            u_over_umf: None,
+        }
+    }
+}
+
+/// Contact parameters of the linear spring–dashpot model.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Contact {
+    /// Normal spring stiffness k_n, N/m (default 1000).
+    #[serde(default = "default_stiffness")]
+    pub stiffness: f64,
+    /// Particle–particle coefficient of restitution, − (default 0.9).
+    #[serde(default = "default_restitution")]
+    pub restitution: f64,
+    /// Particle–particle Coulomb friction coefficient, − (default 0.3).
+    #[serde(default = "default_friction")]
+    pub friction: f64,
+    /// Particle–wall coefficient of restitution, − (default 0.9).
+    #[serde(default = "default_restitution")]
+    pub wall_restitution: f64,
+    /// Particle–wall Coulomb friction coefficient, − (default 0.3).
+    #[serde(default = "default_friction")]
+    pub wall_friction: f64,
+    /// Tangential stiffness as a fraction of the normal stiffness, − (default 2/7,
+    /// which gives equal normal and tangential oscillation periods for spheres).
+    #[serde(default = "default_tangential_ratio")]
+    pub tangential_stiffness_ratio: f64,
+}
+
+fn default_stiffness() -> f64 {
+    1000.0
+}
+fn default_restitution() -> f64 {
+    0.9
+}
+fn default_friction() -> f64 {
+    0.3
+}
+fn default_tangential_ratio() -> f64 {
+    2.0 / 7.0
+}
+
+impl Default for Contact {
+    fn default() -> Self {
+        Contact {
+            stiffness: default_stiffness(),
+            restitution: default_restitution(),
+            friction: default_friction(),
+            wall_restitution: default_restitution(),
+            wall_friction: default_friction(),
+            tangential_stiffness_ratio: default_tangential_ratio(),
+        }
+    }
+}
+
+/// Switches for the physics terms.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Physics {
+    /// `"slab"`: spheres between front and back walls; `"disk"`: one layer of disks.
+    #[serde(default)]
+    pub dimension: Dimension,
+    /// Solve the gas phase and couple it (default `false` until the gas solver lands).
+    #[serde(default)]
+    pub gas: bool,
+    /// Gas turbulence model (default `"k-epsilon"`).
+    #[serde(default)]
+    pub turbulence: Turbulence,
+    /// Saffman lift with Mei's correction (default on).
+    #[serde(default = "yes")]
+    pub saffman: bool,
+    /// Magnus lift after Oesterlé & Bui Dinh (default on).
+    #[serde(default = "yes")]
+    pub magnus: bool,
+    /// Settle the bed, then hold every particle fixed (a fixed bed).
+    #[serde(default)]
+    pub frozen_particles: bool,
+}
+
+fn yes() -> bool {
+    true
+}
+
+impl Default for Physics {
+    fn default() -> Self {
+        Physics {
+            dimension: Dimension::Slab,
+            gas: false,
+            turbulence: Turbulence::KEpsilon,
+            saffman: true,
+            magnus: true,
+            frozen_particles: false,
+        }
+    }
+}
+
+/// Geometric model of the particles.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Dimension {
+    /// 3D spheres between front and back walls `depth` apart (pseudo-2D bed).
+    #[default]
+    Slab,
+    /// 2D disks in the x–y plane, one layer (cheap screening model).
+    Disk,
+}
+
+/// Gas turbulence model.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+pub enum Turbulence {
+    /// Standard k–ε with wall functions.
+    #[default]
+    #[serde(rename = "k-epsilon")]
+    KEpsilon,
+    /// No turbulence model.
+    #[serde(rename = "laminar")]
+    Laminar,
+}
+
+/// Numerical choices; `None` (JSON `null`) means "choose for me".
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Numerics {
+    /// DEM time step, s. Default: t_c/50 of the stiffest contact.
+    #[serde(default)]
+    pub dt_dem: Option<f64>,
+    /// Gas time step, s (used once the gas solver lands).
+    #[serde(default)]
+    pub dt_gas: Option<f64>,
+    /// Gas grid cells [nx, ny] (used once the gas solver lands).
+    #[serde(default)]
+    pub cells: Option<[usize; 2]>,
+}
+
+/// Run length, sampling and seed.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Run {
+    /// Simulated time after settling, s.
+    pub duration: f64,
+    /// Interval between samples delivered to the observer, s (default 0.01).
+    #[serde(default = "default_sample_interval")]
+    pub sample_interval: f64,
+    /// Seed of the random placement (default 1).
+    #[serde(default = "default_seed")]
+    pub seed: u64,
+}
+
+fn default_sample_interval() -> f64 {
+    0.01
+}
+fn default_seed() -> u64 {
+    1
+}
+
+/// Mixing-index sampling grid.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Mixing {
+    /// Sampling cells [nx, ny] over the region the particles occupy (default [6, 10]).
+    #[serde(default = "default_mixing_cells")]
+    pub cells: [usize; 2],
+}
+
+fn default_mixing_cells() -> [usize; 2] {
+    [6, 10]
+}
+
+impl Default for Mixing {
+    fn default() -> Self {
+        Mixing {
+            cells: default_mixing_cells(),
+        }
+    }
+}
+
+impl Case {
+    /// Parses a case from JSON text. Syntax errors are [`CaseError::Syntax`];
+    /// wrong types, missing or unknown fields are [`CaseError::Schema`] naming
+    /// the field path (e.g. `species[1].density`).
+    pub fn from_json(text: &str) -> Result<Case, CaseError> {
+        let de = &mut serde_json::Deserializer::from_str(text);
+        match serde_path_to_error::deserialize::<_, Case>(de) {
+            Ok(case) => Ok(case),
+            Err(err) => {
+                let path = err.path().to_string();
+                let inner = err.into_inner();
+                if inner.is_syntax() || inner.is_eof() || inner.is_io() {
+                    Err(CaseError::Syntax {
+                        message: inner.to_string(),
+                    })
+                } else {
+                    let field = if path == "." {
+                        missing_field_name(&inner.to_string()).unwrap_or_else(|| path.clone())
+                    } else {
+                        path
+                    };
+                    Err(CaseError::Schema {
+                        field,
+                        message: inner.to_string(),
+                    })
+                }
+            }
+        }
+    }
+
+    /// Parses a case from a JSON value (the server's path).
+    pub fn from_value(value: serde_json::Value) -> Result<Case, CaseError> {
+        Case::from_json(&value.to_string())
+    }
+
+    /// Checks the physics and resolves every default into a [`Scene`](crate::scene::Scene).
+    /// Collects every violation, each naming its field, value and limit.
+    pub fn validate(&self) -> Result<crate::scene::Scene, CaseError> {
+        crate::scene::Scene::from_case(self)
+    }
+}
+
+/// serde reports a missing top-level field as "missing field `x`" at path ".".
+fn missing_field_name(message: &str) -> Option<String> {
+    let start = message.find("missing field `")? + "missing field `".len();
+    let rest = &message[start..];
+    let end = rest.find('`')?;
+    Some(rest[..end].to_string())
+}
+
+/// Collects field errors during validation.
+#[derive(Debug, Default)]
+pub(crate) struct Checks {
+    pub errors: Vec<FieldError>,
+}
+
+impl Checks {
+    /// Requires `value > 0` and finite.
+    pub fn positive(&mut self, field: &str, value: f64) {
+        if !(value.is_finite() && value > 0.0) {
+            self.errors.push(FieldError::new(
+                field,
+                format!("must be a positive finite number, got {value}"),
+                value.to_string(),
+                "> 0",
+            ));
+        }
+    }
+
+    /// Requires `lo <= value <= hi`.
+    pub fn within(&mut self, field: &str, value: f64, lo: f64, hi: f64) {
+        if !(value.is_finite() && value >= lo && value <= hi) {
+            self.errors.push(FieldError::new(
+                field,
+                format!("must lie in [{lo}, {hi}], got {value}"),
+                value.to_string(),
+                format!("[{lo}, {hi}]"),
+            ));
+        }
+    }
+
+    pub fn push(
+        &mut self,
+        field: &str,
+        message: String,
+        value: impl ToString,
+        limit: impl ToString,
+    ) {
+        self.errors
+            .push(FieldError::new(field, message, value.to_string(), limit));
+    }
+
+    pub fn finish(self) -> Result<(), CaseError> {
+        if self.errors.is_empty() {
+            Ok(())
+        } else {
+            Err(CaseError::Invalid(self.errors))
+        }
+    }
+}

@@ -1,0 +1,321 @@
+//! Narrow phase and force assembly.
+//!
+//! 1. [`pair_forces`]: every listed pair once (parallel over rows); the row
+//!    owner `i` sums its own share directly, the pair's force and `n × F_t`
+//!    are stored for `j`.
+//! 2. [`assemble`]: per particle (parallel), the stored shares of the pairs in
+//!    which it is the second member (fixed order), wall contacts, gravity and
+//!    the external (gas) force.
+//!
+//! Every sum runs in an order fixed by the list, never by the thread
+//! schedule, so results are bit-identical for any thread count.
+
+use nalgebra::Vector3;
+use rayon::prelude::*;
+
+use crate::dem::contact::ContactModel;
+use crate::dem::neighbours::NeighbourList;
+use crate::dem::particles::{Particles, WALLS};
+use crate::scene::ContactTable;
+
+/// Rows per parallel task in the pair loop.
+const PAIR_GRAIN: usize = 1024;
+/// Largest overlap accepted, as a fraction of the smaller diameter.
+pub const MAX_OVERLAP: f64 = 0.1;
+/// Marks a wall as the "other body" of an overlap.
+pub const WALL: u32 = u32::MAX;
+
+/// The deepest overlap beyond [`MAX_OVERLAP`], if any: (slot, other slot or [`WALL`], ratio).
+pub type OverlapViolation = Option<(u32, u32, f64)>;
+
+fn worst(a: OverlapViolation, b: OverlapViolation) -> OverlapViolation {
+    match (a, b) {
+        (Some(x), Some(y)) => Some(if (y.0, y.1) < (x.0, x.1) { y } else { x }),
+        (x, None) => x,
+        (None, y) => y,
+    }
+}
+
+/// Read-only particle state the pair loop needs.
+struct PairInput<'a> {
+    position: &'a [Vector3<f64>],
+    velocity: &'a [Vector3<f64>],
+    angular_velocity: &'a [Vector3<f64>],
+    radius: &'a [f64],
+    species: &'a [u8],
+    start: &'a [u32],
+    neighbour: &'a [u32],
+}
+
+/// Mutable per-pair and per-row outputs of a range of rows.
+struct PairOutput<'a> {
+    spring: &'a mut [Vector3<f64>],
+    pair_force: &'a mut [Vector3<f64>],
+    pair_twist: &'a mut [Vector3<f64>],
+    force: &'a mut [Vector3<f64>],
+    torque: &'a mut [Vector3<f64>],
+}
+
+impl<'a> PairOutput<'a> {
+    fn split(self, pairs: usize, rows: usize) -> (PairOutput<'a>, PairOutput<'a>) {
+        let (s0, s1) = self.spring.split_at_mut(pairs);
+        let (f0, f1) = self.pair_force.split_at_mut(pairs);
+        let (t0, t1) = self.pair_twist.split_at_mut(pairs);
+        let (rf0, rf1) = self.force.split_at_mut(rows);
+        let (rt0, rt1) = self.torque.split_at_mut(rows);
+        (
+            PairOutput {
+                spring: s0,
+                pair_force: f0,
+                pair_twist: t0,
+                force: rf0,
+                torque: rt0,
+            },
+            PairOutput {
+                spring: s1,
+                pair_force: f1,
+                pair_twist: t1,
+                force: rf1,
+                torque: rt1,
+            },
+        )
+    }
+}
+
+/// Computes every listed pair's contact force; writes each row owner's share
+/// into `particles.force` / `particles.torque` (overwriting them).
+pub fn pair_forces<M: ContactModel>(
+    model: &M,
+    table: &ContactTable,
+    particles: &mut Particles,
+    list: &mut NeighbourList,
+    dt: f64,
+) -> OverlapViolation {
+    let input = PairInput {
+        position: &particles.position,
+        velocity: &particles.velocity,
+        angular_velocity: &particles.angular_velocity,
+        radius: &particles.radius,
+        species: &particles.species,
+        start: &list.start,
+        neighbour: &list.neighbour,
+    };
+    let output = PairOutput {
+        spring: &mut list.spring,
+        pair_force: &mut list.pair_force,
+        pair_twist: &mut list.pair_twist,
+        force: &mut particles.force,
+        torque: &mut particles.torque,
+    };
+    let n = input.radius.len();
+    rows(model, table, &input, output, 0, n, dt)
+}
+
+fn rows<M: ContactModel>(
+    model: &M,
+    table: &ContactTable,
+    input: &PairInput<'_>,
+    output: PairOutput<'_>,
+    r0: usize,
+    r1: usize,
+    dt: f64,
+) -> OverlapViolation {
+    if r1 - r0 > PAIR_GRAIN {
+        let mid = r0 + (r1 - r0) / 2;
+        let pairs = (input.start[mid] - input.start[r0]) as usize;
+        let (a, b) = output.split(pairs, mid - r0);
+        let (va, vb) = rayon::join(
+            || rows(model, table, input, a, r0, mid, dt),
+            || rows(model, table, input, b, mid, r1, dt),
+        );
+        return worst(va, vb);
+    }
+    let mut violation = None;
+    let base = input.start[r0] as usize;
+    for i in r0..r1 {
+        let xi = input.position[i];
+        let vi = input.velocity[i];
+        let wi = input.angular_velocity[i];
+        let ri = input.radius[i];
+        let si = input.species[i];
+        let mut fi = Vector3::zeros();
+        let mut ti = Vector3::zeros();
+        for k in input.start[i] as usize..input.start[i + 1] as usize {
+            let j = input.neighbour[k] as usize;
+            let local = k - base;
+            let d = input.position[j] - xi;
+            let rj = input.radius[j];
+            let dist2 = d.norm_squared();
+            let reach = ri + rj;
+            if dist2 >= reach * reach {
+                output.spring[local] = Vector3::zeros();
+                output.pair_force[local] = Vector3::zeros();
+                output.pair_twist[local] = Vector3::zeros();
+                continue;
+            }
+            let dist = dist2.sqrt();
+            let n = d / dist;
+            let overlap = reach - dist;
+            if overlap > MAX_OVERLAP * 2.0 * ri.min(rj) && violation.is_none() {
+                violation = Some((i as u32, j as u32, overlap / (2.0 * ri.min(rj))));
+            }
+            let v_rel =
+                vi - input.velocity[j] + (wi * ri + input.angular_velocity[j] * rj).cross(&n);
+            let p = table.pair(si, input.species[j]);
+            let c = model.force(p, overlap, &n, &v_rel, &mut output.spring[local], dt);
+            let twist = n.cross(&c.tangential);
+            output.pair_force[local] = c.force;
+            output.pair_twist[local] = twist;
+            fi += c.force;
+            ti += twist * ri;
+        }
+        output.force[i - r0] = fi;
+        output.torque[i - r0] = ti;
+    }
+    violation
+}
+
+/// Plane walls of the box: a point on the plane (as an offset along its
+/// axis) and the axis/sign of the inward normal.
+#[derive(Debug, Clone, Copy)]
+pub struct Wall {
+    /// Axis of the normal (0 = x, 1 = y, 2 = z).
+    pub axis: usize,
+    /// Coordinate of the plane along `axis`, m.
+    pub offset: f64,
+    /// +1 if the inward normal points along +axis, −1 otherwise.
+    pub sign: f64,
+}
+
+/// Everything [`assemble`] needs besides the particles and the list.
+pub struct Assembly<'a, M: ContactModel> {
+    pub model: &'a M,
+    pub table: &'a ContactTable,
+    pub walls: &'a [Wall],
+    pub gravity: Vector3<f64>,
+    pub dt: f64,
+    /// Background viscous damping rate 1/τ, 1/s: adds −m v/τ and −I ω/τ
+    /// (settling only; zero during a run).
+    pub damping: f64,
+}
+
+/// Adds the reverse-row shares, wall contacts, gravity and external forces to
+/// each particle's force and torque.
+pub fn assemble<M: ContactModel>(
+    a: &Assembly<'_, M>,
+    particles: &mut Particles,
+    list: &NeighbourList,
+) -> OverlapViolation {
+    let Particles {
+        species,
+        radius,
+        mass,
+        inv_inertia,
+        position,
+        velocity,
+        angular_velocity,
+        force,
+        torque,
+        external_force,
+        wall_force,
+        wall_spring,
+        ..
+    } = particles;
+    let pair_force = &list.pair_force;
+    let pair_twist = &list.pair_twist;
+    let reverse_start = &list.reverse_start;
+    let reverse_pair = &list.reverse_pair;
+    (
+        force.par_iter_mut(),
+        torque.par_iter_mut(),
+        wall_force.par_iter_mut(),
+        wall_spring.par_iter_mut(),
+    )
+        .into_par_iter()
+        .with_min_len(512)
+        .enumerate()
+        .map(|(i, (f, t, wf, springs))| {
+            let ri = radius[i];
+            let mut fi = *f;
+            let mut ti = *t;
+            for &k in &reverse_pair[reverse_start[i] as usize..reverse_start[i + 1] as usize] {
+                fi -= pair_force[k as usize];
+                ti += pair_twist[k as usize] * ri;
+            }
+            let mut violation = None;
+            let mut fw = Vector3::zeros();
+            let xi = position[i];
+            let p = &a.table.walls[species[i] as usize];
+            for (w, wall) in a.walls.iter().enumerate() {
+                // Distance of the centre from the wall, along the inward normal.
+                let h = (xi[wall.axis] - wall.offset) * wall.sign;
+                let overlap = ri - h;
+                if overlap <= 0.0 {
+                    springs[w] = Vector3::zeros();
+                    continue;
+                }
+                if overlap > MAX_OVERLAP * 2.0 * ri && violation.is_none() {
+                    violation = Some((i as u32, WALL, overlap / (2.0 * ri)));
+                }
+                // Contact normal from the particle towards the wall.
+                let mut n = Vector3::zeros();
+                n[wall.axis] = -wall.sign;
+                let v_rel = velocity[i] + (angular_velocity[i] * ri).cross(&n);
+                let c = a.model.force(p, overlap, &n, &v_rel, &mut springs[w], a.dt);
+                fw += c.force;
+                ti += n.cross(&c.tangential) * ri;
+            }
+            *wf = fw;
+            *f = fi + fw + a.gravity * mass[i] + external_force[i];
+            *t = ti;
+            if a.damping > 0.0 {
+                *f -= velocity[i] * (mass[i] * a.damping);
+                *t -= angular_velocity[i] * (a.damping / inv_inertia[i]);
+            }
+            violation
+        })
+        .reduce(|| None, worst)
+}
+
+/// The walls of a `width × height × depth` box: left, right, bottom, then back
+/// and front (slab only), then the lid (closed boxes only).
+pub fn box_walls(width: f64, height: f64, depth: f64, slab: bool, lid: bool) -> Vec<Wall> {
+    let mut walls = vec![
+        Wall {
+            axis: 0,
+            offset: 0.0,
+            sign: 1.0,
+        },
+        Wall {
+            axis: 0,
+            offset: width,
+            sign: -1.0,
+        },
+        Wall {
+            axis: 1,
+            offset: 0.0,
+            sign: 1.0,
+        },
+    ];
+    if slab {
+        walls.push(Wall {
+            axis: 2,
+            offset: 0.0,
+            sign: 1.0,
+        });
+        walls.push(Wall {
+            axis: 2,
+            offset: depth,
+            sign: -1.0,
+        });
+    }
+    if lid {
+        walls.push(Wall {
+            axis: 1,
+            offset: height,
+            sign: -1.0,
+        });
+    }
+    debug_assert!(walls.len() <= WALLS);
+    walls
+}

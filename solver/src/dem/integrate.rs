@@ -1,0 +1,139 @@
+//! Time integration: velocity Verlet (kick–drift–kick), second order.
+//!
+//! v(t+½dt) = v(t) + F(t)/m · dt/2;  x(t+dt) = x(t) + v(t+½dt) dt;
+//! F(t+dt) from x(t+dt) and, for the velocity-dependent contact terms, v(t+½dt)
+//! (as LAMMPS/LIGGGHTS do); v(t+dt) = v(t+½dt) + F(t+dt)/m · dt/2.
+//! Angular velocity follows the same scheme with T/I. It is symplectic and
+//! second order for the conservative (spring) forces (Verlet 1967; Swope et al. 1982).
+
+use nalgebra::Vector3;
+use rayon::prelude::*;
+
+use crate::dem::particles::Particles;
+
+/// A particle the drift found in a bad state: (slot, kind).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum BadState {
+    NonFinite(u32, &'static str),
+    Outside(u32),
+    EscapedTop(u32),
+}
+
+impl BadState {
+    fn slot(&self) -> u32 {
+        match *self {
+            BadState::NonFinite(s, _) | BadState::Outside(s) | BadState::EscapedTop(s) => s,
+        }
+    }
+}
+
+fn first(a: Option<BadState>, b: Option<BadState>) -> Option<BadState> {
+    match (a, b) {
+        (Some(x), Some(y)) => Some(if y.slot() < x.slot() { y } else { x }),
+        (x, None) => x,
+        (None, y) => y,
+    }
+}
+
+/// Domain the centres must stay in, m.
+#[derive(Debug, Clone, Copy)]
+pub struct Domain {
+    pub width: f64,
+    pub height: f64,
+    pub depth: f64,
+    /// Check z against [0, depth] (slab mode).
+    pub slab: bool,
+    /// The top is closed: leaving through it is "outside", not "escaped".
+    pub closed_top: bool,
+}
+
+/// Half kick with the current forces, then drift. Returns the largest
+/// displacement since `position_at_build` (m) and the first bad particle.
+pub fn kick_drift(
+    particles: &mut Particles,
+    position_at_build: &[Vector3<f64>],
+    domain: &Domain,
+    dt: f64,
+) -> (f64, Option<BadState>) {
+    let half = 0.5 * dt;
+    let Particles {
+        inv_mass,
+        inv_inertia,
+        position,
+        velocity,
+        angular_velocity,
+        force,
+        torque,
+        ..
+    } = particles;
+    let (max2, bad) = (
+        position.par_iter_mut(),
+        velocity.par_iter_mut(),
+        angular_velocity.par_iter_mut(),
+    )
+        .into_par_iter()
+        .with_min_len(1024)
+        .enumerate()
+        .map(|(i, (x, v, w))| {
+            *v += force[i] * (inv_mass[i] * half);
+            *w += torque[i] * (inv_inertia[i] * half);
+            *x += *v * dt;
+            let mut bad = None;
+            if !(x.iter().all(|c| c.is_finite())
+                && v.iter().all(|c| c.is_finite())
+                && w.iter().all(|c| c.is_finite()))
+            {
+                let what = if !force[i].iter().all(|c| c.is_finite()) {
+                    "force"
+                } else if !v.iter().all(|c| c.is_finite()) {
+                    "velocity"
+                } else if !w.iter().all(|c| c.is_finite()) {
+                    "angular velocity"
+                } else {
+                    "position"
+                };
+                bad = Some(BadState::NonFinite(i as u32, what));
+            } else if x.x < 0.0
+                || x.x > domain.width
+                || x.y < 0.0
+                || (domain.slab && (x.z < 0.0 || x.z > domain.depth))
+                || (domain.closed_top && x.y > domain.height)
+            {
+                bad = Some(BadState::Outside(i as u32));
+            } else if x.y > domain.height {
+                bad = Some(BadState::EscapedTop(i as u32));
+            }
+            ((*x - position_at_build[i]).norm_squared(), bad)
+        })
+        .reduce(|| (0.0, None), |a, b| (a.0.max(b.0), first(a.1, b.1)));
+    (max2.sqrt(), bad)
+}
+
+/// Second half kick with the new forces; returns the first particle whose
+/// velocity is no longer finite.
+pub fn kick(particles: &mut Particles, dt: f64) -> Option<BadState> {
+    let half = 0.5 * dt;
+    let Particles {
+        inv_mass,
+        inv_inertia,
+        velocity,
+        angular_velocity,
+        force,
+        torque,
+        ..
+    } = particles;
+    (velocity.par_iter_mut(), angular_velocity.par_iter_mut())
+        .into_par_iter()
+        .with_min_len(1024)
+        .enumerate()
+        .map(|(i, (v, w))| {
+            *v += force[i] * (inv_mass[i] * half);
+            *w += torque[i] * (inv_inertia[i] * half);
+            if v.iter().chain(w.iter()).all(|c| c.is_finite()) {
+                None
+            } else {
+                Some(BadState::NonFinite(i as u32, "force"))
+            }
+        })
+        .reduce(|| None, first)
+}

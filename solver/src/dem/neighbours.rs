@@ -1,0 +1,292 @@
+//! Broad phase: a cell list feeding a Verlet half list with skin (O(N)).
+//!
+//! Cells are at least `2 r_max + skin` wide, so every pair that can touch
+//! before the next rebuild lies in adjacent cells, whatever the diameter ratio.
+//! The list holds each pair once (j > i) with cut-off `r_i + r_j + skin`; it is
+//! rebuilt when any particle has moved more than `skin / 2` since the last
+//! build (then no pair outside the list can touch). At every rebuild the
+//! particles are reordered by cell, which keeps neighbours close in memory,
+//! and the tangential spring of every surviving contact is carried over.
+
+use nalgebra::Vector3;
+use rayon::prelude::*;
+
+use crate::case::Dimension;
+use crate::dem::particles::Particles;
+
+/// Rows handled per parallel task when building the list.
+const BUILD_GRAIN: usize = 512;
+
+/// Uniform grid of cells over the bed.
+#[derive(Debug, Clone, Default)]
+struct CellGrid {
+    n: [usize; 3],
+    inv_size: [f64; 3],
+}
+
+impl CellGrid {
+    fn new(min_size: f64, extent: [f64; 3], dim: Dimension) -> CellGrid {
+        let mut n = [1usize; 3];
+        let mut inv_size = [0.0; 3];
+        for a in 0..3 {
+            if a == 2 && dim == Dimension::Disk {
+                n[a] = 1;
+                inv_size[a] = 0.0;
+                continue;
+            }
+            n[a] = ((extent[a] / min_size).floor() as usize).clamp(1, 1 << 20);
+            inv_size[a] = n[a] as f64 / extent[a];
+        }
+        CellGrid { n, inv_size }
+    }
+
+    #[inline]
+    fn coords(&self, x: &Vector3<f64>) -> [usize; 3] {
+        let mut c = [0usize; 3];
+        for a in 0..3 {
+            let v = (x[a] * self.inv_size[a]).floor();
+            c[a] = if v <= 0.0 {
+                0
+            } else {
+                (v as usize).min(self.n[a] - 1)
+            };
+        }
+        c
+    }
+
+    #[inline]
+    fn index(&self, c: [usize; 3]) -> usize {
+        (c[1] * self.n[2] + c[2]) * self.n[0] + c[0]
+    }
+
+    fn count(&self) -> usize {
+        self.n[0] * self.n[1] * self.n[2]
+    }
+}
+
+/// The Verlet half list in compressed-row form, plus per-pair contact state.
+#[derive(Debug, Clone, Default)]
+pub struct NeighbourList {
+    /// Skin added to the contact distance, m.
+    pub skin: f64,
+    /// Row starts: the pairs of particle `i` are `start[i]..start[i+1]`.
+    pub start: Vec<u32>,
+    /// Second particle `j > i` of each pair.
+    pub neighbour: Vec<u32>,
+    /// Tangential spring of each pair (displacement of i relative to j), m.
+    pub spring: Vec<Vector3<f64>>,
+    /// Contact force on `i` of each pair in the last step, N (zero if apart).
+    pub pair_force: Vec<Vector3<f64>>,
+    /// `n × F_t` of each pair (torque per unit lever arm), N.
+    pub pair_twist: Vec<Vector3<f64>>,
+    /// Reverse rows: the pairs in which particle `j` is the second member.
+    pub reverse_start: Vec<u32>,
+    /// Pair indices of the reverse rows.
+    pub reverse_pair: Vec<u32>,
+    /// Positions at the last build, m.
+    pub position_at_build: Vec<Vector3<f64>>,
+    /// Number of builds so far.
+    pub builds: u64,
+    grid: CellGrid,
+    cell_start: Vec<u32>,
+    cell_of: Vec<u32>,
+}
+
+impl NeighbourList {
+    /// An empty list; call [`NeighbourList::build`] before use.
+    pub fn new(skin: f64) -> NeighbourList {
+        NeighbourList {
+            skin,
+            ..Default::default()
+        }
+    }
+
+    /// Number of pairs in the list.
+    pub fn pairs(&self) -> usize {
+        self.neighbour.len()
+    }
+
+    /// True if some particle moved more than skin/2 since the last build.
+    pub fn needs_rebuild(&self, max_displacement: f64) -> bool {
+        self.start.is_empty() || max_displacement > 0.5 * self.skin
+    }
+
+    /// Sorts the particles by cell and rebuilds the list, keeping the
+    /// tangential springs of pairs that were already listed.
+    pub fn build(&mut self, particles: &mut Particles, extent: [f64; 3], dim: Dimension) {
+        let n = particles.len();
+        let r_max = particles.radius.iter().cloned().fold(0.0, f64::max);
+        self.grid = CellGrid::new(2.0 * r_max + self.skin, extent, dim);
+        let ncell = self.grid.count();
+
+        // Counting sort of the particles by cell (stable: ties keep slot order).
+        self.cell_of.clear();
+        self.cell_of.extend(
+            particles
+                .position
+                .iter()
+                .map(|x| self.grid.index(self.grid.coords(x)) as u32),
+        );
+        self.cell_start.clear();
+        self.cell_start.resize(ncell + 1, 0);
+        for &c in &self.cell_of {
+            self.cell_start[c as usize + 1] += 1;
+        }
+        for c in 0..ncell {
+            self.cell_start[c + 1] += self.cell_start[c];
+        }
+        let mut fill = self.cell_start.clone();
+        let mut order = vec![0u32; n];
+        for (slot, &c) in self.cell_of.iter().enumerate() {
+            order[fill[c as usize] as usize] = slot as u32;
+            fill[c as usize] += 1;
+        }
+        particles.permute(&order);
+        let cells_sorted: Vec<u32> = order.iter().map(|&o| self.cell_of[o as usize]).collect();
+        self.cell_of = cells_sorted;
+
+        // Rows, built in parallel chunks and concatenated in order.
+        let grid = &self.grid;
+        let cell_start = &self.cell_start;
+        let cell_of = &self.cell_of;
+        let skin = self.skin;
+        let pos = &particles.position;
+        let rad = &particles.radius;
+        let chunks: Vec<(Vec<u32>, Vec<u32>)> = (0..n)
+            .into_par_iter()
+            .step_by(BUILD_GRAIN)
+            .map(|i0| {
+                let i1 = (i0 + BUILD_GRAIN).min(n);
+                let mut counts = Vec::with_capacity(i1 - i0);
+                let mut js = Vec::with_capacity((i1 - i0) * 8);
+                for i in i0..i1 {
+                    let before = js.len();
+                    let ci = cell_of[i] as usize;
+                    let c = grid.coords(&pos[i]);
+                    let (xi, ri) = (pos[i], rad[i]);
+                    let lo = |a: usize| c[a].saturating_sub(1);
+                    let hi = |a: usize| (c[a] + 1).min(grid.n[a] - 1);
+                    for cy in lo(1)..=hi(1) {
+                        for cz in lo(2)..=hi(2) {
+                            for cx in lo(0)..=hi(0) {
+                                let cj = grid.index([cx, cy, cz]);
+                                if cj < ci {
+                                    continue;
+                                }
+                                let first = if cj == ci {
+                                    i + 1
+                                } else {
+                                    cell_start[cj] as usize
+                                };
+                                for j in first..cell_start[cj + 1] as usize {
+                                    let cut = ri + rad[j] + skin;
+                                    if (pos[j] - xi).norm_squared() < cut * cut {
+                                        js.push(j as u32);
+                                    }
+                                }
+                            }
+                        }
+                    }
+                    // Ascending j within a row: a fixed order for the force sums.
+                    js[before..].sort_unstable();
+                    counts.push((js.len() - before) as u32);
+                }
+                (counts, js)
+            })
+            .collect();
+
+        let old_start = std::mem::take(&mut self.start);
+        let old_neighbour = std::mem::take(&mut self.neighbour);
+        let old_spring = std::mem::take(&mut self.spring);
+
+        let mut start = Vec::with_capacity(n + 1);
+        start.push(0u32);
+        let mut neighbour = Vec::with_capacity(chunks.iter().map(|c| c.1.len()).sum());
+        for (counts, js) in chunks {
+            for c in counts {
+                let last = *start.last().unwrap_or(&0);
+                start.push(last + c);
+            }
+            neighbour.extend_from_slice(&js);
+        }
+        let npairs = neighbour.len();
+
+        // Carry each pair's tangential spring over from the old list.
+        let mut spring = vec![Vector3::zeros(); npairs];
+        if !old_start.is_empty() {
+            let find = |a: u32, b: u32| -> Option<usize> {
+                let (s, e) = (
+                    old_start[a as usize] as usize,
+                    old_start[a as usize + 1] as usize,
+                );
+                old_neighbour[s..e]
+                    .iter()
+                    .position(|&x| x == b)
+                    .map(|p| s + p)
+            };
+            spring
+                .par_chunks_mut(BUILD_GRAIN)
+                .enumerate()
+                .for_each(|(chunk, out)| {
+                    let k0 = chunk * BUILD_GRAIN;
+                    // Row of the first pair of this chunk.
+                    let mut i = start.partition_point(|&s| (s as usize) <= k0) - 1;
+                    for (off, slot) in out.iter_mut().enumerate() {
+                        let k = k0 + off;
+                        while start[i + 1] as usize <= k {
+                            i += 1;
+                        }
+                        let (a, b) = (order[i], order[neighbour[k] as usize]);
+                        if let Some(p) = find(a, b) {
+                            *slot = old_spring[p];
+                        } else if let Some(p) = find(b, a) {
+                            *slot = -old_spring[p];
+                        }
+                    }
+                });
+        }
+
+        // Reverse rows (pairs by their second member), in ascending pair order.
+        let mut reverse_start = vec![0u32; n + 1];
+        for &j in &neighbour {
+            reverse_start[j as usize + 1] += 1;
+        }
+        for j in 0..n {
+            reverse_start[j + 1] += reverse_start[j];
+        }
+        let mut fill = reverse_start.clone();
+        let mut reverse_pair = vec![0u32; npairs];
+        for (k, &j) in neighbour.iter().enumerate() {
+            reverse_pair[fill[j as usize] as usize] = k as u32;
+            fill[j as usize] += 1;
+        }
+
+        self.start = start;
+        self.neighbour = neighbour;
+        self.spring = spring;
+        self.pair_force = vec![Vector3::zeros(); npairs];
+        self.pair_twist = vec![Vector3::zeros(); npairs];
+        self.reverse_start = reverse_start;
+        self.reverse_pair = reverse_pair;
+        self.position_at_build.clone_from(&particles.position);
+        self.builds += 1;
+    }
+
+    /// Bytes held by the list (capacity).
+    pub fn heap_bytes(&self) -> usize {
+        use std::mem::size_of;
+        let v3 = size_of::<Vector3<f64>>();
+        (self.start.capacity()
+            + self.neighbour.capacity()
+            + self.reverse_start.capacity()
+            + self.reverse_pair.capacity()
+            + self.cell_start.capacity()
+            + self.cell_of.capacity())
+            * 4
+            + (self.spring.capacity()
+                + self.pair_force.capacity()
+                + self.pair_twist.capacity()
+                + self.position_at_build.capacity())
+                * v3
+    }
+}

@@ -1,0 +1,114 @@
+//! The particle set as struct-of-arrays: one `Vec` per quantity, indexed by
+//! the particle's current slot (slots are reordered spatially; `id` is stable).
+
+use nalgebra::Vector3;
+
+/// Number of plane walls a particle can touch: left, right, bottom, back, front
+/// (and the lid in closed boxes).
+pub const WALLS: usize = 6;
+
+/// Struct-of-arrays particle state. SI units.
+#[derive(Debug, Clone, Default)]
+pub struct Particles {
+    /// Stable particle id (the order of creation), −.
+    pub id: Vec<u32>,
+    /// Species index into `Scene::species`, −.
+    pub species: Vec<u8>,
+    /// Radius, m.
+    pub radius: Vec<f64>,
+    /// Mass, kg.
+    pub mass: Vec<f64>,
+    /// 1/mass, 1/kg.
+    pub inv_mass: Vec<f64>,
+    /// 1/moment of inertia, 1/(kg·m²).
+    pub inv_inertia: Vec<f64>,
+    /// Centre position, m.
+    pub position: Vec<Vector3<f64>>,
+    /// Velocity, m/s.
+    pub velocity: Vec<Vector3<f64>>,
+    /// Angular velocity, rad/s.
+    pub angular_velocity: Vec<Vector3<f64>>,
+    /// Total force of the last step (contacts + gravity + external), N.
+    pub force: Vec<Vector3<f64>>,
+    /// Total torque of the last step, N·m.
+    pub torque: Vec<Vector3<f64>>,
+    /// Force added by the gas coupling (drag, lift, pressure gradient), N.
+    pub external_force: Vec<Vector3<f64>>,
+    /// Force the walls exerted on the particle in the last step, N.
+    pub wall_force: Vec<Vector3<f64>>,
+    /// Tangential spring of each wall contact, m (`WALLS` per particle).
+    pub wall_spring: Vec<[Vector3<f64>; WALLS]>,
+}
+
+impl Particles {
+    /// Number of particles.
+    pub fn len(&self) -> usize {
+        self.id.len()
+    }
+
+    /// True if there are no particles.
+    pub fn is_empty(&self) -> bool {
+        self.id.is_empty()
+    }
+
+    /// Appends one particle at rest.
+    pub fn push(&mut self, species: u8, radius: f64, mass: f64, inertia: f64, x: Vector3<f64>) {
+        self.id.push(self.id.len() as u32);
+        self.species.push(species);
+        self.radius.push(radius);
+        self.mass.push(mass);
+        self.inv_mass.push(1.0 / mass);
+        self.inv_inertia.push(1.0 / inertia);
+        self.position.push(x);
+        self.velocity.push(Vector3::zeros());
+        self.angular_velocity.push(Vector3::zeros());
+        self.force.push(Vector3::zeros());
+        self.torque.push(Vector3::zeros());
+        self.external_force.push(Vector3::zeros());
+        self.wall_force.push(Vector3::zeros());
+        self.wall_spring.push([Vector3::zeros(); WALLS]);
+    }
+
+    /// Reorders every array so that new slot `k` holds old slot `order[k]`.
+    pub fn permute(&mut self, order: &[u32]) {
+        fn apply<T: Copy>(v: &mut Vec<T>, order: &[u32]) {
+            let permuted: Vec<T> = order.iter().map(|&o| v[o as usize]).collect();
+            *v = permuted;
+        }
+        apply(&mut self.id, order);
+        apply(&mut self.species, order);
+        apply(&mut self.radius, order);
+        apply(&mut self.mass, order);
+        apply(&mut self.inv_mass, order);
+        apply(&mut self.inv_inertia, order);
+        apply(&mut self.position, order);
+        apply(&mut self.velocity, order);
+        apply(&mut self.angular_velocity, order);
+        apply(&mut self.force, order);
+        apply(&mut self.torque, order);
+        apply(&mut self.external_force, order);
+        apply(&mut self.wall_force, order);
+        apply(&mut self.wall_spring, order);
+    }
+
+    /// Bytes held by the particle arrays (capacity, not length).
+    pub fn heap_bytes(&self) -> usize {
+        use std::mem::size_of;
+        self.id.capacity() * size_of::<u32>()
+            + self.species.capacity()
+            + (self.radius.capacity()
+                + self.mass.capacity()
+                + self.inv_mass.capacity()
+                + self.inv_inertia.capacity())
+                * size_of::<f64>()
+            + (self.position.capacity()
+                + self.velocity.capacity()
+                + self.angular_velocity.capacity()
+                + self.force.capacity()
+                + self.torque.capacity()
+                + self.external_force.capacity()
+                + self.wall_force.capacity())
+                * size_of::<Vector3<f64>>()
+            + self.wall_spring.capacity() * size_of::<[Vector3<f64>; WALLS]>()
+    }
+}

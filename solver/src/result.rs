@@ -1,0 +1,161 @@
+//! The result record of a run (`result.json`), and the final-state table.
+
+use std::fmt::Write as _;
+
+use serde::{Deserialize, Serialize};
+
+use crate::simulation::Simulation;
+
+/// How a run ended.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum RunStatus {
+    /// Ran the whole `run.duration`.
+    Completed,
+    /// The observer asked to stop at a sample.
+    Stopped,
+    /// The observer's cancel flag was raised.
+    Cancelled,
+}
+
+/// A time series with the mean over its second half.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Series {
+    /// `[t, value]` pairs, t in s.
+    pub series: Vec<[f64; 2]>,
+    /// Mean of the values with t ≥ duration/2.
+    pub mean: f64,
+}
+
+impl Series {
+    /// Builds the series and its mean over the second half of `duration` (s).
+    pub fn with_second_half_mean(series: Vec<[f64; 2]>, duration: f64) -> Series {
+        let half: Vec<f64> = series
+            .iter()
+            .filter(|p| p[0] >= 0.5 * duration - 1e-12)
+            .map(|p| p[1])
+            .collect();
+        let mean = if half.is_empty() {
+            series.last().map(|p| p[1]).unwrap_or(0.0)
+        } else {
+            half.iter().sum::<f64>() / half.len() as f64
+        };
+        Series { series, mean }
+    }
+}
+
+/// Share of the run's stage time per stage, − (they add up to 1).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct StageShares {
+    pub integration: f64,
+    pub neighbours: f64,
+    pub contacts: f64,
+}
+
+/// Wall-clock figures of a run.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Timing {
+    /// Wall time of the whole run including settling, s.
+    pub wall_s: f64,
+    /// Wall time of the run after settling, s.
+    pub run_wall_s: f64,
+    /// Wall time of settling, s.
+    pub settle_wall_s: f64,
+    /// Particles × steps after settling.
+    pub particle_steps: u64,
+    /// `particle_steps / run_wall_s`, 1/s.
+    pub particle_steps_per_s: f64,
+    /// DEM steps after settling.
+    pub steps: u64,
+    /// DEM time step, s.
+    pub dt: f64,
+    /// Threads of the pool the run used.
+    pub threads: usize,
+    /// Share of stage time per stage.
+    pub stages: StageShares,
+}
+
+/// How the initial bed settled.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct SettleReport {
+    /// Simulated settling time, s.
+    pub time: f64,
+    /// Settling steps.
+    pub steps: u64,
+    /// Settling step, s.
+    pub dt: f64,
+    /// Largest particle speed at the end of settling, m/s.
+    pub max_speed: f64,
+    /// Whether the rest criterion was met (else the time limit ended settling).
+    pub at_rest: bool,
+    /// Bed height after settling, m.
+    pub bed_height: f64,
+    /// Wall time of settling, s.
+    pub wall_s: f64,
+}
+
+impl SettleReport {
+    /// The report of a run that started from given particles (no settling).
+    pub fn skipped(bed_height: f64) -> SettleReport {
+        SettleReport {
+            time: 0.0,
+            steps: 0,
+            dt: 0.0,
+            max_speed: 0.0,
+            at_rest: false,
+            bed_height,
+            wall_s: 0.0,
+        }
+    }
+}
+
+/// What `spout run` writes to `result.json` and the service returns.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct RunResult {
+    /// The case's name.
+    pub name: String,
+    /// The case's seed.
+    pub seed: u64,
+    /// How the run ended.
+    pub status: RunStatus,
+    /// Number of particles.
+    pub particles: usize,
+    /// Simulated time after settling, s.
+    pub simulated_time: f64,
+    /// Wall-clock figures.
+    pub timing: Timing,
+    /// Bed height over time, m (twice the mean centre height above the bottom).
+    pub bed_height: Series,
+    /// How the initial bed settled.
+    pub settling: SettleReport,
+}
+
+/// The final particle state as CSV, one row per particle in id order:
+/// `id,x,y,z,diameter,species` (m; species by name).
+pub fn particles_csv(sim: &Simulation) -> String {
+    let p = sim.particles();
+    let names: Vec<&str> = sim
+        .scene()
+        .species
+        .iter()
+        .map(|s| s.name.as_str())
+        .collect();
+    let mut order: Vec<usize> = (0..p.len()).collect();
+    order.sort_unstable_by_key(|&i| p.id[i]);
+    let mut out = String::with_capacity(64 * p.len() + 64);
+    out.push_str("id,x,y,z,diameter,species\n");
+    for i in order {
+        let x = p.position[i];
+        let _ = writeln!(
+            out,
+            "{},{:.9e},{:.9e},{:.9e},{:.9e},{}",
+            p.id[i],
+            x.x,
+            x.y,
+            x.z,
+            2.0 * p.radius[i],
+            names[p.species[i] as usize]
+        );
+    }
+    out
+}

@@ -1,0 +1,484 @@
+//! A validated case with every number resolved: what the solver runs.
+
+use nalgebra::Vector3;
+
+use crate::case::{Case, Checks, Dimension, InitialLayout, InletKind};
+use crate::dem::contact::{PairParams, contact_time, damping_ratio};
+use crate::dem::placement;
+use crate::error::CaseError;
+
+/// Standard gravity, m/s².
+pub const GRAVITY: f64 = 9.81;
+/// Largest supported ratio of the largest to the smallest diameter (the
+/// neighbour search is exact up to it).
+pub const MAX_DIAMETER_RATIO: f64 = 4.0;
+/// Default DEM step as a fraction of the shortest contact duration.
+pub const DEFAULT_DT_FRACTION: f64 = 1.0 / 50.0;
+/// Largest DEM step accepted, as a fraction of the shortest contact duration.
+pub const MAX_DT_FRACTION: f64 = 1.0 / 5.0;
+/// Restitution used while the initial bed settles (extra damping so it comes to rest quickly).
+pub const SETTLE_RESTITUTION: f64 = 0.3;
+
+/// Properties of one species, derived from the case.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SpeciesProps {
+    pub name: String,
+    /// Diameter, m.
+    pub diameter: f64,
+    /// Density, kg/m³.
+    pub density: f64,
+    /// Number of particles.
+    pub count: usize,
+    /// Mass, kg: a sphere's, ρπd³/6 (also in disk mode, where a disk stands for a sphere).
+    pub mass: f64,
+    /// Moment of inertia, kg·m²: 2/5 m r² (sphere) or 1/2 m r² (disk).
+    pub inertia: f64,
+}
+
+/// Contact parameters for every species pair and every species–wall pair.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ContactTable {
+    /// Number of species.
+    pub species: usize,
+    /// Row-major `species × species` particle–particle parameters.
+    pub pairs: Vec<PairParams>,
+    /// Particle–wall parameters per species.
+    pub walls: Vec<PairParams>,
+}
+
+impl ContactTable {
+    /// Builds the table for normal stiffness `k` (N/m) and the given restitution and friction.
+    pub fn new(
+        species: &[SpeciesProps],
+        contact: &crate::case::Contact,
+        restitution: f64,
+        wall_restitution: f64,
+    ) -> ContactTable {
+        let n = species.len();
+        let mut pairs = Vec::with_capacity(n * n);
+        for a in species {
+            for b in species {
+                let m_eff = a.mass * b.mass / (a.mass + b.mass);
+                pairs.push(PairParams::new(
+                    contact.stiffness,
+                    contact.tangential_stiffness_ratio,
+                    restitution,
+                    contact.friction,
+                    m_eff,
+                ));
+            }
+        }
+        let walls = species
+            .iter()
+            .map(|s| {
+                PairParams::new(
+                    contact.stiffness,
+                    contact.tangential_stiffness_ratio,
+                    wall_restitution,
+                    contact.wall_friction,
+                    s.mass,
+                )
+            })
+            .collect();
+        ContactTable {
+            species: n,
+            pairs,
+            walls,
+        }
+    }
+
+    /// Parameters of the pair (species `a`, species `b`).
+    #[inline(always)]
+    pub fn pair(&self, a: u8, b: u8) -> &PairParams {
+        &self.pairs[a as usize * self.species + b as usize]
+    }
+
+    /// The shortest contact duration of any pair, s.
+    pub fn shortest_contact_time(&self) -> f64 {
+        self.pairs
+            .iter()
+            .chain(self.walls.iter())
+            .map(|p| p.contact_time)
+            .fold(f64::INFINITY, f64::min)
+    }
+}
+
+/// A validated, fully resolved case.
+#[derive(Debug, Clone)]
+pub struct Scene {
+    /// The case with every default filled in (and `numerics.dt_dem` resolved).
+    pub case: Case,
+    pub dimension: Dimension,
+    /// Bed width (x), height (y), depth (z), m.
+    pub width: f64,
+    pub height: f64,
+    pub depth: f64,
+    pub species: Vec<SpeciesProps>,
+    /// Contact parameters used during the run.
+    pub contact: ContactTable,
+    /// Contact parameters used while the initial bed settles.
+    pub settle_contact: ContactTable,
+    /// Gravitational acceleration, m/s².
+    pub gravity: Vector3<f64>,
+    /// DEM time step, s.
+    pub dt: f64,
+    /// Shortest contact duration t_c of any pair, s.
+    pub contact_time: f64,
+    /// Neighbour-list skin, m.
+    pub skin: f64,
+    /// Closed lid at y = height (tests and closed boxes; the case format's top is open).
+    pub closed_top: bool,
+    pub initial: InitialLayout,
+    /// Simulated duration after settling, s.
+    pub duration: f64,
+    /// Sampling interval, s.
+    pub sample_interval: f64,
+    pub seed: u64,
+    /// Hold particles fixed after settling.
+    pub frozen: bool,
+    /// Longest settling time before the run starts anyway, s.
+    pub settle_max_time: f64,
+    /// Settling ends when no particle moves faster than this, m/s.
+    pub settle_speed: f64,
+}
+
+impl Scene {
+    /// Validates `case` and resolves its defaults.
+    pub fn from_case(case: &Case) -> Result<Scene, CaseError> {
+        let mut c = Checks::default();
+        let bed = &case.bed;
+        c.positive("bed.width", bed.width);
+        c.positive("bed.height", bed.height);
+        c.positive("bed.depth", bed.depth);
+        match bed.inlet.kind {
+            InletKind::Jet => match bed.inlet.width {
+                None => c.push(
+                    "bed.inlet.width",
+                    "a jet inlet needs its width".into(),
+                    "null",
+                    "> 0",
+                ),
+                Some(w) => {
+                    c.positive("bed.inlet.width", w);
+                    if w.is_finite() && bed.width.is_finite() && w >= bed.width {
+                        c.push(
+                            "bed.inlet.width",
+                            format!(
+                                "the jet ({w} m) must be narrower than the bed ({} m); use \
+                                 inlet.kind \"uniform\" for gas over the whole bottom",
+                                bed.width
+                            ),
+                            w,
+                            format!("< bed.width = {}", bed.width),
+                        );
+                    }
+                }
+            },
+            InletKind::Uniform => {}
+        }
+
+        if case.species.is_empty() || case.species.len() > 8 {
+            c.push(
+                "species",
+                format!("give 1 to 8 species, got {}", case.species.len()),
+                case.species.len(),
+                "1..=8",
+            );
+        }
+        let dimension = case.physics.dimension;
+        for (i, s) in case.species.iter().enumerate() {
+            let f = |name: &str| format!("species[{i}].{name}");
+            if s.name.trim().is_empty() {
+                c.push(&f("name"), "must not be empty".into(), "\"\"", "non-empty");
+            }
+            if case.species[..i].iter().any(|o| o.name == s.name) {
+                c.push(
+                    &f("name"),
+                    format!("duplicate species name {:?}", s.name),
+                    &s.name,
+                    "unique",
+                );
+            }
+            c.positive(&f("diameter"), s.diameter);
+            c.positive(&f("density"), s.density);
+            if s.count == 0 {
+                c.push(&f("count"), "must be at least 1".into(), 0, ">= 1");
+            }
+            if s.diameter.is_finite() && s.diameter > 0.0 {
+                if dimension == Dimension::Slab && s.diameter >= bed.depth {
+                    c.push(
+                        &f("diameter"),
+                        format!(
+                            "a {} m sphere does not fit between the front and back walls \
+                             (bed.depth = {} m)",
+                            s.diameter, bed.depth
+                        ),
+                        s.diameter,
+                        format!("< bed.depth = {}", bed.depth),
+                    );
+                }
+                if s.diameter * 4.0 > bed.width {
+                    c.push(
+                        &f("diameter"),
+                        format!(
+                            "the bed must be at least 4 diameters wide (bed.width = {} m)",
+                            bed.width
+                        ),
+                        s.diameter,
+                        format!("<= bed.width/4 = {}", bed.width / 4.0),
+                    );
+                }
+            }
+        }
+        let diameters: Vec<f64> = case.species.iter().map(|s| s.diameter).collect();
+        let d_min = diameters.iter().cloned().fold(f64::INFINITY, f64::min);
+        let d_max = diameters.iter().cloned().fold(0.0, f64::max);
+        if d_min > 0.0 && d_max / d_min > MAX_DIAMETER_RATIO {
+            let i = diameters.iter().position(|&d| d == d_max).unwrap_or(0);
+            c.push(
+                &format!("species[{i}].diameter"),
+                format!(
+                    "diameter ratio {:.3} exceeds the supported {MAX_DIAMETER_RATIO}",
+                    d_max / d_min
+                ),
+                d_max,
+                format!("<= {MAX_DIAMETER_RATIO} × {d_min}"),
+            );
+        }
+
+        let gas = &case.gas;
+        c.positive("gas.density", gas.density);
+        c.positive("gas.viscosity", gas.viscosity);
+        if let Some(u) = gas.superficial_velocity
+            && !(u.is_finite() && u >= 0.0)
+        {
+            c.push(
+                "gas.superficial_velocity",
+                format!("must be a finite number >= 0, got {u}"),
+                u,
+                ">= 0",
+            );
+        }
+        if let Some(u) = gas.u_over_umf {
+            c.positive("gas.u_over_umf", u);
+        }
+        if gas.superficial_velocity.is_some() && gas.u_over_umf.is_some() {
+            c.push(
+                "gas.u_over_umf",
+                "give either gas.superficial_velocity or gas.u_over_umf, not both".into(),
+                "both given",
+                "one of the two",
+            );
+        }
+        if case.physics.gas {
+            c.push(
+                "physics.gas",
+                "the gas phase and CFD-DEM coupling are not yet supported in this version; \
+                 set physics.gas to false for a DEM-only run"
+                    .into(),
+                true,
+                "false (until the gas solver lands)",
+            );
+        }
+
+        let k = &case.contact;
+        c.positive("contact.stiffness", k.stiffness);
+        c.within("contact.restitution", k.restitution, 1e-3, 1.0);
+        c.within("contact.friction", k.friction, 0.0, 10.0);
+        c.within("contact.wall_restitution", k.wall_restitution, 1e-3, 1.0);
+        c.within("contact.wall_friction", k.wall_friction, 0.0, 10.0);
+        c.within(
+            "contact.tangential_stiffness_ratio",
+            k.tangential_stiffness_ratio,
+            0.0,
+            1.0,
+        );
+
+        let run = &case.run;
+        c.positive("run.duration", run.duration);
+        c.positive("run.sample_interval", run.sample_interval);
+        if run.sample_interval.is_finite()
+            && run.duration.is_finite()
+            && run.sample_interval > run.duration
+            && run.duration > 0.0
+        {
+            c.push(
+                "run.sample_interval",
+                format!(
+                    "the sample interval ({} s) is longer than the run ({} s)",
+                    run.sample_interval, run.duration
+                ),
+                run.sample_interval,
+                format!("<= run.duration = {}", run.duration),
+            );
+        }
+        for (axis, &n) in ["nx", "ny"].iter().zip(case.mixing.cells.iter()) {
+            if n == 0 || n > 1000 {
+                c.push(
+                    &format!("mixing.cells.{axis}"),
+                    format!("must lie in 1..=1000, got {n}"),
+                    n,
+                    "1..=1000",
+                );
+            }
+        }
+        if let Some(dt) = case.numerics.dt_gas {
+            c.positive("numerics.dt_gas", dt);
+        }
+        if let Some(cells) = case.numerics.cells
+            && cells.iter().any(|&n| n == 0 || n > 4096)
+        {
+            c.push(
+                "numerics.cells",
+                format!("each count must lie in 1..=4096, got {cells:?}"),
+                format!("{cells:?}"),
+                "1..=4096",
+            );
+        }
+
+        // Stop here if the basics are broken: what follows derives from them.
+        c.finish()?;
+        let mut c = Checks::default();
+
+        let species: Vec<SpeciesProps> = case
+            .species
+            .iter()
+            .map(|s| {
+                let r = 0.5 * s.diameter;
+                let mass = s.density * std::f64::consts::PI * s.diameter.powi(3) / 6.0;
+                let inertia = match dimension {
+                    Dimension::Slab => 0.4 * mass * r * r,
+                    Dimension::Disk => 0.5 * mass * r * r,
+                };
+                SpeciesProps {
+                    name: s.name.clone(),
+                    diameter: s.diameter,
+                    density: s.density,
+                    count: s.count,
+                    mass,
+                    inertia,
+                }
+            })
+            .collect();
+        let contact = ContactTable::new(&species, k, k.restitution, k.wall_restitution);
+        let settle_contact = ContactTable::new(
+            &species,
+            k,
+            k.restitution.min(SETTLE_RESTITUTION),
+            k.wall_restitution.min(SETTLE_RESTITUTION),
+        );
+        let t_c = contact.shortest_contact_time();
+        let dt = match case.numerics.dt_dem {
+            Some(dt) => {
+                c.positive("numerics.dt_dem", dt);
+                if dt > MAX_DT_FRACTION * t_c {
+                    c.push(
+                        "numerics.dt_dem",
+                        format!(
+                            "dt_dem = {dt:.3e} s exceeds t_c/5 = {:.3e} s (t_c = {t_c:.3e} s, the \
+                             contact duration of the stiffest pair); the explicit DEM would be \
+                             unstable or inaccurate. Use dt_dem <= {:.3e} s or null for t_c/50",
+                            MAX_DT_FRACTION * t_c,
+                            MAX_DT_FRACTION * t_c
+                        ),
+                        dt,
+                        format!("<= t_c/5 = {:.3e}", MAX_DT_FRACTION * t_c),
+                    );
+                }
+                dt
+            }
+            None => DEFAULT_DT_FRACTION * t_c,
+        };
+        if run.sample_interval < dt {
+            c.push(
+                "run.sample_interval",
+                format!(
+                    "the sample interval ({} s) is shorter than the DEM step ({dt:.3e} s)",
+                    run.sample_interval
+                ),
+                run.sample_interval,
+                format!(">= dt_dem = {dt:.3e}"),
+            );
+        }
+        let steps = run.duration / dt;
+        if steps > 1e10 {
+            c.push(
+                "run.duration",
+                format!("{steps:.3e} DEM steps are more than this solver will run (1e10)"),
+                run.duration,
+                format!("<= {:.3e}", 1e10 * dt),
+            );
+        }
+        // Every particle needs a site of the initial lattice.
+        let capacity_check = placement::capacity(
+            &species,
+            case.initial,
+            dimension,
+            bed.width,
+            bed.height,
+            bed.depth,
+        );
+        if let Err((needed_height, available)) = capacity_check {
+            let total: usize = species.iter().map(|s| s.count).sum();
+            c.push(
+                "species",
+                format!(
+                    "{total} particles do not fit in the bed: the initial loose packing needs \
+                     a bed {needed_height:.4} m tall but bed.height is {available} m; raise \
+                     bed.height or lower the counts"
+                ),
+                total,
+                format!("bed.height >= {needed_height:.4}"),
+            );
+        }
+        c.finish()?;
+
+        let mut resolved = case.clone();
+        resolved.numerics.dt_dem = Some(dt);
+        if resolved.bed.inlet.kind == InletKind::Uniform {
+            resolved.bed.inlet.width = None;
+        }
+        Ok(Scene {
+            case: resolved,
+            dimension,
+            width: bed.width,
+            height: bed.height,
+            depth: bed.depth,
+            skin: 0.1 * d_max,
+            species,
+            contact,
+            settle_contact,
+            gravity: Vector3::new(0.0, -GRAVITY, 0.0),
+            dt,
+            contact_time: t_c,
+            closed_top: false,
+            initial: case.initial,
+            duration: run.duration,
+            sample_interval: run.sample_interval,
+            seed: run.seed,
+            frozen: case.physics.frozen_particles,
+            settle_max_time: 5.0,
+            settle_speed: 1e-3,
+        })
+    }
+
+    /// Total number of particles.
+    pub fn particle_count(&self) -> usize {
+        self.species.iter().map(|s| s.count).sum()
+    }
+
+    /// Largest particle diameter, m.
+    pub fn max_diameter(&self) -> f64 {
+        self.species.iter().map(|s| s.diameter).fold(0.0, f64::max)
+    }
+
+    /// Restitution implied by the damping of `p` (for reports).
+    pub fn damping_ratio_of(restitution: f64) -> f64 {
+        damping_ratio(restitution)
+    }
+
+    /// Contact duration for stiffness `k` (N/m), effective mass `m_eff` (kg) and restitution `e`.
+    pub fn contact_time_of(k: f64, m_eff: f64, e: f64) -> f64 {
+        contact_time(k, m_eff, e)
+    }
+}

@@ -1,0 +1,596 @@
+//! The simulation: one [`Simulation::step`] runs the stages in order,
+//! integration (kick–drift) → neighbours → contacts → integration (kick).
+
+use std::time::{Duration, Instant};
+
+use nalgebra::Vector3;
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+
+use crate::case::Dimension;
+use crate::dem::contact::LinearSpringDashpot;
+use crate::dem::forces::{self, Assembly, OverlapViolation, WALL, Wall};
+use crate::dem::integrate::{self, BadState, Domain};
+use crate::dem::neighbours::NeighbourList;
+use crate::dem::particles::Particles;
+use crate::dem::placement;
+use crate::error::SimError;
+use crate::result::{RunResult, RunStatus, Series, SettleReport, StageShares, Timing};
+use crate::scene::{ContactTable, Scene};
+
+/// Settling uses a step of t_c/25 (or the run's step if larger): accuracy of
+/// the transient does not matter there, only the state it comes to rest in.
+const SETTLE_DT_FRACTION: f64 = 1.0 / 25.0;
+/// Time constant of the background damping while settling, s: particles fall
+/// at up to g·τ ≈ 0.2 m/s and any rolling dies out within a few τ.
+const SETTLE_DAMPING_TIME: f64 = 0.02;
+/// Steps between checks of the settling criterion.
+const SETTLE_CHECK_EVERY: u64 = 200;
+/// Steps between polls of the observer's cancel flag.
+const CANCEL_POLL_EVERY: u64 = 64;
+
+/// What the observer sees at every sample.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Sample {
+    /// Simulated time since the end of settling, s.
+    pub t: f64,
+    /// Fraction of `run.duration` done, −.
+    pub fraction: f64,
+    /// DEM steps since the end of settling.
+    pub step: u64,
+    /// Bed height (twice the mean centre height above the bottom), m.
+    pub bed_height: f64,
+    /// Largest particle speed, m/s.
+    pub max_speed: f64,
+    /// Wall time since the run began (settling included), s.
+    pub wall_s: f64,
+}
+
+/// The observer's answer to a sample.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Control {
+    Continue,
+    Stop,
+}
+
+/// Receives samples at `run.sample_interval` and may cancel the run.
+pub trait Observer {
+    /// Called once before the run starts, after settling.
+    fn settled(&mut self, _report: &SettleReport) {}
+    /// Called at t = 0 and then every sample interval.
+    fn sample(&mut self, sim: &Simulation, sample: &Sample) -> Control;
+    /// Polled every few steps; `true` cancels the run (between samples too).
+    fn cancelled(&mut self) -> bool {
+        false
+    }
+}
+
+/// An observer that only records.
+#[derive(Debug, Default)]
+pub struct NoObserver;
+
+impl Observer for NoObserver {
+    fn sample(&mut self, _sim: &Simulation, _sample: &Sample) -> Control {
+        Control::Continue
+    }
+}
+
+/// Wall time spent in each stage.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct StageTimers {
+    pub integration: Duration,
+    pub neighbours: Duration,
+    pub contacts: Duration,
+}
+
+/// Energy of the particle system, J.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Energy {
+    /// Translational kinetic energy ½mv², J.
+    pub translational: f64,
+    /// Rotational kinetic energy ½Iω², J.
+    pub rotational: f64,
+    /// Gravitational potential energy −m g·x, J.
+    pub gravitational: f64,
+    /// Energy stored in the normal and tangential springs, J.
+    pub elastic: f64,
+}
+
+impl Energy {
+    /// Sum of all parts, J.
+    pub fn total(&self) -> f64 {
+        self.translational + self.rotational + self.gravitational + self.elastic
+    }
+}
+
+/// A DEM (later CFD–DEM) simulation of one scene.
+pub struct Simulation {
+    scene: Scene,
+    particles: Particles,
+    neighbours: NeighbourList,
+    walls: Vec<Wall>,
+    domain: Domain,
+    model: LinearSpringDashpot,
+    settled: bool,
+    steps: u64,
+    settle_steps: u64,
+    timers: StageTimers,
+}
+
+impl Simulation {
+    /// Places the particles of `scene` (seeded) and prepares the first step.
+    /// Settling happens in [`Simulation::settle`] (or at the start of `run`).
+    pub fn new(scene: Scene) -> Simulation {
+        let mut rng = ChaCha8Rng::seed_from_u64(scene.seed);
+        let particles = placement::place(
+            &scene.species,
+            scene.initial,
+            scene.dimension,
+            scene.width,
+            scene.depth,
+            &mut rng,
+        );
+        let mut sim = Simulation::assemble(scene, particles);
+        sim.settled = false;
+        sim.refresh_forces(true);
+        sim
+    }
+
+    /// Starts from given particles (already at rest or moving), without settling.
+    pub fn with_particles(scene: Scene, particles: Particles) -> Simulation {
+        let mut sim = Simulation::assemble(scene, particles);
+        sim.settled = true;
+        sim.refresh_forces(false);
+        sim
+    }
+
+    fn assemble(scene: Scene, particles: Particles) -> Simulation {
+        let slab = scene.dimension == Dimension::Slab;
+        let walls = forces::box_walls(
+            scene.width,
+            scene.height,
+            scene.depth,
+            slab,
+            scene.closed_top,
+        );
+        let domain = Domain {
+            width: scene.width,
+            height: scene.height,
+            depth: scene.depth,
+            slab,
+            closed_top: scene.closed_top,
+        };
+        Simulation {
+            neighbours: NeighbourList::new(scene.skin),
+            scene,
+            particles,
+            walls,
+            domain,
+            model: LinearSpringDashpot,
+            settled: false,
+            steps: 0,
+            settle_steps: 0,
+            timers: StageTimers::default(),
+        }
+    }
+
+    fn extent(&self) -> [f64; 3] {
+        [self.scene.width, self.scene.height, self.scene.depth]
+    }
+
+    /// Rebuilds the neighbour list and recomputes forces at the current state
+    /// (after the particles were edited through [`Simulation::particles_mut`]).
+    pub fn refresh_forces(&mut self, settling: bool) {
+        let extent = self.extent();
+        self.neighbours
+            .build(&mut self.particles, extent, self.scene.dimension);
+        let dt = self.dt_for(settling);
+        let table = if settling {
+            &self.scene.settle_contact
+        } else {
+            &self.scene.contact
+        };
+        forces::pair_forces(
+            &self.model,
+            table,
+            &mut self.particles,
+            &mut self.neighbours,
+            dt,
+        );
+        let assembly = Assembly {
+            model: &self.model,
+            table,
+            walls: &self.walls,
+            gravity: self.scene.gravity,
+            dt,
+            damping: if settling {
+                1.0 / SETTLE_DAMPING_TIME
+            } else {
+                0.0
+            },
+        };
+        forces::assemble(&assembly, &mut self.particles, &self.neighbours);
+    }
+
+    fn dt_for(&self, settling: bool) -> f64 {
+        if settling {
+            self.scene
+                .dt
+                .max(SETTLE_DT_FRACTION * self.scene.contact_time)
+        } else {
+            self.scene.dt
+        }
+    }
+
+    /// The scene being run.
+    pub fn scene(&self) -> &Scene {
+        &self.scene
+    }
+
+    /// Particle state (slots are reordered at neighbour rebuilds; use `id`).
+    pub fn particles(&self) -> &Particles {
+        &self.particles
+    }
+
+    /// Mutable particle state: the coupling writes `external_force` here;
+    /// tests use it to inject faults. Call [`Simulation::refresh_forces`]
+    /// after moving particles by hand.
+    pub fn particles_mut(&mut self) -> &mut Particles {
+        &mut self.particles
+    }
+
+    /// The neighbour list and per-pair contact state.
+    pub fn neighbours(&self) -> &NeighbourList {
+        &self.neighbours
+    }
+
+    /// Simulated time since the end of settling, s.
+    pub fn time(&self) -> f64 {
+        self.steps as f64 * self.scene.dt
+    }
+
+    /// DEM steps since the end of settling.
+    pub fn steps(&self) -> u64 {
+        self.steps
+    }
+
+    /// Wall time spent per stage so far (run steps only).
+    pub fn timers(&self) -> StageTimers {
+        self.timers
+    }
+
+    /// Whether the initial bed has settled.
+    pub fn is_settled(&self) -> bool {
+        self.settled
+    }
+
+    /// One DEM step of the run.
+    pub fn step(&mut self) -> Result<(), SimError> {
+        if !(self.scene.frozen && self.settled) {
+            self.advance(false)?;
+        }
+        self.steps += 1;
+        Ok(())
+    }
+
+    /// The pipeline of one step; `settling` selects the settling contact table and step.
+    fn advance(&mut self, settling: bool) -> Result<(), SimError> {
+        let dt = self.dt_for(settling);
+        let extent = self.extent();
+
+        // 1. Integration: half kick and drift; guards on the new state.
+        let t0 = Instant::now();
+        let (moved, bad) = integrate::kick_drift(
+            &mut self.particles,
+            &self.neighbours.position_at_build,
+            &self.domain,
+            dt,
+        );
+        if let Some(bad) = bad {
+            return Err(self.bad_state_error(bad));
+        }
+
+        // 2. Neighbours: rebuild the Verlet list once the skin is used up.
+        let t1 = Instant::now();
+        if self.neighbours.needs_rebuild(moved) {
+            self.neighbours
+                .build(&mut self.particles, extent, self.scene.dimension);
+        }
+
+        // 3. Contacts: pair forces, then wall contacts, gravity and external forces.
+        let t2 = Instant::now();
+        let table: &ContactTable = if settling {
+            &self.scene.settle_contact
+        } else {
+            &self.scene.contact
+        };
+        let pair = forces::pair_forces(
+            &self.model,
+            table,
+            &mut self.particles,
+            &mut self.neighbours,
+            dt,
+        );
+        let assembly = Assembly {
+            model: &self.model,
+            table,
+            walls: &self.walls,
+            gravity: self.scene.gravity,
+            dt,
+            damping: if settling {
+                1.0 / SETTLE_DAMPING_TIME
+            } else {
+                0.0
+            },
+        };
+        let wall = forces::assemble(&assembly, &mut self.particles, &self.neighbours);
+        if let Some(v) = Self::first_overlap(pair, wall) {
+            return Err(self.overlap_error(v));
+        }
+
+        // 4. Integration: second half kick.
+        let t3 = Instant::now();
+        let bad = integrate::kick(&mut self.particles, dt);
+        let t4 = Instant::now();
+        if let Some(bad) = bad {
+            return Err(self.bad_state_error(bad));
+        }
+        if !settling {
+            self.timers.integration += (t1 - t0) + (t4 - t3);
+            self.timers.neighbours += t2 - t1;
+            self.timers.contacts += t3 - t2;
+        }
+        Ok(())
+    }
+
+    fn first_overlap(a: OverlapViolation, b: OverlapViolation) -> OverlapViolation {
+        match (a, b) {
+            (Some(x), _) => Some(x),
+            (None, y) => y,
+        }
+    }
+
+    fn overlap_error(&self, (slot, other, ratio): (u32, u32, f64)) -> SimError {
+        SimError::ExcessiveOverlap {
+            particle: self.particles.id[slot as usize],
+            other: if other == WALL {
+                u32::MAX
+            } else {
+                self.particles.id[other as usize]
+            },
+            overlap_ratio: ratio,
+            t: self.time(),
+            step: self.steps,
+        }
+    }
+
+    fn bad_state_error(&self, bad: BadState) -> SimError {
+        let (t, step) = (self.time(), self.steps);
+        match bad {
+            BadState::NonFinite(slot, quantity) => SimError::NonFinite {
+                particle: self.particles.id[slot as usize],
+                quantity,
+                t,
+                step,
+            },
+            BadState::Outside(slot) => {
+                let x = self.particles.position[slot as usize];
+                SimError::OutsideDomain {
+                    particle: self.particles.id[slot as usize],
+                    x: x.x,
+                    y: x.y,
+                    z: x.z,
+                    t,
+                    step,
+                }
+            }
+            BadState::EscapedTop(slot) => SimError::EscapedTop {
+                particle: self.particles.id[slot as usize],
+                y: self.particles.position[slot as usize].y,
+                t,
+                step,
+            },
+        }
+    }
+
+    /// Lets the initial bed fall and come to rest: with the settling contact
+    /// table (restitution at most 0.3) and a background damping −m v/τ,
+    /// −I ω/τ (τ = 0.02 s), until no particle moves faster than
+    /// `scene.settle_speed`, or `scene.settle_max_time` has passed.
+    pub fn settle(&mut self) -> Result<SettleReport, SimError> {
+        let started = Instant::now();
+        let dt = self.dt_for(true);
+        let max_steps = (self.scene.settle_max_time / dt).ceil() as u64;
+        let mut steps = 0u64;
+        let mut speed = self.max_speed();
+        while steps < max_steps {
+            self.advance(true)?;
+            steps += 1;
+            if steps.is_multiple_of(SETTLE_CHECK_EVERY) {
+                speed = self.max_speed();
+                if std::env::var("SPOUT_DEBUG_SETTLE").is_ok() {
+                    let ke = self.energy().translational;
+                    eprintln!(
+                        "settle t={:.4} vmax={speed:.3e} ke={ke:.3e} h={:.4}",
+                        steps as f64 * dt,
+                        self.bed_height()
+                    );
+                }
+                if speed < self.scene.settle_speed {
+                    break;
+                }
+            }
+        }
+        speed = speed.min(self.max_speed());
+        self.settle_steps += steps;
+        self.settled = true;
+        if self.scene.frozen {
+            for v in self.particles.velocity.iter_mut() {
+                *v = Vector3::zeros();
+            }
+            for w in self.particles.angular_velocity.iter_mut() {
+                *w = Vector3::zeros();
+            }
+        }
+        Ok(SettleReport {
+            time: steps as f64 * dt,
+            steps,
+            dt,
+            max_speed: speed,
+            at_rest: speed < self.scene.settle_speed,
+            bed_height: self.bed_height(),
+            wall_s: started.elapsed().as_secs_f64(),
+        })
+    }
+
+    /// Bed height: twice the mean height of the particle centres above the bottom, m.
+    pub fn bed_height(&self) -> f64 {
+        let n = self.particles.len().max(1) as f64;
+        2.0 * self.particles.position.iter().map(|x| x.y).sum::<f64>() / n
+    }
+
+    /// Largest particle speed, m/s.
+    pub fn max_speed(&self) -> f64 {
+        self.particles
+            .velocity
+            .iter()
+            .map(|v| v.norm_squared())
+            .fold(0.0, f64::max)
+            .sqrt()
+    }
+
+    /// Sum of the forces the walls exert on the particles in the last step, N.
+    pub fn total_wall_force(&self) -> Vector3<f64> {
+        self.particles
+            .wall_force
+            .iter()
+            .fold(Vector3::zeros(), |a, f| a + f)
+    }
+
+    /// Energy of the particles (kinetic, potential, springs), J.
+    pub fn energy(&self) -> Energy {
+        let p = &self.particles;
+        let mut e = Energy {
+            translational: 0.0,
+            rotational: 0.0,
+            gravitational: 0.0,
+            elastic: 0.0,
+        };
+        for i in 0..p.len() {
+            e.translational += 0.5 * p.mass[i] * p.velocity[i].norm_squared();
+            e.rotational += 0.5 * p.angular_velocity[i].norm_squared() / p.inv_inertia[i];
+            e.gravitational -= p.mass[i] * self.scene.gravity.dot(&p.position[i]);
+            let table = &self.scene.contact;
+            let nl = &self.neighbours;
+            for k in nl.start[i] as usize..nl.start[i + 1] as usize {
+                let j = nl.neighbour[k] as usize;
+                let overlap = p.radius[i] + p.radius[j] - (p.position[j] - p.position[i]).norm();
+                if overlap > 0.0 {
+                    let pp = table.pair(p.species[i], p.species[j]);
+                    e.elastic +=
+                        0.5 * pp.kn * overlap * overlap + 0.5 * pp.kt * nl.spring[k].norm_squared();
+                }
+            }
+            let pw = &table.walls[p.species[i] as usize];
+            for (w, wall) in self.walls.iter().enumerate() {
+                let h = (p.position[i][wall.axis] - wall.offset) * wall.sign;
+                let overlap = p.radius[i] - h;
+                if overlap > 0.0 {
+                    e.elastic += 0.5 * pw.kn * overlap * overlap
+                        + 0.5 * pw.kt * p.wall_spring[i][w].norm_squared();
+                }
+            }
+        }
+        e
+    }
+
+    fn sample_now(&self, wall: &Instant) -> Sample {
+        let t = self.time();
+        Sample {
+            t,
+            fraction: (t / self.scene.duration).min(1.0),
+            step: self.steps,
+            bed_height: self.bed_height(),
+            max_speed: self.max_speed(),
+            wall_s: wall.elapsed().as_secs_f64(),
+        }
+    }
+
+    /// Settles the bed (if not yet done), then runs `run.duration`, sampling
+    /// every `run.sample_interval`. Returns the result record; a runtime guard
+    /// stops the run with its typed error.
+    pub fn run(&mut self, observer: &mut dyn Observer) -> Result<RunResult, SimError> {
+        let wall = Instant::now();
+        let settle = if self.settled {
+            SettleReport::skipped(self.bed_height())
+        } else {
+            self.settle()?
+        };
+        observer.settled(&settle);
+        let run_started = Instant::now();
+        let timers_before = self.timers;
+        let steps_before = self.steps;
+        let dt = self.scene.dt;
+        let total_steps = (self.scene.duration / dt).round() as u64;
+        let interval_steps = ((self.scene.sample_interval / dt).round() as u64).max(1);
+        let mut bed_height = Vec::new();
+        let mut status = RunStatus::Completed;
+
+        let first = self.sample_now(&wall);
+        bed_height.push([first.t, first.bed_height]);
+        if observer.sample(self, &first) == Control::Stop {
+            status = RunStatus::Stopped;
+        }
+        let mut done = 0u64;
+        while status == RunStatus::Completed && done < total_steps {
+            self.step()?;
+            done += 1;
+            if done.is_multiple_of(interval_steps) || done == total_steps {
+                let s = self.sample_now(&wall);
+                bed_height.push([s.t, s.bed_height]);
+                if observer.sample(self, &s) == Control::Stop {
+                    status = RunStatus::Stopped;
+                }
+            }
+            if done.is_multiple_of(CANCEL_POLL_EVERY) && observer.cancelled() {
+                status = RunStatus::Cancelled;
+            }
+        }
+
+        let run_wall = run_started.elapsed().as_secs_f64();
+        let particle_steps = (self.steps - steps_before) * self.particles.len() as u64;
+        let timers = StageTimers {
+            integration: self.timers.integration - timers_before.integration,
+            neighbours: self.timers.neighbours - timers_before.neighbours,
+            contacts: self.timers.contacts - timers_before.contacts,
+        };
+        let staged = (timers.integration + timers.neighbours + timers.contacts)
+            .as_secs_f64()
+            .max(f64::MIN_POSITIVE);
+        let simulated = self.time();
+        Ok(RunResult {
+            name: self.scene.case.name.clone(),
+            seed: self.scene.seed,
+            status,
+            particles: self.particles.len(),
+            simulated_time: simulated,
+            timing: Timing {
+                wall_s: wall.elapsed().as_secs_f64(),
+                run_wall_s: run_wall,
+                settle_wall_s: settle.wall_s,
+                particle_steps,
+                particle_steps_per_s: particle_steps as f64 / run_wall.max(f64::MIN_POSITIVE),
+                steps: self.steps - steps_before,
+                dt,
+                threads: rayon::current_num_threads(),
+                stages: StageShares {
+                    integration: timers.integration.as_secs_f64() / staged,
+                    neighbours: timers.neighbours.as_secs_f64() / staged,
+                    contacts: timers.contacts.as_secs_f64() / staged,
+                },
+            },
+            bed_height: Series::with_second_half_mean(bed_height, simulated),
+            settling: settle,
+        })
+    }
+}
