@@ -345,10 +345,11 @@ impl Case {
                         message: inner.to_string(),
                     })
                 } else {
-                    let field = if path == "." {
-                        missing_field_name(&inner.to_string()).unwrap_or_else(|| path.clone())
-                    } else {
-                        path
+                    // serde reports a missing field at the path of its parent.
+                    let field = match missing_field_name(&inner.to_string()) {
+                        Some(name) if path == "." => name,
+                        Some(name) => format!("{path}.{name}"),
+                        None => path,
                     };
                     Err(CaseError::Schema {
                         field,

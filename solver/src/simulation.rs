@@ -181,6 +181,7 @@ impl Simulation {
     /// Rebuilds the neighbour list and recomputes forces at the current state
     /// (after the particles were edited through [`Simulation::particles_mut`]).
     pub fn refresh_forces(&mut self, settling: bool) {
+        self.particles.reset_trial_velocities();
         let extent = self.extent();
         self.neighbours
             .build(&mut self.particles, extent, self.scene.dimension);
@@ -408,14 +409,6 @@ impl Simulation {
             steps += 1;
             if steps.is_multiple_of(SETTLE_CHECK_EVERY) {
                 speed = self.max_speed();
-                if std::env::var("SPOUT_DEBUG_SETTLE").is_ok() {
-                    let ke = self.energy().translational;
-                    eprintln!(
-                        "settle t={:.4} vmax={speed:.3e} ke={ke:.3e} h={:.4}",
-                        steps as f64 * dt,
-                        self.bed_height()
-                    );
-                }
                 if speed < self.scene.settle_speed {
                     break;
                 }

@@ -93,8 +93,8 @@ pub fn pair_forces<M: ContactModel>(
 ) -> OverlapViolation {
     let input = PairInput {
         position: &particles.position,
-        velocity: &particles.velocity,
-        angular_velocity: &particles.angular_velocity,
+        velocity: &particles.velocity_trial,
+        angular_velocity: &particles.angular_velocity_trial,
         radius: &particles.radius,
         species: &particles.species,
         start: &list.start,
@@ -212,8 +212,8 @@ pub fn assemble<M: ContactModel>(
         mass,
         inv_inertia,
         position,
-        velocity,
-        angular_velocity,
+        velocity_trial: velocity,
+        angular_velocity_trial: angular_velocity,
         force,
         torque,
         external_force,

@@ -1,8 +1,11 @@
 //! Time integration: velocity Verlet (kick–drift–kick), second order.
 //!
 //! v(t+½dt) = v(t) + F(t)/m · dt/2;  x(t+dt) = x(t) + v(t+½dt) dt;
-//! F(t+dt) from x(t+dt) and, for the velocity-dependent contact terms, v(t+½dt)
-//! (as LAMMPS/LIGGGHTS do); v(t+dt) = v(t+½dt) + F(t+dt)/m · dt/2.
+//! F(t+dt) from x(t+dt) and, for the velocity-dependent (dashpot, slip) terms,
+//! the explicit prediction ṽ = v(t+½dt) + F(t)/m · dt/2 of v(t+dt) (using
+//! v(t+½dt) itself, as LAMMPS does, lags the dashpot by dt/2 and shifts the
+//! restitution by ~1% at t_c/50; the prediction makes that error O(dt²));
+//! v(t+dt) = v(t+½dt) + F(t+dt)/m · dt/2.
 //! Angular velocity follows the same scheme with T/I. It is symplectic and
 //! second order for the conservative (spring) forces (Verlet 1967; Swope et al. 1982).
 
@@ -62,6 +65,8 @@ pub fn kick_drift(
         position,
         velocity,
         angular_velocity,
+        velocity_trial,
+        angular_velocity_trial,
         force,
         torque,
         ..
@@ -70,14 +75,20 @@ pub fn kick_drift(
         position.par_iter_mut(),
         velocity.par_iter_mut(),
         angular_velocity.par_iter_mut(),
+        velocity_trial.par_iter_mut(),
+        angular_velocity_trial.par_iter_mut(),
     )
         .into_par_iter()
         .with_min_len(1024)
         .enumerate()
-        .map(|(i, (x, v, w))| {
-            *v += force[i] * (inv_mass[i] * half);
-            *w += torque[i] * (inv_inertia[i] * half);
+        .map(|(i, (x, v, w, vt, wt))| {
+            let dv = force[i] * (inv_mass[i] * half);
+            let dw = torque[i] * (inv_inertia[i] * half);
+            *v += dv;
+            *w += dw;
             *x += *v * dt;
+            *vt = *v + dv;
+            *wt = *w + dw;
             let mut bad = None;
             if !(x.iter().all(|c| c.is_finite())
                 && v.iter().all(|c| c.is_finite())

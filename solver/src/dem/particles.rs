@@ -28,6 +28,11 @@ pub struct Particles {
     pub velocity: Vec<Vector3<f64>>,
     /// Angular velocity, rad/s.
     pub angular_velocity: Vec<Vector3<f64>>,
+    /// Velocity the dissipative contact terms see during a step: the explicit
+    /// prediction v(t+½dt) + a(t)·dt/2 of v(t+dt), m/s.
+    pub velocity_trial: Vec<Vector3<f64>>,
+    /// Angular velocity the contact terms see (prediction of ω(t+dt)), rad/s.
+    pub angular_velocity_trial: Vec<Vector3<f64>>,
     /// Total force of the last step (contacts + gravity + external), N.
     pub force: Vec<Vector3<f64>>,
     /// Total torque of the last step, N·m.
@@ -62,11 +67,21 @@ impl Particles {
         self.position.push(x);
         self.velocity.push(Vector3::zeros());
         self.angular_velocity.push(Vector3::zeros());
+        self.velocity_trial.push(Vector3::zeros());
+        self.angular_velocity_trial.push(Vector3::zeros());
         self.force.push(Vector3::zeros());
         self.torque.push(Vector3::zeros());
         self.external_force.push(Vector3::zeros());
         self.wall_force.push(Vector3::zeros());
         self.wall_spring.push([Vector3::zeros(); WALLS]);
+    }
+
+    /// Sets the trial velocities to the current velocities (start of a run
+    /// or after editing velocities by hand).
+    pub fn reset_trial_velocities(&mut self) {
+        self.velocity_trial.clone_from(&self.velocity);
+        self.angular_velocity_trial
+            .clone_from(&self.angular_velocity);
     }
 
     /// Reorders every array so that new slot `k` holds old slot `order[k]`.
@@ -84,6 +99,8 @@ impl Particles {
         apply(&mut self.position, order);
         apply(&mut self.velocity, order);
         apply(&mut self.angular_velocity, order);
+        apply(&mut self.velocity_trial, order);
+        apply(&mut self.angular_velocity_trial, order);
         apply(&mut self.force, order);
         apply(&mut self.torque, order);
         apply(&mut self.external_force, order);
@@ -104,6 +121,8 @@ impl Particles {
             + (self.position.capacity()
                 + self.velocity.capacity()
                 + self.angular_velocity.capacity()
+                + self.velocity_trial.capacity()
+                + self.angular_velocity_trial.capacity()
                 + self.force.capacity()
                 + self.torque.capacity()
                 + self.external_force.capacity()

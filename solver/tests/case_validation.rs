@@ -1,0 +1,151 @@
+//! The case format: defaults, and invalid cases each rejected naming the field.
+
+mod common;
+
+use common::base_case;
+use serde_json::{Value, json};
+use spout_solver::{Case, CaseError};
+
+fn error_of(case: Value) -> CaseError {
+    match Case::from_value(case) {
+        Err(e) => e,
+        Ok(c) => c.validate().expect_err("case must be rejected"),
+    }
+}
+
+fn with(path: &[&str], value: Value) -> Value {
+    let mut case = base_case();
+    let mut node = &mut case;
+    for key in &path[..path.len() - 1] {
+        node = if let Ok(i) = key.parse::<usize>() {
+            &mut node[i]
+        } else {
+            &mut node[*key]
+        };
+    }
+    node[path[path.len() - 1]] = value;
+    case
+}
+
+#[test]
+fn invalid_cases_name_their_field() {
+    let probe = common::scene(base_case());
+    let cases: Vec<(&str, Value)> = vec![
+        ("bed.width", with(&["bed", "width"], json!(0.0))),
+        ("bed.height", with(&["bed", "height"], json!(-0.1))),
+        ("bed.depth", with(&["bed", "depth"], json!("deep"))),
+        ("bed.colour", with(&["bed", "colour"], json!("red"))),
+        (
+            "bed.inlet.kind",
+            with(&["bed", "inlet"], json!({"kind": "nozzle"})),
+        ),
+        (
+            "bed.inlet.width",
+            with(&["bed", "inlet"], json!({"kind": "jet", "width": 0.2})),
+        ),
+        (
+            "species[0].diameter",
+            with(&["species", "0", "diameter"], json!(0.0)),
+        ),
+        (
+            "species[0].diameter",
+            with(&["species", "0", "diameter"], json!(0.012)),
+        ),
+        (
+            "species[0].density",
+            with(&["species", "0", "density"], json!(-2500.0)),
+        ),
+        (
+            "species[0].count",
+            with(&["species", "0", "count"], json!(0)),
+        ),
+        (
+            "species",
+            with(&["species", "0", "count"], json!(1_000_000)),
+        ),
+        ("species", with(&["species"], json!([]))),
+        (
+            "contact.restitution",
+            with(&["contact", "restitution"], json!(1.5)),
+        ),
+        (
+            "contact.friction",
+            with(&["contact", "friction"], json!(-0.1)),
+        ),
+        (
+            "numerics.dt_dem",
+            with(&["numerics"], json!({"dt_dem": probe.contact_time})),
+        ),
+        ("physics.gas", with(&["physics", "gas"], json!(true))),
+        (
+            "physics.dimension",
+            with(&["physics", "dimension"], json!("sphere")),
+        ),
+        (
+            "gas.u_over_umf",
+            with(
+                &["gas"],
+                json!({"superficial_velocity": 1.0, "u_over_umf": 2.0}),
+            ),
+        ),
+        ("run.duration", with(&["run"], json!({"seed": 1}))),
+        ("run.duration", with(&["run", "duration"], json!(-1.0))),
+        (
+            "run.sample_interval",
+            with(&["run", "sample_interval"], json!(1.0)),
+        ),
+        (
+            "mixing.cells.nx",
+            with(&["mixing"], json!({"cells": [0, 10]})),
+        ),
+    ];
+    assert!(cases.len() >= 10);
+    for (field, case) in cases {
+        let err = error_of(case);
+        let fields: Vec<String> = match &err {
+            CaseError::Invalid(list) => list.iter().map(|e| e.field.clone()).collect(),
+            other => vec![other.field().unwrap_or("").to_string()],
+        };
+        assert!(
+            fields.iter().any(|f| f == field),
+            "expected an error on {field}, got {fields:?} ({err})"
+        );
+    }
+}
+
+#[test]
+fn a_diameter_ratio_above_four_is_rejected() {
+    let mut case = base_case();
+    case["species"] = json!([
+        {"name": "fine", "diameter": 0.0005, "density": 2500.0, "count": 10},
+        {"name": "coarse", "diameter": 0.0025, "density": 2500.0, "count": 10}
+    ]);
+    let err = error_of(case);
+    assert_eq!(err.field(), Some("species[1].diameter"), "{err}");
+}
+
+#[test]
+fn text_that_is_not_json_is_a_syntax_error() {
+    assert!(matches!(
+        Case::from_json("{\"bed\": "),
+        Err(CaseError::Syntax { .. })
+    ));
+}
+
+#[test]
+fn minimal_case_gets_every_default() {
+    let case = Case::from_value(json!({
+        "bed": {"width": 0.15, "height": 0.6},
+        "species": [{"name": "a", "diameter": 0.002, "density": 1000.0, "count": 100}],
+        "run": {"duration": 1.0}
+    }))
+    .expect("minimal case parses");
+    let scene = case.validate().expect("minimal case is valid");
+    let c = &scene.case;
+    assert_eq!(c.bed.depth, 0.015);
+    assert_eq!(c.contact.stiffness, 1000.0);
+    assert_eq!(c.run.sample_interval, 0.01);
+    assert_eq!(c.mixing.cells, [6, 10]);
+    let dt = c.numerics.dt_dem.expect("dt resolved");
+    assert!((dt / scene.contact_time - 0.02).abs() < 1e-12);
+}

@@ -1,0 +1,179 @@
+//! DEM against analytical values: restitution, contact duration, rolling.
+
+mod common;
+
+use common::{base_case, particles, scene, slot};
+use nalgebra::Vector3;
+use spout_solver::Simulation;
+use spout_solver::dem::contact::contact_time;
+
+/// Result of one isolated collision.
+struct Collision {
+    restitution: f64,
+    duration: f64,
+    expected_duration: f64,
+}
+
+/// Head-on collision of two equal spheres (or one sphere with the bottom
+/// wall), gravity off, friction irrelevant (no tangential motion). The
+/// contact start and end are interpolated linearly between steps.
+///
+/// The step is t_c/200 of the particle pair. The dashpot force jumps at the
+/// start and end of a contact, so the rebound carries an O(dt) error that
+/// depends on where in a step the contact begins: about ±0.6% for e = 0.5 at
+/// t_c/100 and up to ±1.2% at the default t_c/50 (measured with a replica of
+/// the integrator); at t_c/200 it is below 0.3%.
+fn collide(e: f64, wall: bool) -> Collision {
+    let mut case = base_case();
+    case["contact"]["restitution"] = e.into();
+    case["contact"]["wall_restitution"] = e.into();
+    let probe = scene(case.clone());
+    let s = &probe.species[0];
+    let t_pair = contact_time(probe.case.contact.stiffness, 0.5 * s.mass, e);
+    case["numerics"] = serde_json::json!({"dt_dem": t_pair / 200.0});
+    let mut scene = scene(case);
+    scene.gravity = Vector3::zeros();
+    let s = scene.species[0].clone();
+    let r = 0.5 * s.diameter;
+    let v0 = 0.3;
+    let z = 0.5 * scene.depth;
+    let bodies = if wall {
+        vec![(
+            Vector3::new(0.025, r + 0.0005, z),
+            Vector3::new(0.0, -v0, 0.0),
+        )]
+    } else {
+        vec![
+            (Vector3::new(0.02, 0.05, z), Vector3::new(v0, 0.0, 0.0)),
+            (
+                Vector3::new(0.02 + 2.0 * r + 0.001, 0.05, z),
+                Vector3::new(-v0, 0.0, 0.0),
+            ),
+        ]
+    };
+    let p = particles(&scene, &bodies);
+    let dt = scene.dt;
+    let m_eff = if wall { s.mass } else { 0.5 * s.mass };
+    let expected_duration = contact_time(scene.case.contact.stiffness, m_eff, e);
+    let mut sim = Simulation::with_particles(scene, p);
+    let gap = |sim: &Simulation| -> f64 {
+        let p = sim.particles();
+        if wall {
+            p.position[slot(p, 0)].y - r
+        } else {
+            (p.position[slot(p, 1)] - p.position[slot(p, 0)]).norm() - 2.0 * r
+        }
+    };
+    let approach = |sim: &Simulation| -> f64 {
+        let p = sim.particles();
+        if wall {
+            -p.velocity[slot(p, 0)].y
+        } else {
+            p.velocity[slot(p, 0)].x - p.velocity[slot(p, 1)].x
+        }
+    };
+    let before = approach(&sim);
+    let (mut t_in, mut t_out) = (None, None);
+    let mut prev = gap(&sim);
+    for step in 1..200_000u64 {
+        sim.step().expect("collision step");
+        let g = gap(&sim);
+        let t = step as f64 * dt;
+        if t_in.is_none() && g < 0.0 {
+            t_in = Some(t - dt * g / (g - prev));
+        }
+        if t_in.is_some() && g >= 0.0 {
+            t_out = Some(t - dt * g / (g - prev));
+            // A few steps more so the velocity is taken after separation.
+            sim.step().expect("step");
+            break;
+        }
+        prev = g;
+    }
+    let after = approach(&sim);
+    Collision {
+        restitution: -after / before,
+        duration: t_out.expect("bodies separate") - t_in.expect("bodies touch"),
+        expected_duration,
+    }
+}
+
+#[test]
+fn head_on_restitution_and_contact_duration() {
+    for wall in [false, true] {
+        for e in [0.5, 0.9, 1.0] {
+            let c = collide(e, wall);
+            let what = if wall {
+                "particle-wall"
+            } else {
+                "particle-particle"
+            };
+            assert!(
+                (c.restitution - e).abs() <= 0.005 * e,
+                "{what} e = {e}: measured {:.5}",
+                c.restitution
+            );
+            assert!(
+                (c.duration / c.expected_duration - 1.0).abs() <= 0.01,
+                "{what} e = {e}: contact lasted {:.4e} s, formula {:.4e} s",
+                c.duration,
+                c.expected_duration
+            );
+        }
+    }
+}
+
+/// A sphere (or disk) sliding on the bottom with v0 and no spin: Coulomb
+/// friction decelerates it and spins it up until it rolls, at
+/// v = v0 / (1 + I/(m r²)): 5/7 v0 for a sphere, 2/3 v0 for a disk.
+fn rolling_speed(disk: bool) -> (f64, f64) {
+    let mut case = base_case();
+    if disk {
+        case["physics"]["dimension"] = "disk".into();
+    }
+    let scene = scene(case);
+    let s = scene.species[0].clone();
+    let r = 0.5 * s.diameter;
+    let v0 = 0.2;
+    // Resting on the bottom at its static overlap m g / k.
+    let sag = s.mass * 9.81 / scene.case.contact.stiffness;
+    let z = if disk { 0.0 } else { 0.5 * scene.depth };
+    let p = particles(
+        &scene,
+        &[(Vector3::new(0.01, r - sag, z), Vector3::new(v0, 0.0, 0.0))],
+    );
+    let dt = scene.dt;
+    let mut sim = Simulation::with_particles(scene, p);
+    // Sliding lasts v0 / ((1 + m r²/I) μ g) ≈ 20 ms here; run 100 ms.
+    let steps = (0.1 / dt) as usize;
+    for _ in 0..steps {
+        sim.step().expect("rolling step");
+    }
+    let p = sim.particles();
+    let v = p.velocity[0].x;
+    let omega = -p.angular_velocity[0].z;
+    assert!(
+        (v - omega * r).abs() < 1e-3 * v0,
+        "not rolling: v = {v}, ω r = {}",
+        omega * r
+    );
+    (v / v0, if disk { 2.0 / 3.0 } else { 5.0 / 7.0 })
+}
+
+#[test]
+fn sliding_sphere_rolls_at_five_sevenths() {
+    let (ratio, expected) = rolling_speed(false);
+    assert!(
+        (ratio / expected - 1.0).abs() < 0.01,
+        "v/v0 = {ratio:.5}, expected {expected:.5}"
+    );
+}
+
+#[test]
+fn sliding_disk_rolls_at_two_thirds() {
+    let (ratio, expected) = rolling_speed(true);
+    assert!(
+        (ratio / expected - 1.0).abs() < 0.01,
+        "v/v0 = {ratio:.5}, expected {expected:.5}"
+    );
+}
