@@ -20,6 +20,8 @@ fn main() -> anyhow::Result<()> {
         let server = spout_server::start(config)
             .await
             .context("starting spout-server")?;
+        // One machine-readable line on stdout (logs go to stderr).
+        println!("spout-server listening on {}", server.url());
         spout_server::shutdown_signal().await;
         server.shutdown().await;
         anyhow::Ok(())
