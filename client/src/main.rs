@@ -2,6 +2,7 @@
 
 mod alloc;
 mod bench;
+mod remote;
 
 use std::path::{Path, PathBuf};
 
@@ -51,6 +52,9 @@ enum Command {
         #[command(subcommand)]
         which: bench::BenchCommand,
     },
+    /// Server commands: submit, watch, status, list, cancel, result, demo.
+    #[command(flatten)]
+    Remote(remote::RemoteCommand),
 }
 
 fn main() {
@@ -71,6 +75,7 @@ fn main() {
         } => run(&case, &out, threads, quiet),
         Command::Validate { case } => validate(&case),
         Command::Bench { which } => bench::run(which),
+        Command::Remote(command) => remote::run(command),
     };
     if let Err(err) = outcome {
         eprintln!("error: {err:#}");

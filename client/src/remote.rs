@@ -1,0 +1,538 @@
+//! The `spout` commands that talk to a Spout server (see docs/service.md):
+//! submit, watch, status, list, cancel, result, and demo (which starts a
+//! local server in-process first).
+
+use std::io::IsTerminal;
+use std::path::{Path, PathBuf};
+use std::time::Duration;
+
+use anyhow::{Context, Result, bail};
+use clap::{Args, Subcommand};
+use futures_util::StreamExt;
+use indicatif::{ProgressBar, ProgressStyle};
+use serde_json::Value;
+
+/// The demo case, compiled in so `spout demo` works from any folder.
+const DEMO_CASE: &str = include_str!("../../examples/demo.json");
+
+/// Which server to talk to.
+#[derive(Debug, Clone, Args)]
+pub struct ServerArg {
+    /// Base URL of the Spout server.
+    #[arg(
+        long = "server",
+        env = "SPOUT_SERVER",
+        default_value = "http://127.0.0.1:8080"
+    )]
+    pub url: String,
+}
+
+#[derive(Debug, Subcommand)]
+pub enum RemoteCommand {
+    /// Submit a case to the server; prints the job id (and follows it with --watch).
+    Submit {
+        /// Case file (JSON, case format v1).
+        case: PathBuf,
+        /// Follow the job's progress until it ends.
+        #[arg(long)]
+        watch: bool,
+        #[command(flatten)]
+        server: ServerArg,
+    },
+    /// Follow a job's progress live (SSE; reconnects where it left off).
+    Watch {
+        /// Job id.
+        id: String,
+        #[command(flatten)]
+        server: ServerArg,
+    },
+    /// Show a job: status, times, latest progress, error.
+    Status {
+        /// Job id.
+        id: String,
+        /// Print the server's JSON instead.
+        #[arg(long)]
+        json: bool,
+        #[command(flatten)]
+        server: ServerArg,
+    },
+    /// List jobs, newest first.
+    List {
+        /// Only jobs of this status (queued, running, succeeded, failed, cancelled).
+        #[arg(long)]
+        status: Option<String>,
+        /// At most this many jobs.
+        #[arg(long, default_value_t = 50)]
+        limit: u32,
+        /// Print the server's JSON instead.
+        #[arg(long)]
+        json: bool,
+        #[command(flatten)]
+        server: ServerArg,
+    },
+    /// Cancel a queued or running job.
+    Cancel {
+        /// Job id.
+        id: String,
+        #[command(flatten)]
+        server: ServerArg,
+    },
+    /// Download a finished job's result.json, CSVs, VTK snapshot and charts.
+    Result {
+        /// Job id.
+        id: String,
+        /// Output folder (created if missing).
+        #[arg(long, default_value = "out")]
+        out: PathBuf,
+        #[command(flatten)]
+        server: ServerArg,
+    },
+    /// The main job end to end: start a local server, submit examples/demo.json,
+    /// show live progress and write the results and charts.
+    Demo {
+        /// SQLite database of the local server.
+        #[arg(long, default_value = "spout.db")]
+        db: PathBuf,
+        /// Artifact folder of the local server.
+        #[arg(long, default_value = "spout-data")]
+        data_dir: PathBuf,
+        /// Where the results and charts go.
+        #[arg(long, default_value = "demo-out")]
+        out: PathBuf,
+        /// Another case instead of the built-in demo.
+        #[arg(long)]
+        case: Option<PathBuf>,
+    },
+}
+
+/// Runs a server command on its own async runtime.
+pub fn run(command: RemoteCommand) -> Result<()> {
+    let runtime = tokio::runtime::Builder::new_multi_thread()
+        .enable_all()
+        .build()
+        .context("starting the async runtime")?;
+    runtime.block_on(dispatch(command))
+}
+
+async fn dispatch(command: RemoteCommand) -> Result<()> {
+    match command {
+        RemoteCommand::Submit {
+            case,
+            watch,
+            server,
+        } => {
+            let api = Api::new(&server.url)?;
+            let text = std::fs::read_to_string(&case)
+                .with_context(|| format!("reading {}", case.display()))?;
+            let job = api.submit(text).await?;
+            let id = str_of(&job, "id").to_string();
+            println!("{id}");
+            eprintln!(
+                "submitted {} as job {id} ({}/v1/jobs/{id})",
+                case.display(),
+                api.base
+            );
+            if watch {
+                let status = api.watch(&id).await?;
+                finish_line(&id, &status)?;
+            }
+            Ok(())
+        }
+        RemoteCommand::Watch { id, server } => {
+            let api = Api::new(&server.url)?;
+            let status = api.watch(&id).await?;
+            finish_line(&id, &status)
+        }
+        RemoteCommand::Status { id, json, server } => {
+            let api = Api::new(&server.url)?;
+            let job = api.get_json(&format!("/v1/jobs/{id}")).await?;
+            if json {
+                println!("{}", serde_json::to_string_pretty(&job)?);
+            } else {
+                print_job(&job);
+            }
+            Ok(())
+        }
+        RemoteCommand::List {
+            status,
+            limit,
+            json,
+            server,
+        } => {
+            let api = Api::new(&server.url)?;
+            let mut path = format!("/v1/jobs?limit={limit}");
+            if let Some(status) = status {
+                path.push_str(&format!("&status={status}"));
+            }
+            let listing = api.get_json(&path).await?;
+            if json {
+                println!("{}", serde_json::to_string_pretty(&listing)?);
+                return Ok(());
+            }
+            let jobs = listing["jobs"].as_array().cloned().unwrap_or_default();
+            println!(
+                "{:<36}  {:<9}  {:>9}  {:>7}  {:<24}  name",
+                "id", "status", "particles", "done", "created"
+            );
+            for job in &jobs {
+                let done = job["progress"]["fraction"]
+                    .as_f64()
+                    .map(|f| format!("{:.0}%", 100.0 * f))
+                    .unwrap_or_else(|| "-".into());
+                println!(
+                    "{:<36}  {:<9}  {:>9}  {:>7}  {:<24}  {}",
+                    str_of(job, "id"),
+                    str_of(job, "status"),
+                    job["particles"].to_string(),
+                    done,
+                    str_of(job, "created_at"),
+                    str_of(job, "name")
+                );
+            }
+            if jobs.is_empty() {
+                eprintln!("no jobs");
+            }
+            Ok(())
+        }
+        RemoteCommand::Cancel { id, server } => {
+            let api = Api::new(&server.url)?;
+            let job = api.post_empty(&format!("/v1/jobs/{id}/cancel")).await?;
+            if str_of(&job, "status") == "cancelled" {
+                println!("job {id} cancelled");
+            } else {
+                println!("job {id}: cancel requested; it stops at the solver's next check");
+            }
+            Ok(())
+        }
+        RemoteCommand::Result { id, out, server } => {
+            let api = Api::new(&server.url)?;
+            let written = api.download(&id, &out).await?;
+            for path in written {
+                println!("{}", path.display());
+            }
+            Ok(())
+        }
+        RemoteCommand::Demo {
+            db,
+            data_dir,
+            out,
+            case,
+        } => demo(db, data_dir, out, case).await,
+    }
+}
+
+fn finish_line(id: &str, status: &str) -> Result<()> {
+    match status {
+        "succeeded" => {
+            eprintln!("job {id} succeeded: `spout result {id} --out DIR` downloads it");
+            Ok(())
+        }
+        other => bail!("job {id} ended {other}"),
+    }
+}
+
+fn str_of<'a>(value: &'a Value, key: &str) -> &'a str {
+    value.get(key).and_then(Value::as_str).unwrap_or("-")
+}
+
+fn print_job(job: &Value) {
+    println!("job       {}", str_of(job, "id"));
+    println!("name      {}", str_of(job, "name"));
+    println!("status    {}", str_of(job, "status"));
+    println!("particles {}", job["particles"]);
+    println!("created   {}", str_of(job, "created_at"));
+    println!("started   {}", str_of(job, "started_at"));
+    println!("finished  {}", str_of(job, "finished_at"));
+    println!("attempts  {}", job["attempts"]);
+    if job["progress"].is_object() {
+        println!("progress  {}", progress_text(&job["progress"]));
+    }
+    if job["error"].is_object() {
+        println!(
+            "error     {}: {}",
+            str_of(&job["error"], "code"),
+            str_of(&job["error"], "message")
+        );
+    }
+}
+
+/// One line of progress: sim time, mixing index, pressure drop, bed height.
+fn progress_text(p: &Value) -> String {
+    let number = |key: &str, digits: usize| {
+        p[key]
+            .as_f64()
+            .map(|v| format!("{v:.digits$}"))
+            .unwrap_or_else(|| "n/a".into())
+    };
+    format!(
+        "t = {} s  M = {}  Δp = {} Pa  bed {} m",
+        number("t", 3),
+        number("mixing_index", 3),
+        number("pressure_drop", 1),
+        number("bed_height", 4)
+    )
+}
+
+/// A client of one server.
+struct Api {
+    base: String,
+    http: reqwest::Client,
+}
+
+impl Api {
+    fn new(url: &str) -> Result<Api> {
+        let base = url.trim_end_matches('/').to_string();
+        if !base.starts_with("http://") {
+            bail!("--server must be an http:// URL (this client speaks plain HTTP), got {url:?}");
+        }
+        let http = reqwest::Client::builder()
+            .connect_timeout(Duration::from_secs(5))
+            .build()
+            .context("building the HTTP client")?;
+        Ok(Api { base, http })
+    }
+
+    /// A non-2xx answer as an error naming the server's code and field.
+    async fn check(&self, response: reqwest::Response) -> Result<reqwest::Response> {
+        let status = response.status();
+        if status.is_success() {
+            return Ok(response);
+        }
+        let text = response.text().await.unwrap_or_default();
+        let body: Value = serde_json::from_str(&text).unwrap_or(Value::Null);
+        let error = &body["error"];
+        if error.is_object() {
+            let field = error["field"]
+                .as_str()
+                .map(|f| format!(" (field {f})"))
+                .unwrap_or_default();
+            let details = error["details"].as_array().filter(|d| d.len() > 1);
+            let mut message = match details {
+                Some(_) => format!("server answered {status}: {}:", str_of(error, "code")),
+                None => format!(
+                    "server answered {status}: {}{field}: {}",
+                    str_of(error, "code"),
+                    str_of(error, "message")
+                ),
+            };
+            for d in details.into_iter().flatten() {
+                message.push_str(&format!(
+                    "\n  {}: {}",
+                    str_of(d, "field"),
+                    str_of(d, "message")
+                ));
+            }
+            bail!(message)
+        }
+        bail!("server answered {status}: {text}")
+    }
+
+    async fn send(&self, request: reqwest::RequestBuilder) -> Result<reqwest::Response> {
+        let response = request.send().await.with_context(|| {
+            format!(
+                "reaching the Spout server at {} (is it running?)",
+                self.base
+            )
+        })?;
+        self.check(response).await
+    }
+
+    async fn get_json(&self, path: &str) -> Result<Value> {
+        let response = self
+            .send(self.http.get(format!("{}{path}", self.base)))
+            .await?;
+        response.json().await.context("reading the server's JSON")
+    }
+
+    async fn post_empty(&self, path: &str) -> Result<Value> {
+        let response = self
+            .send(self.http.post(format!("{}{path}", self.base)))
+            .await?;
+        response.json().await.context("reading the server's JSON")
+    }
+
+    async fn submit(&self, case_text: String) -> Result<Value> {
+        let request = self
+            .http
+            .post(format!("{}/v1/jobs", self.base))
+            .header("content-type", "application/json")
+            .body(case_text);
+        let response = self.send(request).await?;
+        response.json().await.context("reading the server's JSON")
+    }
+
+    /// Follows a job's events with a progress bar until its terminal status;
+    /// reconnects with Last-Event-ID when the connection drops. Returns the
+    /// terminal status.
+    async fn watch(&self, id: &str) -> Result<String> {
+        let bar = if std::io::stderr().is_terminal() {
+            ProgressBar::new(1000)
+        } else {
+            ProgressBar::hidden()
+        };
+        bar.set_style(
+            ProgressStyle::with_template(
+                "{spinner} [{elapsed_precise}] {bar:30} {percent:>3}% {msg}",
+            )
+            .unwrap_or_else(|_| ProgressStyle::default_bar()),
+        );
+        bar.enable_steady_tick(Duration::from_millis(200));
+        let mut last_id: Option<String> = None;
+        let mut failures = 0u32;
+        let outcome = loop {
+            let mut request = self.http.get(format!("{}/v1/jobs/{id}/events", self.base));
+            if let Some(last) = &last_id {
+                request = request.header("Last-Event-ID", last.as_str());
+            }
+            let response = match request.send().await {
+                Ok(response) => self.check(response).await?,
+                Err(e) => {
+                    failures += 1;
+                    if failures > 60 {
+                        break Err(anyhow::Error::new(e).context("the server stayed unreachable"));
+                    }
+                    bar.set_message(format!("reconnecting ({e})"));
+                    tokio::time::sleep(Duration::from_secs(1)).await;
+                    continue;
+                }
+            };
+            failures = 0;
+            let mut events = eventsource_stream::EventStream::new(response.bytes_stream());
+            let mut terminal = None;
+            while let Some(event) = events.next().await {
+                let Ok(event) = event else { break };
+                if !event.id.is_empty() {
+                    last_id = Some(event.id.clone());
+                }
+                let data: Value = serde_json::from_str(&event.data).unwrap_or(Value::Null);
+                match event.event.as_str() {
+                    "progress" => {
+                        let fraction = data["fraction"].as_f64().unwrap_or(0.0).clamp(0.0, 1.0);
+                        bar.set_position((fraction * 1000.0).round() as u64);
+                        bar.set_message(progress_text(&data));
+                    }
+                    "status" => {
+                        let status = str_of(&data, "status").to_string();
+                        match status.as_str() {
+                            "queued" => bar.set_message(match data["reason"].as_str() {
+                                Some(reason) => format!("re-queued: {reason}"),
+                                None => "queued".to_string(),
+                            }),
+                            "running" => {
+                                bar.set_position(0);
+                                bar.set_message(format!(
+                                    "running (attempt {}): placing and settling the bed",
+                                    data["attempt"]
+                                ));
+                            }
+                            _ => {
+                                if let Some(error) = data["error"].as_object() {
+                                    bar.println(format!(
+                                        "error: {}: {}",
+                                        error.get("code").and_then(Value::as_str).unwrap_or("-"),
+                                        error.get("message").and_then(Value::as_str).unwrap_or("-")
+                                    ));
+                                }
+                                terminal = Some(status);
+                            }
+                        }
+                    }
+                    _ => {}
+                }
+            }
+            if let Some(status) = terminal {
+                break Ok(status);
+            }
+            bar.set_message("connection lost; reconnecting");
+            tokio::time::sleep(Duration::from_millis(500)).await;
+        };
+        bar.finish_and_clear();
+        outcome
+    }
+
+    /// Downloads result.json and every artifact into `out`.
+    async fn download(&self, id: &str, out: &Path) -> Result<Vec<PathBuf>> {
+        let result = self
+            .send(self.http.get(format!("{}/v1/jobs/{id}/result", self.base)))
+            .await?
+            .bytes()
+            .await
+            .context("reading the result")?;
+        std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
+        let mut written = vec![out.join("result.json")];
+        std::fs::write(&written[0], &result)?;
+        let listing = self.get_json(&format!("/v1/jobs/{id}/artifacts")).await?;
+        for artifact in listing["artifacts"].as_array().cloned().unwrap_or_default() {
+            let name = str_of(&artifact, "name");
+            if name == "result.json" || name.contains('/') || name.starts_with('.') {
+                continue;
+            }
+            let bytes = self
+                .send(
+                    self.http
+                        .get(format!("{}/v1/jobs/{id}/artifacts/{name}", self.base)),
+                )
+                .await?
+                .bytes()
+                .await
+                .with_context(|| format!("downloading {name}"))?;
+            let path = out.join(name);
+            std::fs::write(&path, &bytes).with_context(|| format!("writing {}", path.display()))?;
+            written.push(path);
+        }
+        Ok(written)
+    }
+}
+
+/// `spout demo`: a local server on the default SQLite database, the demo
+/// case, live progress, then the results and charts in `out`.
+async fn demo(db: PathBuf, data_dir: PathBuf, out: PathBuf, case: Option<PathBuf>) -> Result<()> {
+    let case_text = match &case {
+        Some(path) => {
+            std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?
+        }
+        None => DEMO_CASE.to_string(),
+    };
+    let config = spout_server::Config::local(db.clone(), data_dir.clone());
+    let server = spout_server::start(config)
+        .await
+        .context("starting the local server")?;
+    let url = server.url();
+    eprintln!(
+        "local Spout server at {url} (database {}, artifacts in {})",
+        db.display(),
+        data_dir.display()
+    );
+    let outcome = async {
+        let api = Api::new(&url)?;
+        let job = api.submit(case_text).await?;
+        let id = str_of(&job, "id").to_string();
+        eprintln!(
+            "submitted {} ({} particles) as job {id}",
+            case.as_ref()
+                .map_or("examples/demo.json".into(), |p| p.display().to_string()),
+            job["particles"]
+        );
+        eprintln!("  follow it elsewhere: curl -N {url}/v1/jobs/{id}/events");
+        let status = api.watch(&id).await?;
+        if status != "succeeded" {
+            bail!("the demo job ended {status}");
+        }
+        let written = api.download(&id, &out).await?;
+        let job = api.get_json(&format!("/v1/jobs/{id}")).await?;
+        eprintln!("job {id} succeeded; {}", progress_text(&job["progress"]));
+        eprintln!("wrote:");
+        for path in written {
+            eprintln!("  {}", path.display());
+        }
+        eprintln!(
+            "mixing index and pressure drop charts appear once the gas phase and the mixing \
+             analysis exist; for now the bed-height chart is {}",
+            out.join("bed_height.svg").display()
+        );
+        Ok(())
+    }
+    .await;
+    server.shutdown().await;
+    outcome
+}
