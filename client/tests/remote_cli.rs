@@ -1,0 +1,137 @@
+//! The `spout` binary's server commands against an in-process spout-server
+//! on 127.0.0.1:0 with a temp database.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+use serde_json::{Value, json};
+
+fn temp_dir(tag: &str) -> PathBuf {
+    let nanos = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map(|d| d.subsec_nanos())
+        .unwrap_or(0);
+    let dir = std::env::temp_dir().join(format!("spout-cli-{tag}-{}-{nanos}", std::process::id()));
+    std::fs::create_dir_all(&dir).expect("temp dir");
+    dir
+}
+
+async fn spout(server: &str, args: &[&str]) -> Output {
+    let server = server.to_string();
+    let args: Vec<String> = args.iter().map(|s| s.to_string()).collect();
+    tokio::task::spawn_blocking(move || {
+        Command::new(env!("CARGO_BIN_EXE_spout"))
+            .args(&args)
+            .env("SPOUT_SERVER", server)
+            .output()
+            .expect("spout runs")
+    })
+    .await
+    .expect("join")
+}
+
+fn text(bytes: &[u8]) -> String {
+    String::from_utf8_lossy(bytes).to_string()
+}
+
+fn write_case(dir: &Path, name: &str, case: &Value) -> String {
+    let path = dir.join(name);
+    std::fs::write(&path, case.to_string()).expect("write case");
+    path.display().to_string()
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn submit_watch_status_list_result_cancel_through_the_cli() {
+    let dir = temp_dir("remote");
+    let mut config = spout_server::Config::local(dir.join("spout.db"), dir.join("data"));
+    config.threads_per_job = Some(1);
+    let server = spout_server::start(config).await.expect("server");
+    let url = server.url();
+    let case = json!({
+        "name": "cli",
+        "bed": {"width": 0.03, "height": 0.1, "depth": 0.008},
+        "species": [{"name": "glass", "diameter": 0.002, "density": 2500.0, "count": 150}],
+        "physics": {"gas": false},
+        "run": {"duration": 0.02, "sample_interval": 0.01, "seed": 9}
+    });
+    let good = write_case(&dir, "good.json", &case);
+
+    let out = spout(&url, &["submit", &good, "--watch"]).await;
+    assert!(out.status.success(), "{}", text(&out.stderr));
+    let id = text(&out.stdout).trim().to_string();
+    assert_eq!(id.len(), 36, "the id on stdout: {id:?}");
+    assert!(text(&out.stderr).contains("succeeded"));
+
+    let out = spout(&url, &["status", &id, "--json"]).await;
+    assert!(out.status.success(), "{}", text(&out.stderr));
+    let job: Value = serde_json::from_slice(&out.stdout).expect("status JSON");
+    assert_eq!(job["status"], "succeeded");
+    let out = spout(&url, &["status", &id]).await;
+    assert!(text(&out.stdout).contains("succeeded"));
+
+    let out = spout(&url, &["list"]).await;
+    assert!(out.status.success());
+    assert!(text(&out.stdout).contains(&id));
+    let out = spout(&url, &["list", "--status", "running", "--json"]).await;
+    let listing: Value = serde_json::from_slice(&out.stdout).expect("list JSON");
+    assert_eq!(listing["jobs"], json!([]));
+
+    let result_dir = dir.join("result");
+    let out = spout(
+        &url,
+        &["result", &id, "--out", &result_dir.display().to_string()],
+    )
+    .await;
+    assert!(out.status.success(), "{}", text(&out.stderr));
+    for name in [
+        "result.json",
+        "particles_final.csv",
+        "particles_final.vtk",
+        "bed_height.csv",
+        "bed_height.svg",
+    ] {
+        assert!(result_dir.join(name).is_file(), "{name} downloaded");
+    }
+    let served = reqwest::get(format!("{url}/v1/jobs/{id}/result"))
+        .await
+        .expect("GET result")
+        .text()
+        .await
+        .expect("text");
+    let written = std::fs::read_to_string(result_dir.join("result.json")).expect("read");
+    assert_eq!(written, served);
+
+    let out = spout(&url, &["cancel", &id]).await;
+    assert!(!out.status.success());
+    assert!(
+        text(&out.stderr).contains("already_finished"),
+        "{}",
+        text(&out.stderr)
+    );
+
+    let mut bad = case.clone();
+    bad["species"][0]["diameter"] = json!(-1.0);
+    let bad = write_case(&dir, "bad.json", &bad);
+    let out = spout(&url, &["submit", &bad]).await;
+    assert!(!out.status.success());
+    assert!(
+        text(&out.stderr).contains("species[0].diameter"),
+        "{}",
+        text(&out.stderr)
+    );
+
+    let out = spout(&url, &["status", "no-such-job"]).await;
+    assert!(!out.status.success());
+    assert!(text(&out.stderr).contains("unknown_job"));
+
+    let out = spout("http://127.0.0.1:9", &["list"]).await;
+    assert!(!out.status.success());
+    assert!(
+        text(&out.stderr).contains("is it running?"),
+        "{}",
+        text(&out.stderr)
+    );
+
+    server.shutdown().await;
+    let _ = std::fs::remove_dir_all(&dir);
+}
