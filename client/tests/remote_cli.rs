@@ -135,3 +135,81 @@ async fn submit_watch_status_list_result_cancel_through_the_cli() {
     server.shutdown().await;
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// `spout watch` survives a server restart: the stream drops, the job goes
+/// back to the queue, the new server on the same address runs it again, and
+/// the watcher reconnects (Last-Event-ID) and exits 0 on `succeeded`.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn watch_reconnects_across_a_server_restart() {
+    let dir = temp_dir("watch");
+    let mut config = spout_server::Config::local(dir.join("spout.db"), dir.join("data"));
+    config.threads_per_job = Some(1);
+    let server = spout_server::start(config.clone()).await.expect("server");
+    let url = server.url();
+    config.addr = server.addr();
+    let case = json!({
+        "name": "watch",
+        "bed": {"width": 0.03, "height": 0.1, "depth": 0.008},
+        "species": [{"name": "glass", "diameter": 0.002, "density": 2500.0, "count": 150}],
+        "physics": {"gas": false},
+        "run": {"duration": 0.3, "sample_interval": 0.01, "seed": 5}
+    });
+    let http = reqwest::Client::new();
+    let job: Value = http
+        .post(format!("{url}/v1/jobs"))
+        .json(&case)
+        .send()
+        .await
+        .expect("submit")
+        .json()
+        .await
+        .expect("job");
+    let id = job["id"].as_str().expect("id").to_string();
+    let watcher = {
+        let url = url.clone();
+        let id = id.clone();
+        tokio::spawn(async move { spout(&url, &["watch", &id]).await })
+    };
+    // Restart once the job runs and has progress.
+    loop {
+        let job: Value = http
+            .get(format!("{url}/v1/jobs/{id}"))
+            .send()
+            .await
+            .expect("get")
+            .json()
+            .await
+            .expect("job");
+        if job["progress"].is_object() {
+            break;
+        }
+        tokio::time::sleep(std::time::Duration::from_millis(20)).await;
+    }
+    server.shutdown().await;
+    tokio::time::sleep(std::time::Duration::from_millis(300)).await;
+    let server = spout_server::start(config)
+        .await
+        .expect("restart on the same address");
+    let out = tokio::time::timeout(std::time::Duration::from_secs(60), watcher)
+        .await
+        .expect("watch ends")
+        .expect("join");
+    assert!(out.status.success(), "{}", text(&out.stderr));
+    assert!(
+        text(&out.stderr).contains("succeeded"),
+        "{}",
+        text(&out.stderr)
+    );
+    let job: Value = http
+        .get(format!("{url}/v1/jobs/{id}"))
+        .send()
+        .await
+        .expect("get")
+        .json()
+        .await
+        .expect("job");
+    assert_eq!(job["status"], "succeeded");
+    assert_eq!(job["attempts"], 2, "the restart re-ran the job");
+    server.shutdown().await;
+    let _ = std::fs::remove_dir_all(&dir);
+}

@@ -1,0 +1,122 @@
+//! The job store on its own: the FIFO claim is atomic even when two stores
+//! (two connections, as two server processes would have) claim from one
+//! database at once, and event ids stay dense per job.
+
+use std::collections::HashSet;
+
+use spout_server::store::{JobStatus, NewJob, Outcome, Store};
+
+fn temp_db(tag: &str) -> std::path::PathBuf {
+    let nanos = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map(|d| d.subsec_nanos())
+        .unwrap_or(0);
+    let dir =
+        std::env::temp_dir().join(format!("spout-store-{tag}-{}-{nanos}", std::process::id()));
+    std::fs::create_dir_all(&dir).expect("temp dir");
+    dir.join("spout.db")
+}
+
+fn job(n: usize) -> NewJob {
+    NewJob {
+        id: format!("00000000-0000-4000-8000-{n:012}"),
+        name: format!("job-{n}"),
+        case_json: "{}".into(),
+        particles: 1,
+        duration: 1.0,
+        sample_interval: 0.1,
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn concurrent_claims_hand_out_each_job_once_in_fifo_order() {
+    let path = temp_db("claim");
+    let a = Store::open(&path).await.expect("open a");
+    let b = Store::open(&path).await.expect("open b");
+    for n in 0..60 {
+        a.insert(&job(n)).await.expect("insert");
+    }
+    let mut claimers = Vec::new();
+    for store in [a.clone(), b.clone(), a.clone(), b.clone()] {
+        claimers.push(tokio::spawn(async move {
+            let mut mine = Vec::new();
+            while let Some(job) = store.claim_next().await.expect("claim") {
+                assert_eq!(job.status, JobStatus::Running);
+                assert_eq!(job.attempts, 1);
+                mine.push(job.id);
+            }
+            mine
+        }));
+    }
+    let mut all = Vec::new();
+    for claimer in claimers {
+        let mine = claimer.await.expect("join");
+        let mut sorted = mine.clone();
+        sorted.sort();
+        assert_eq!(mine, sorted, "each claimer sees the queue in FIFO order");
+        all.extend(mine);
+    }
+    let unique: HashSet<&String> = all.iter().collect();
+    assert_eq!(all.len(), 60, "every job claimed");
+    assert_eq!(unique.len(), 60, "no job claimed twice");
+    assert!(a.claim_next().await.expect("claim").is_none());
+    let _ = std::fs::remove_dir_all(path.parent().expect("dir"));
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn events_are_dense_and_stale_attempts_are_ignored() {
+    let path = temp_db("events");
+    let store = Store::open(&path).await.expect("open");
+    store.insert(&job(1)).await.expect("insert");
+    let id = job(1).id;
+    let claimed = store.claim_next().await.expect("claim").expect("a job");
+    assert_eq!(claimed.attempts, 1);
+    for k in 0..5 {
+        let seq = store
+            .add_progress(&id, 1, &serde_json::json!({"t": k}))
+            .await
+            .expect("progress");
+        assert_eq!(seq, Some(3 + k));
+    }
+    // A crash: the job goes back to the queue; the old attempt can no longer write.
+    assert_eq!(
+        store.requeue_all_running("test").await.expect("requeue"),
+        [id.clone()]
+    );
+    assert_eq!(
+        store
+            .add_progress(&id, 1, &serde_json::json!({}))
+            .await
+            .expect("progress"),
+        None
+    );
+    let done = Outcome {
+        status: JobStatus::Succeeded,
+        error: None,
+        result_json: Some("{}".into()),
+    };
+    assert!(!store.finish(&id, 1, &done).await.expect("finish"));
+    let again = store
+        .claim_next()
+        .await
+        .expect("claim")
+        .expect("requeued job");
+    assert_eq!(again.attempts, 2);
+    assert!(store.finish(&id, 2, &done).await.expect("finish"));
+    let events = store.events_after(&id, 0).await.expect("events");
+    let seqs: Vec<i64> = events.iter().map(|e| e.seq).collect();
+    assert_eq!(seqs, (1..=events.len() as i64).collect::<Vec<_>>());
+    let kinds: Vec<&str> = events.iter().map(|e| e.kind.as_str()).collect();
+    assert_eq!(
+        kinds,
+        [
+            "status", "status", "progress", "progress", "progress", "progress", "progress",
+            "status", "status", "status"
+        ]
+    );
+    assert_eq!(store.events_after(&id, 8).await.expect("events").len(), 2);
+    let job = store.get(&id).await.expect("get").expect("job");
+    assert_eq!(job.status, JobStatus::Succeeded);
+    assert_eq!(job.last_event, 10);
+    let _ = std::fs::remove_dir_all(path.parent().expect("dir"));
+}
