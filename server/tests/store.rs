@@ -81,7 +81,7 @@ async fn events_are_dense_and_stale_attempts_are_ignored() {
     // A crash: the job goes back to the queue; the old attempt can no longer write.
     assert_eq!(
         store.requeue_all_running("test").await.expect("requeue"),
-        [id.clone()]
+        vec![id.as_str()]
     );
     assert_eq!(
         store
