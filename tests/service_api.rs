@@ -731,3 +731,49 @@ async fn openapi_lists_the_routes_that_exist() {
     }
     local.stop().await;
 }
+
+/// A run stopped by a solver guard ends `failed` with the guard's code and
+/// message; it has no result and no artifacts.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_run_stopped_by_a_guard_ends_failed_with_its_code() {
+    let _serial = SERIAL.lock().await;
+    let local = Local::start(|_| {}).await;
+    let http = &local.http;
+    let base = &local.url;
+    // Springs far too soft for the bed's weight: the overlap guard trips.
+    let mut case = tiny_case(200, 0.05, 0.01, 8);
+    case["contact"] = json!({"stiffness": 2.0});
+    let (status, body) = post_json(http, &format!("{base}/v1/jobs"), &case).await;
+    assert_eq!(
+        status, 201,
+        "this test needs a case that is valid but fails at run time: {body}"
+    );
+    let id = body["id"].as_str().expect("id").to_string();
+    let (events, closed) =
+        read_events(http, base, &id, None, Duration::from_secs(60), |_| false).await;
+    assert!(closed);
+    assert_eq!(statuses(&events), ["queued", "running", "failed"]);
+    let last = events.last().expect("events");
+    assert_eq!(
+        last.data["error"]["code"], "excessive_overlap",
+        "{}",
+        last.data
+    );
+    let (_, job) = get(http, &format!("{base}/v1/jobs/{id}")).await;
+    assert_eq!(job["status"], "failed");
+    assert_eq!(job["error"]["code"], "excessive_overlap");
+    assert!(
+        job["error"]["message"]
+            .as_str()
+            .unwrap_or("")
+            .contains("contact.stiffness")
+    );
+    let (status, body) = get(http, &format!("{base}/v1/jobs/{id}/result")).await;
+    assert_eq!(
+        (status, body["error"]["code"].as_str()),
+        (409, Some("no_result"))
+    );
+    let (_, listing) = get(http, &format!("{base}/v1/jobs/{id}/artifacts")).await;
+    assert_eq!(listing["artifacts"], json!([]));
+    local.stop().await;
+}
