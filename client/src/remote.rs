@@ -365,7 +365,10 @@ impl Api {
     /// reconnects with Last-Event-ID when the connection drops. Returns the
     /// terminal status.
     async fn watch(&self, id: &str) -> Result<String> {
-        let bar = if std::io::stderr().is_terminal() {
+        let tty = std::io::stderr().is_terminal();
+        // Without a terminal: one line per tenth of the run instead of a bar.
+        let mut printed_tenth = -1i64;
+        let bar = if tty {
             ProgressBar::new(1000)
         } else {
             ProgressBar::hidden()
@@ -410,6 +413,11 @@ impl Api {
                         let fraction = data["fraction"].as_f64().unwrap_or(0.0).clamp(0.0, 1.0);
                         bar.set_position((fraction * 1000.0).round() as u64);
                         bar.set_message(progress_text(&data));
+                        let tenth = (fraction * 10.0).floor() as i64;
+                        if !tty && tenth > printed_tenth {
+                            printed_tenth = tenth;
+                            eprintln!("{:>3.0}%  {}", 100.0 * fraction, progress_text(&data));
+                        }
                     }
                     "status" => {
                         let status = str_of(&data, "status").to_string();
@@ -419,6 +427,13 @@ impl Api {
                                 None => "queued".to_string(),
                             }),
                             "running" => {
+                                printed_tenth = -1;
+                                if !tty {
+                                    eprintln!(
+                                        "running (attempt {}): placing and settling the bed",
+                                        data["attempt"]
+                                    );
+                                }
                                 bar.set_position(0);
                                 bar.set_message(format!(
                                     "running (attempt {}): placing and settling the bed",

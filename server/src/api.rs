@@ -18,6 +18,7 @@ use axum::response::{IntoResponse, Response};
 use axum::routing::{get, post};
 use serde_json::{Value, json};
 use spout_solver::Case;
+use tokio::sync::broadcast::error::RecvError;
 use tokio::sync::{mpsc, watch};
 use tokio_stream::wrappers::ReceiverStream;
 
@@ -473,8 +474,18 @@ async fn stream_events(
                 return;
             }
         }
+        let this_job = async {
+            loop {
+                match changed.recv().await {
+                    Ok(job) if job != id => continue,
+                    Err(RecvError::Closed) => std::future::pending::<()>().await,
+                    // This job, or missed notifications: read the store.
+                    Ok(_) | Err(RecvError::Lagged(_)) => break,
+                }
+            }
+        };
         tokio::select! {
-            _ = changed.changed() => {}
+            _ = this_job => {}
             _ = stopping.changed() => return,
             _ = tx.closed() => return,
             _ = tokio::time::sleep(Duration::from_secs(2)) => {}

@@ -18,7 +18,7 @@ use sqlx::sqlite::{
     SqliteSynchronous,
 };
 use sqlx::{Row, Sqlite, Transaction};
-use tokio::sync::watch;
+use tokio::sync::broadcast;
 
 /// A store failure (database or migration).
 #[derive(Debug, thiserror::Error)]
@@ -178,7 +178,8 @@ pub fn now() -> String {
 pub struct Store {
     write: SqlitePool,
     read: SqlitePool,
-    events: watch::Sender<u64>,
+    /// The id of every job that got an event, after the commit.
+    events: broadcast::Sender<String>,
 }
 
 impl Store {
@@ -201,7 +202,7 @@ impl Store {
             .max_connections(4)
             .connect_with(options.read_only(true))
             .await?;
-        let (events, _) = watch::channel(0);
+        let (events, _) = broadcast::channel(1024);
         Ok(Store {
             write,
             read,
@@ -209,13 +210,14 @@ impl Store {
         })
     }
 
-    /// A receiver that changes after every committed event.
-    pub fn subscribe(&self) -> watch::Receiver<u64> {
+    /// Receives the job id of every committed event.
+    pub fn subscribe(&self) -> broadcast::Receiver<String> {
         self.events.subscribe()
     }
 
-    fn notify(&self) {
-        self.events.send_modify(|n| *n = n.wrapping_add(1));
+    fn notify(&self, id: &str) {
+        // No subscriber is fine: nobody is streaming.
+        let _ = self.events.send(id.to_string());
     }
 
     pub async fn close(&self) {
@@ -246,7 +248,7 @@ impl Store {
             .await?
             .ok_or_else(|| StoreError::Corrupt(format!("job {} vanished", new.id)))?;
         tx.commit().await?;
-        self.notify();
+        self.notify(&new.id);
         Ok(job)
     }
 
@@ -329,7 +331,7 @@ impl Store {
         append_event(&mut tx, &id, "status", &data, &at).await?;
         let job = fetch_job(&mut *tx, &id).await?;
         tx.commit().await?;
-        self.notify();
+        self.notify(&id);
         Ok(job)
     }
 
@@ -357,7 +359,7 @@ impl Store {
         }
         let seq = append_event(&mut tx, id, "progress", &text, &at).await?;
         tx.commit().await?;
-        self.notify();
+        self.notify(id);
         Ok(Some(seq))
     }
 
@@ -385,7 +387,7 @@ impl Store {
         let data = status_data(outcome.status, attempt, outcome.error.as_ref(), &at, None);
         append_event(&mut tx, id, "status", &data, &at).await?;
         tx.commit().await?;
-        self.notify();
+        self.notify(id);
         Ok(true)
     }
 
@@ -421,7 +423,7 @@ impl Store {
         };
         tx.commit().await?;
         if outcome == CancelOutcome::Cancelled {
-            self.notify();
+            self.notify(id);
         }
         Ok(outcome)
     }
@@ -456,7 +458,7 @@ impl Store {
         let data = status_data(status, job.attempts, None, &at, Some(reason));
         append_event(&mut tx, id, "status", &data, &at).await?;
         tx.commit().await?;
-        self.notify();
+        self.notify(id);
         Ok(true)
     }
 
