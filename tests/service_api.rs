@@ -365,6 +365,14 @@ async fn bad_requests_are_refused_with_their_field() {
             None,
         ),
         (
+            "an array, not a case",
+            b"[1, 2]".to_vec(),
+            422,
+            "schema_violation",
+            None,
+        ),
+        ("JSON null", b"null".to_vec(), 422, "schema_violation", None),
+        (
             "wrong type",
             with(&|c| c["bed"]["width"] = json!("wide")),
             422,

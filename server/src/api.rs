@@ -164,6 +164,26 @@ async fn load(state: &AppState, id: &str) -> Result<Job, ApiError> {
         .ok_or_else(|| ApiError::unknown_job(id))
 }
 
+/// A case is a JSON object: anything else is refused before the schema
+/// (whose errors would name no useful field).
+fn check_is_object(text: &str) -> Result<(), ApiError> {
+    let value: Value = serde_json::from_str(text)
+        .map_err(|e| ApiError::bad_request("invalid_json", format!("the body is not JSON: {e}")))?;
+    let kind = match value {
+        Value::Object(_) => return Ok(()),
+        Value::Null => "null",
+        Value::Bool(_) => "a boolean",
+        Value::Number(_) => "a number",
+        Value::String(_) => "a string",
+        Value::Array(_) => "an array",
+    };
+    Err(ApiError::new(
+        StatusCode::UNPROCESSABLE_ENTITY,
+        "schema_violation",
+        format!("the body must be a JSON object (a case, format v1), got {kind}"),
+    ))
+}
+
 async fn submit(
     State(state): State<AppState>,
     body: Result<Bytes, BytesRejection>,
@@ -182,6 +202,7 @@ async fn submit(
     let text = std::str::from_utf8(&body).map_err(|e| {
         ApiError::bad_request("invalid_json", format!("the body is not UTF-8: {e}"))
     })?;
+    check_is_object(text)?;
     let case = Case::from_json(text).map_err(ApiError::from_case)?;
     let scene = case.validate().map_err(ApiError::from_case)?;
     let particles = scene.particle_count();
