@@ -97,6 +97,45 @@ pub struct Server {
     stop_http: watch::Sender<bool>,
     http: JoinHandle<()>,
     grace: Duration,
+    _lock: DbLock,
+}
+
+/// An exclusive advisory lock on `<db>.lock`, held while the server runs:
+/// a second server on the same database refuses to start (it would re-queue
+/// the first one's running jobs). The kernel drops it when the process dies.
+struct DbLock {
+    _file: std::fs::File,
+}
+
+impl DbLock {
+    fn acquire(db: &std::path::Path) -> Result<DbLock, ServerError> {
+        let mut name = db.as_os_str().to_owned();
+        name.push(".lock");
+        let path = PathBuf::from(name);
+        let file = std::fs::OpenOptions::new()
+            .create(true)
+            .truncate(false)
+            .write(true)
+            .open(&path)
+            .map_err(|source| ServerError::Io {
+                what: format!("opening {}", path.display()),
+                source,
+            })?;
+        #[cfg(unix)]
+        {
+            use std::os::unix::io::AsRawFd;
+            // SAFETY: flock on a descriptor this function owns.
+            let locked = unsafe { libc::flock(file.as_raw_fd(), libc::LOCK_EX | libc::LOCK_NB) };
+            if locked != 0 {
+                return Err(ServerError::Config(format!(
+                    "another spout-server is using {} (lock {} is held)",
+                    db.display(),
+                    path.display()
+                )));
+            }
+        }
+        Ok(DbLock { _file: file })
+    }
 }
 
 /// Opens the store (re-queueing jobs a crash left running), starts the
@@ -125,6 +164,7 @@ pub async fn start(config: Config) -> Result<Server, ServerError> {
         what: format!("creating {}", config.data_dir.display()),
         source,
     })?;
+    let lock = DbLock::acquire(&config.db)?;
     let store = Store::open(&config.db).await?;
     for id in store
         .requeue_all_running("the server stopped while the job ran; it runs again")
@@ -187,6 +227,7 @@ pub async fn start(config: Config) -> Result<Server, ServerError> {
         stop_http,
         http,
         grace: Duration::from_secs_f64(config.shutdown_grace.max(0.0)),
+        _lock: lock,
     })
 }
 
