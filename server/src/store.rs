@@ -227,8 +227,9 @@ impl Store {
 
     /// Enqueues a job (status `queued`, event 1).
     pub async fn insert(&self, new: &NewJob) -> StoreResult<Job> {
-        let at = now();
         let mut tx = self.write.begin().await?;
+        // Stamped inside the transaction: times follow the commit order.
+        let at = now();
         sqlx::query(
             "INSERT INTO jobs (id, name, status, case_json, particles, duration, sample_interval, \
              created_at, last_event) VALUES (?, ?, 'queued', ?, ?, ?, ?, ?, 0)",
@@ -312,8 +313,8 @@ impl Store {
     /// Claims the oldest queued job atomically: it becomes `running` with one
     /// more attempt. `None` when the queue is empty.
     pub async fn claim_next(&self) -> StoreResult<Option<Job>> {
-        let at = now();
         let mut tx = self.write.begin().await?;
+        let at = now();
         let row = sqlx::query(
             "UPDATE jobs SET status = 'running', started_at = ?, attempts = attempts + 1 \
              WHERE seq = (SELECT seq FROM jobs WHERE status = 'queued' ORDER BY seq LIMIT 1) \
@@ -343,9 +344,9 @@ impl Store {
         attempt: i64,
         progress: &Value,
     ) -> StoreResult<Option<i64>> {
-        let at = now();
         let text = progress.to_string();
         let mut tx = self.write.begin().await?;
+        let at = now();
         let updated = sqlx::query(
             "UPDATE jobs SET progress_json = ? WHERE id = ? AND status = 'running' AND attempts = ?",
         )
@@ -366,8 +367,8 @@ impl Store {
     /// Ends attempt `attempt` of a running job. `false` if the job was not
     /// running that attempt (it was re-queued meanwhile).
     pub async fn finish(&self, id: &str, attempt: i64, outcome: &Outcome) -> StoreResult<bool> {
-        let at = now();
         let mut tx = self.write.begin().await?;
+        let at = now();
         let updated = sqlx::query(
             "UPDATE jobs SET status = ?, finished_at = ?, error_code = ?, error_message = ?, \
              result_json = ? WHERE id = ? AND status = 'running' AND attempts = ?",
@@ -393,8 +394,8 @@ impl Store {
 
     /// Cancels a queued job at once, or flags a running one for its worker.
     pub async fn request_cancel(&self, id: &str) -> StoreResult<CancelOutcome> {
-        let at = now();
         let mut tx = self.write.begin().await?;
+        let at = now();
         let Some(job) = fetch_job(&mut *tx, id).await? else {
             return Ok(CancelOutcome::Unknown);
         };
@@ -433,8 +434,8 @@ impl Store {
     /// instead. `attempt` restricts it to that attempt. Returns whether a
     /// job changed.
     pub async fn requeue(&self, id: &str, attempt: Option<i64>, reason: &str) -> StoreResult<bool> {
-        let at = now();
         let mut tx = self.write.begin().await?;
+        let at = now();
         let Some(job) = fetch_job(&mut *tx, id).await? else {
             return Ok(false);
         };
