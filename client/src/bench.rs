@@ -35,6 +35,8 @@ struct DemBench {
     steps: u64,
     threads: usize,
     wall_s: f64,
+    /// Process CPU seconds of the timed steps (robust to a busy machine for 1 thread).
+    cpu_s: f64,
     particle_steps_per_s: f64,
     ns_per_particle_step: f64,
     bytes_per_particle: f64,
@@ -81,17 +83,25 @@ pub fn run(which: BenchCommand) -> Result<()> {
                 .num_threads(threads.max(1))
                 .build()
                 .context("starting the solver threads")?;
+            // Settling is not timed and is bit-identical for any thread count,
+            // so it runs on every core whatever --threads says.
+            let heap_before = alloc::live_bytes();
+            let mut sim = Simulation::new(scene);
+            let settle = rayon::ThreadPoolBuilder::new()
+                .build()
+                .context("starting the settling threads")?
+                .install(|| sim.settle())
+                .context("settling the benchmark bed")?;
+            let heap = alloc::live_bytes().saturating_sub(heap_before);
             let report = pool.install(|| -> Result<DemBench> {
-                let heap_before = alloc::live_bytes();
-                let mut sim = Simulation::new(scene);
-                let settle = sim.settle().context("settling the benchmark bed")?;
-                let heap = alloc::live_bytes().saturating_sub(heap_before);
                 let builds_before = sim.neighbours().builds;
+                let cpu0 = process_cpu_seconds();
                 let started = Instant::now();
                 for _ in 0..steps {
                     sim.step().context("benchmark step")?;
                 }
                 let wall = started.elapsed().as_secs_f64();
+                let cpu = process_cpu_seconds() - cpu0;
                 let n = sim.particles().len();
                 let ps = (n as u64 * steps) as f64;
                 Ok(DemBench {
@@ -99,6 +109,7 @@ pub fn run(which: BenchCommand) -> Result<()> {
                     steps,
                     threads: rayon::current_num_threads(),
                     wall_s: wall,
+                    cpu_s: cpu,
                     particle_steps_per_s: ps / wall,
                     ns_per_particle_step: wall * 1e9 / ps,
                     bytes_per_particle: heap as f64 / n as f64,
@@ -132,4 +143,24 @@ pub fn run(which: BenchCommand) -> Result<()> {
             Ok(())
         }
     }
+}
+
+/// User + system CPU time of this process, s (from /proc/self/stat; 0 elsewhere).
+fn process_cpu_seconds() -> f64 {
+    let Ok(stat) = std::fs::read_to_string("/proc/self/stat") else {
+        return 0.0;
+    };
+    // Fields after the parenthesised command name; utime and stime are 14 and 15.
+    let Some(rest) = stat.rsplit(')').next() else {
+        return 0.0;
+    };
+    let fields: Vec<&str> = rest.split_whitespace().collect();
+    let ticks = |i: usize| {
+        fields
+            .get(i)
+            .and_then(|f| f.parse::<f64>().ok())
+            .unwrap_or(0.0)
+    };
+    // Field 14 is index 11 after the state field (index 0 = field 3).
+    (ticks(11) + ticks(12)) / 100.0
 }

@@ -28,11 +28,13 @@ pub struct Series {
 }
 
 impl Series {
-    /// Builds the series and its mean over the second half of `duration` (s).
-    pub fn with_second_half_mean(series: Vec<[f64; 2]>, duration: f64) -> Series {
+    /// Builds the series and its mean over the second half of `duration` (s):
+    /// the samples with t ≥ duration/2 − `slack` (s; the time step, so a
+    /// sample taken within a step of the midpoint counts).
+    pub fn with_second_half_mean(series: Vec<[f64; 2]>, duration: f64, slack: f64) -> Series {
         let half: Vec<f64> = series
             .iter()
-            .filter(|p| p[0] >= 0.5 * duration - 1e-12)
+            .filter(|p| p[0] >= 0.5 * duration - slack)
             .map(|p| p[1])
             .collect();
         let mean = if half.is_empty() {

@@ -1,5 +1,6 @@
 //! The simulation: one [`Simulation::step`] runs the stages in order,
-//! integration (kick–drift) → neighbours → contacts → integration (kick).
+//! integration (kick–drift) → neighbours → contacts (pairs, then walls and
+//! body forces, with the second half kick fused into that sweep).
 
 use std::time::{Duration, Instant};
 
@@ -20,6 +21,7 @@ use crate::scene::{ContactTable, Scene};
 
 /// Settling uses a step of t_c/25 (or the run's step if larger): accuracy of
 /// the transient does not matter there, only the state it comes to rest in.
+/// (t_c/10 was tried: a deep bed of 24,500 spheres then never came to rest.)
 const SETTLE_DT_FRACTION: f64 = 1.0 / 25.0;
 /// Time constant of the background damping while settling, s: particles fall
 /// at up to g·τ ≈ 0.2 m/s and any rolling dies out within a few τ.
@@ -181,7 +183,7 @@ impl Simulation {
     /// Rebuilds the neighbour list and recomputes forces at the current state
     /// (after the particles were edited through [`Simulation::particles_mut`]).
     pub fn refresh_forces(&mut self, settling: bool) {
-        self.particles.reset_trial_velocities();
+        self.particles.refresh_contact_view();
         let extent = self.extent();
         self.neighbours
             .build(&mut self.particles, extent, self.scene.dimension);
@@ -210,7 +212,7 @@ impl Simulation {
                 0.0
             },
         };
-        forces::assemble(&assembly, &mut self.particles, &self.neighbours);
+        forces::assemble(&assembly, &mut self.particles, &self.neighbours, false);
     }
 
     fn dt_for(&self, settling: bool) -> f64 {
@@ -324,18 +326,17 @@ impl Simulation {
                 0.0
             },
         };
-        let wall = forces::assemble(&assembly, &mut self.particles, &self.neighbours);
-        if let Some(v) = Self::first_overlap(pair, wall) {
+        // 4. Integration: the second half kick runs inside the assembly sweep
+        //    (`kick = true`), so the particles are visited once.
+        let report = forces::assemble(&assembly, &mut self.particles, &self.neighbours, true);
+        if let Some(v) = Self::first_overlap(pair, report.overlap) {
             return Err(self.overlap_error(v));
         }
-
-        // 4. Integration: second half kick.
-        let t3 = Instant::now();
-        let bad = integrate::kick(&mut self.particles, dt);
-        let t4 = Instant::now();
-        if let Some(bad) = bad {
-            return Err(self.bad_state_error(bad));
+        if let Some(slot) = report.non_finite {
+            return Err(self.bad_state_error(BadState::NonFinite(slot, "force")));
         }
+        let t3 = Instant::now();
+        let t4 = t3;
         if !settling {
             self.timers.integration += (t1 - t0) + (t4 - t3);
             self.timers.neighbours += t2 - t1;
@@ -399,12 +400,27 @@ impl Simulation {
     /// −I ω/τ (τ = 0.02 s), until no particle moves faster than
     /// `scene.settle_speed`, or `scene.settle_max_time` has passed.
     pub fn settle(&mut self) -> Result<SettleReport, SimError> {
+        self.settle_until_cancelled(&mut || false)
+    }
+
+    /// [`Simulation::settle`], polling `cancelled` every few steps; a raised
+    /// flag ends settling early (the report then says `at_rest: false` and
+    /// the bed is not marked settled).
+    pub fn settle_until_cancelled(
+        &mut self,
+        cancelled: &mut dyn FnMut() -> bool,
+    ) -> Result<SettleReport, SimError> {
         let started = Instant::now();
         let dt = self.dt_for(true);
         let max_steps = (self.scene.settle_max_time / dt).ceil() as u64;
         let mut steps = 0u64;
         let mut speed = self.max_speed();
+        let mut interrupted = false;
         while steps < max_steps {
+            if steps.is_multiple_of(CANCEL_POLL_EVERY) && cancelled() {
+                interrupted = true;
+                break;
+            }
             self.advance(true)?;
             steps += 1;
             if steps.is_multiple_of(SETTLE_CHECK_EVERY) {
@@ -416,6 +432,17 @@ impl Simulation {
         }
         speed = speed.min(self.max_speed());
         self.settle_steps += steps;
+        if interrupted {
+            return Ok(SettleReport {
+                time: steps as f64 * dt,
+                steps,
+                dt,
+                max_speed: speed,
+                at_rest: false,
+                bed_height: self.bed_height(),
+                wall_s: started.elapsed().as_secs_f64(),
+            });
+        }
         self.settled = true;
         if self.scene.frozen {
             for v in self.particles.velocity.iter_mut() {
@@ -517,28 +544,42 @@ impl Simulation {
         let settle = if self.settled {
             SettleReport::skipped(self.bed_height())
         } else {
-            self.settle()?
+            self.settle_until_cancelled(&mut || observer.cancelled())?
         };
-        observer.settled(&settle);
+        let cancelled_while_settling = !self.settled;
+        if !cancelled_while_settling {
+            observer.settled(&settle);
+        }
         let run_started = Instant::now();
         let timers_before = self.timers;
         let steps_before = self.steps;
         let dt = self.scene.dt;
         let total_steps = (self.scene.duration / dt).round() as u64;
-        let interval_steps = ((self.scene.sample_interval / dt).round() as u64).max(1);
+        // Sample k is taken at the first step within dt/2 of k·interval, so
+        // sample times never drift from the nominal grid.
+        let interval = self.scene.sample_interval;
+        let mut next_sample = 1u64;
         let mut bed_height = Vec::new();
         let mut status = RunStatus::Completed;
 
-        let first = self.sample_now(&wall);
-        bed_height.push([first.t, first.bed_height]);
-        if observer.sample(self, &first) == Control::Stop {
-            status = RunStatus::Stopped;
+        if cancelled_while_settling {
+            status = RunStatus::Cancelled;
+        } else {
+            let first = self.sample_now(&wall);
+            bed_height.push([first.t, first.bed_height]);
+            if observer.sample(self, &first) == Control::Stop {
+                status = RunStatus::Stopped;
+            }
         }
         let mut done = 0u64;
         while status == RunStatus::Completed && done < total_steps {
             self.step()?;
             done += 1;
-            if done.is_multiple_of(interval_steps) || done == total_steps {
+            let t = self.time();
+            if t >= next_sample as f64 * interval - 0.5 * dt || done == total_steps {
+                while next_sample as f64 * interval - 0.5 * dt <= t {
+                    next_sample += 1;
+                }
                 let s = self.sample_now(&wall);
                 bed_height.push([s.t, s.bed_height]);
                 if observer.sample(self, &s) == Control::Stop {
@@ -582,7 +623,7 @@ impl Simulation {
                     contacts: timers.contacts.as_secs_f64() / staged,
                 },
             },
-            bed_height: Series::with_second_half_mean(bed_height, simulated),
+            bed_height: Series::with_second_half_mean(bed_height, simulated, dt),
             settling: settle,
         })
     }

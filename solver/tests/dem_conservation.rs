@@ -190,7 +190,7 @@ fn escaping_through_the_top_is_an_error() {
     let mut sim = Simulation::new(scene(base_case()));
     sim.settle().expect("settles");
     sim.particles_mut().velocity[0] = Vector3::new(0.0, 50.0, 0.0);
-    sim.particles_mut().reset_trial_velocities();
+    sim.particles_mut().refresh_contact_view();
     let mut err = None;
     for _ in 0..100_000 {
         if let Err(e) = sim.step() {

@@ -14,8 +14,8 @@ use nalgebra::Vector3;
 use rayon::prelude::*;
 
 use crate::dem::contact::ContactModel;
-use crate::dem::neighbours::NeighbourList;
-use crate::dem::particles::{Particles, WALLS};
+use crate::dem::neighbours::{NeighbourList, PairShare};
+use crate::dem::particles::{ContactBody, Particles, WALLS};
 use crate::scene::ContactTable;
 
 /// Rows per parallel task in the pair loop.
@@ -38,11 +38,7 @@ fn worst(a: OverlapViolation, b: OverlapViolation) -> OverlapViolation {
 
 /// Read-only particle state the pair loop needs.
 struct PairInput<'a> {
-    position: &'a [Vector3<f64>],
-    velocity: &'a [Vector3<f64>],
-    angular_velocity: &'a [Vector3<f64>],
-    radius: &'a [f64],
-    species: &'a [u8],
+    body: &'a [ContactBody],
     start: &'a [u32],
     neighbour: &'a [u32],
 }
@@ -50,8 +46,7 @@ struct PairInput<'a> {
 /// Mutable per-pair and per-row outputs of a range of rows.
 struct PairOutput<'a> {
     spring: &'a mut [Vector3<f64>],
-    pair_force: &'a mut [Vector3<f64>],
-    pair_twist: &'a mut [Vector3<f64>],
+    share: &'a mut [PairShare],
     force: &'a mut [Vector3<f64>],
     torque: &'a mut [Vector3<f64>],
 }
@@ -59,22 +54,19 @@ struct PairOutput<'a> {
 impl<'a> PairOutput<'a> {
     fn split(self, pairs: usize, rows: usize) -> (PairOutput<'a>, PairOutput<'a>) {
         let (s0, s1) = self.spring.split_at_mut(pairs);
-        let (f0, f1) = self.pair_force.split_at_mut(pairs);
-        let (t0, t1) = self.pair_twist.split_at_mut(pairs);
+        let (p0, p1) = self.share.split_at_mut(pairs);
         let (rf0, rf1) = self.force.split_at_mut(rows);
         let (rt0, rt1) = self.torque.split_at_mut(rows);
         (
             PairOutput {
                 spring: s0,
-                pair_force: f0,
-                pair_twist: t0,
+                share: p0,
                 force: rf0,
                 torque: rt0,
             },
             PairOutput {
                 spring: s1,
-                pair_force: f1,
-                pair_twist: t1,
+                share: p1,
                 force: rf1,
                 torque: rt1,
             },
@@ -92,22 +84,17 @@ pub fn pair_forces<M: ContactModel>(
     dt: f64,
 ) -> OverlapViolation {
     let input = PairInput {
-        position: &particles.position,
-        velocity: &particles.velocity_trial,
-        angular_velocity: &particles.angular_velocity_trial,
-        radius: &particles.radius,
-        species: &particles.species,
+        body: &particles.contact_view,
         start: &list.start,
         neighbour: &list.neighbour,
     };
     let output = PairOutput {
         spring: &mut list.spring,
-        pair_force: &mut list.pair_force,
-        pair_twist: &mut list.pair_twist,
+        share: &mut list.share,
         force: &mut particles.force,
         torque: &mut particles.torque,
     };
-    let n = input.radius.len();
+    let n = input.body.len();
     rows(model, table, &input, output, 0, n, dt)
 }
 
@@ -133,39 +120,38 @@ fn rows<M: ContactModel>(
     let mut violation = None;
     let base = input.start[r0] as usize;
     for i in r0..r1 {
-        let xi = input.position[i];
-        let vi = input.velocity[i];
-        let wi = input.angular_velocity[i];
-        let ri = input.radius[i];
-        let si = input.species[i];
+        let bi = &input.body[i];
+        let (xi, vi, wi, ri) = (bi.position, bi.velocity, bi.angular_velocity, bi.radius);
+        let si = bi.species as u8;
         let mut fi = Vector3::zeros();
         let mut ti = Vector3::zeros();
         for k in input.start[i] as usize..input.start[i + 1] as usize {
             let j = input.neighbour[k] as usize;
             let local = k - base;
-            let d = input.position[j] - xi;
-            let rj = input.radius[j];
+            let bj = &input.body[j];
+            let d = bj.position - xi;
+            let rj = bj.radius;
             let dist2 = d.norm_squared();
             let reach = ri + rj;
             if dist2 >= reach * reach {
                 output.spring[local] = Vector3::zeros();
-                output.pair_force[local] = Vector3::zeros();
-                output.pair_twist[local] = Vector3::zeros();
+                output.share[local] = PairShare::ZERO;
                 continue;
             }
             let dist = dist2.sqrt();
-            let n = d / dist;
+            let n = d * (1.0 / dist);
             let overlap = reach - dist;
             if overlap > MAX_OVERLAP * 2.0 * ri.min(rj) && violation.is_none() {
                 violation = Some((i as u32, j as u32, overlap / (2.0 * ri.min(rj))));
             }
-            let v_rel =
-                vi - input.velocity[j] + (wi * ri + input.angular_velocity[j] * rj).cross(&n);
-            let p = table.pair(si, input.species[j]);
+            let v_rel = vi - bj.velocity + (wi * ri + bj.angular_velocity * rj).cross(&n);
+            let p = table.pair(si, bj.species as u8);
             let c = model.force(p, overlap, &n, &v_rel, &mut output.spring[local], dt);
             let twist = n.cross(&c.tangential);
-            output.pair_force[local] = c.force;
-            output.pair_twist[local] = twist;
+            output.share[local] = PairShare {
+                force: c.force,
+                twist,
+            };
             fi += c.force;
             ti += twist * ri;
         }
@@ -199,21 +185,32 @@ pub struct Assembly<'a, M: ContactModel> {
     pub damping: f64,
 }
 
+/// What [`assemble`] found: the deepest overlap beyond the limit and the
+/// first particle whose velocity is no longer finite after the kick.
+pub struct AssemblyReport {
+    pub overlap: OverlapViolation,
+    pub non_finite: Option<u32>,
+}
+
 /// Adds the reverse-row shares, wall contacts, gravity and external forces to
-/// each particle's force and torque.
+/// each particle's force and torque, then (if `kick`) applies the second half
+/// kick of the integrator, v += F/m·dt/2, ω += T/I·dt/2, in the same pass
+/// (one sweep over the particles instead of two).
 pub fn assemble<M: ContactModel>(
     a: &Assembly<'_, M>,
     particles: &mut Particles,
     list: &NeighbourList,
-) -> OverlapViolation {
+    kick: bool,
+) -> AssemblyReport {
     let Particles {
         species,
         radius,
         mass,
+        inv_mass,
         inv_inertia,
-        position,
-        velocity_trial: velocity,
-        angular_velocity_trial: angular_velocity,
+        velocity: full_velocity,
+        angular_velocity: full_angular_velocity,
+        contact_view,
         force,
         torque,
         external_force,
@@ -221,30 +218,34 @@ pub fn assemble<M: ContactModel>(
         wall_spring,
         ..
     } = particles;
-    let pair_force = &list.pair_force;
-    let pair_twist = &list.pair_twist;
+    let share = &list.share;
     let reverse_start = &list.reverse_start;
     let reverse_pair = &list.reverse_pair;
-    (
+    let half = 0.5 * a.dt;
+    let (overlap, non_finite) = (
         force.par_iter_mut(),
         torque.par_iter_mut(),
         wall_force.par_iter_mut(),
         wall_spring.par_iter_mut(),
+        full_velocity.par_iter_mut(),
+        full_angular_velocity.par_iter_mut(),
     )
         .into_par_iter()
         .with_min_len(512)
         .enumerate()
-        .map(|(i, (f, t, wf, springs))| {
+        .map(|(i, (f, t, wf, springs, v, w))| {
             let ri = radius[i];
             let mut fi = *f;
             let mut ti = *t;
             for &k in &reverse_pair[reverse_start[i] as usize..reverse_start[i + 1] as usize] {
-                fi -= pair_force[k as usize];
-                ti += pair_twist[k as usize] * ri;
+                let s = &share[k as usize];
+                fi -= s.force;
+                ti += s.twist * ri;
             }
             let mut violation = None;
             let mut fw = Vector3::zeros();
-            let xi = position[i];
+            let body = &contact_view[i];
+            let xi = body.position;
             let p = &a.table.walls[species[i] as usize];
             for (w, wall) in a.walls.iter().enumerate() {
                 // Distance of the centre from the wall, along the inward normal.
@@ -260,7 +261,7 @@ pub fn assemble<M: ContactModel>(
                 // Contact normal from the particle towards the wall.
                 let mut n = Vector3::zeros();
                 n[wall.axis] = -wall.sign;
-                let v_rel = velocity[i] + (angular_velocity[i] * ri).cross(&n);
+                let v_rel = body.velocity + (body.angular_velocity * ri).cross(&n);
                 let c = a.model.force(p, overlap, &n, &v_rel, &mut springs[w], a.dt);
                 fw += c.force;
                 ti += n.cross(&c.tangential) * ri;
@@ -269,12 +270,27 @@ pub fn assemble<M: ContactModel>(
             *f = fi + fw + a.gravity * mass[i] + external_force[i];
             *t = ti;
             if a.damping > 0.0 {
-                *f -= velocity[i] * (mass[i] * a.damping);
-                *t -= angular_velocity[i] * (a.damping / inv_inertia[i]);
+                *f -= body.velocity * (mass[i] * a.damping);
+                *t -= body.angular_velocity * (a.damping / inv_inertia[i]);
             }
-            violation
+            let mut bad = None;
+            if kick {
+                *v += *f * (inv_mass[i] * half);
+                *w += *t * (inv_inertia[i] * half);
+                if !(v.sum() + w.sum()).is_finite() {
+                    bad = Some(i as u32);
+                }
+            }
+            (violation, bad)
         })
-        .reduce(|| None, worst)
+        .reduce(
+            || (None, None),
+            |a, b| (worst(a.0, b.0), a.1.min(b.1).or(a.1).or(b.1)),
+        );
+    AssemblyReport {
+        overlap,
+        non_finite,
+    }
 }
 
 /// The walls of a `width × height × depth` box: left, right, bottom, then back

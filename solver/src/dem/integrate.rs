@@ -5,7 +5,8 @@
 //! the explicit prediction ṽ = v(t+½dt) + F(t)/m · dt/2 of v(t+dt) (using
 //! v(t+½dt) itself, as LAMMPS does, lags the dashpot by dt/2 and shifts the
 //! restitution by ~1% at t_c/50; the prediction makes that error O(dt²));
-//! v(t+dt) = v(t+½dt) + F(t+dt)/m · dt/2.
+//! v(t+dt) = v(t+½dt) + F(t+dt)/m · dt/2 (this second half kick runs inside
+//! the force-assembly sweep, [`crate::dem::forces::assemble`]).
 //! Angular velocity follows the same scheme with T/I. It is symplectic and
 //! second order for the conservative (spring) forces (Verlet 1967; Swope et al. 1982).
 
@@ -65,8 +66,7 @@ pub fn kick_drift(
         position,
         velocity,
         angular_velocity,
-        velocity_trial,
-        angular_velocity_trial,
+        contact_view,
         force,
         torque,
         ..
@@ -75,25 +75,24 @@ pub fn kick_drift(
         position.par_iter_mut(),
         velocity.par_iter_mut(),
         angular_velocity.par_iter_mut(),
-        velocity_trial.par_iter_mut(),
-        angular_velocity_trial.par_iter_mut(),
+        contact_view.par_iter_mut(),
     )
         .into_par_iter()
         .with_min_len(1024)
         .enumerate()
-        .map(|(i, (x, v, w, vt, wt))| {
+        .map(|(i, (x, v, w, body))| {
             let dv = force[i] * (inv_mass[i] * half);
             let dw = torque[i] * (inv_inertia[i] * half);
             *v += dv;
             *w += dw;
             *x += *v * dt;
-            *vt = *v + dv;
-            *wt = *w + dw;
+            body.position = *x;
+            body.velocity = *v + dv;
+            body.angular_velocity = *w + dw;
             let mut bad = None;
-            if !(x.iter().all(|c| c.is_finite())
-                && v.iter().all(|c| c.is_finite())
-                && w.iter().all(|c| c.is_finite()))
-            {
+            // One sum per particle: NaN or ±inf anywhere makes it non-finite.
+            let probe = x.sum() + v.sum() + w.sum();
+            if !probe.is_finite() {
                 let what = if !force[i].iter().all(|c| c.is_finite()) {
                     "force"
                 } else if !v.iter().all(|c| c.is_finite()) {
@@ -118,33 +117,4 @@ pub fn kick_drift(
         })
         .reduce(|| (0.0, None), |a, b| (a.0.max(b.0), first(a.1, b.1)));
     (max2.sqrt(), bad)
-}
-
-/// Second half kick with the new forces; returns the first particle whose
-/// velocity is no longer finite.
-pub fn kick(particles: &mut Particles, dt: f64) -> Option<BadState> {
-    let half = 0.5 * dt;
-    let Particles {
-        inv_mass,
-        inv_inertia,
-        velocity,
-        angular_velocity,
-        force,
-        torque,
-        ..
-    } = particles;
-    (velocity.par_iter_mut(), angular_velocity.par_iter_mut())
-        .into_par_iter()
-        .with_min_len(1024)
-        .enumerate()
-        .map(|(i, (v, w))| {
-            *v += force[i] * (inv_mass[i] * half);
-            *w += torque[i] * (inv_inertia[i] * half);
-            if v.iter().chain(w.iter()).all(|c| c.is_finite()) {
-                None
-            } else {
-                Some(BadState::NonFinite(i as u32, "force"))
-            }
-        })
-        .reduce(|| None, first)
 }

@@ -17,6 +17,23 @@ use crate::dem::particles::Particles;
 /// Rows handled per parallel task when building the list.
 const BUILD_GRAIN: usize = 512;
 
+/// The share of one pair's contact that its second member `j` collects.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PairShare {
+    /// Contact force on `i`, N (zero if apart); `j` receives −force.
+    pub force: Vector3<f64>,
+    /// `n × F_t`, N: the torque on each member is its radius times this.
+    pub twist: Vector3<f64>,
+}
+
+impl PairShare {
+    /// No contact.
+    pub const ZERO: PairShare = PairShare {
+        force: Vector3::new(0.0, 0.0, 0.0),
+        twist: Vector3::new(0.0, 0.0, 0.0),
+    };
+}
+
 /// Uniform grid of cells over the bed.
 #[derive(Debug, Clone, Default)]
 struct CellGrid {
@@ -75,10 +92,9 @@ pub struct NeighbourList {
     pub neighbour: Vec<u32>,
     /// Tangential spring of each pair (displacement of i relative to j), m.
     pub spring: Vec<Vector3<f64>>,
-    /// Contact force on `i` of each pair in the last step, N (zero if apart).
-    pub pair_force: Vec<Vector3<f64>>,
-    /// `n × F_t` of each pair (torque per unit lever arm), N.
-    pub pair_twist: Vec<Vector3<f64>>,
+    /// What each pair passes to its second member (one record per pair, so
+    /// the gather touches one cache line per pair).
+    pub share: Vec<PairShare>,
     /// Reverse rows: the pairs in which particle `j` is the second member.
     pub reverse_start: Vec<u32>,
     /// Pair indices of the reverse rows.
@@ -264,8 +280,7 @@ impl NeighbourList {
         self.start = start;
         self.neighbour = neighbour;
         self.spring = spring;
-        self.pair_force = vec![Vector3::zeros(); npairs];
-        self.pair_twist = vec![Vector3::zeros(); npairs];
+        self.share = vec![PairShare::ZERO; npairs];
         self.reverse_start = reverse_start;
         self.reverse_pair = reverse_pair;
         self.position_at_build.clone_from(&particles.position);
@@ -283,10 +298,7 @@ impl NeighbourList {
             + self.cell_start.capacity()
             + self.cell_of.capacity())
             * 4
-            + (self.spring.capacity()
-                + self.pair_force.capacity()
-                + self.pair_twist.capacity()
-                + self.position_at_build.capacity())
-                * v3
+            + (self.spring.capacity() + self.position_at_build.capacity()) * v3
+            + self.share.capacity() * size_of::<PairShare>()
     }
 }

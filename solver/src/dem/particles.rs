@@ -7,6 +7,42 @@ use nalgebra::Vector3;
 /// (and the lid in closed boxes).
 pub const WALLS: usize = 6;
 
+/// The state of one particle as the contact loops see it during a step,
+/// packed so that visiting a neighbour touches two cache lines, not five.
+#[derive(Debug, Clone, Copy, PartialEq)]
+#[repr(C, align(32))]
+pub struct ContactBody {
+    /// Centre position x(t+dt), m.
+    pub position: Vector3<f64>,
+    /// Radius, m.
+    pub radius: f64,
+    /// Trial velocity: the explicit prediction v(t+½dt) + a(t)·dt/2 of
+    /// v(t+dt) that the dissipative terms see, m/s.
+    pub velocity: Vector3<f64>,
+    /// Species index.
+    pub species: u32,
+    /// Trial angular velocity (prediction of ω(t+dt)), rad/s.
+    pub angular_velocity: Vector3<f64>,
+}
+
+impl ContactBody {
+    pub fn new(
+        position: Vector3<f64>,
+        radius: f64,
+        velocity: Vector3<f64>,
+        species: u8,
+        angular_velocity: Vector3<f64>,
+    ) -> ContactBody {
+        ContactBody {
+            position,
+            radius,
+            velocity,
+            species: species as u32,
+            angular_velocity,
+        }
+    }
+}
+
 /// Struct-of-arrays particle state. SI units.
 #[derive(Debug, Clone, Default)]
 pub struct Particles {
@@ -28,11 +64,9 @@ pub struct Particles {
     pub velocity: Vec<Vector3<f64>>,
     /// Angular velocity, rad/s.
     pub angular_velocity: Vec<Vector3<f64>>,
-    /// Velocity the dissipative contact terms see during a step: the explicit
-    /// prediction v(t+½dt) + a(t)·dt/2 of v(t+dt), m/s.
-    pub velocity_trial: Vec<Vector3<f64>>,
-    /// Angular velocity the contact terms see (prediction of ω(t+dt)), rad/s.
-    pub angular_velocity_trial: Vec<Vector3<f64>>,
+    /// What the contact loops read of each particle, packed in one record
+    /// (written by the drift; see [`ContactBody`]).
+    pub contact_view: Vec<ContactBody>,
     /// Total force of the last step (contacts + gravity + external), N.
     pub force: Vec<Vector3<f64>>,
     /// Total torque of the last step, N·m.
@@ -67,8 +101,13 @@ impl Particles {
         self.position.push(x);
         self.velocity.push(Vector3::zeros());
         self.angular_velocity.push(Vector3::zeros());
-        self.velocity_trial.push(Vector3::zeros());
-        self.angular_velocity_trial.push(Vector3::zeros());
+        self.contact_view.push(ContactBody::new(
+            x,
+            radius,
+            Vector3::zeros(),
+            species,
+            Vector3::zeros(),
+        ));
         self.force.push(Vector3::zeros());
         self.torque.push(Vector3::zeros());
         self.external_force.push(Vector3::zeros());
@@ -76,12 +115,19 @@ impl Particles {
         self.wall_spring.push([Vector3::zeros(); WALLS]);
     }
 
-    /// Sets the trial velocities to the current velocities (start of a run
-    /// or after editing velocities by hand).
-    pub fn reset_trial_velocities(&mut self) {
-        self.velocity_trial.clone_from(&self.velocity);
-        self.angular_velocity_trial
-            .clone_from(&self.angular_velocity);
+    /// Rewrites the contact view from the current state, with the current
+    /// velocities as the trial velocities (start of a run, or after editing
+    /// the particles by hand).
+    pub fn refresh_contact_view(&mut self) {
+        for i in 0..self.len() {
+            self.contact_view[i] = ContactBody::new(
+                self.position[i],
+                self.radius[i],
+                self.velocity[i],
+                self.species[i],
+                self.angular_velocity[i],
+            );
+        }
     }
 
     /// Reorders every array so that new slot `k` holds old slot `order[k]`.
@@ -99,8 +145,7 @@ impl Particles {
         apply(&mut self.position, order);
         apply(&mut self.velocity, order);
         apply(&mut self.angular_velocity, order);
-        apply(&mut self.velocity_trial, order);
-        apply(&mut self.angular_velocity_trial, order);
+        apply(&mut self.contact_view, order);
         apply(&mut self.force, order);
         apply(&mut self.torque, order);
         apply(&mut self.external_force, order);
@@ -121,13 +166,12 @@ impl Particles {
             + (self.position.capacity()
                 + self.velocity.capacity()
                 + self.angular_velocity.capacity()
-                + self.velocity_trial.capacity()
-                + self.angular_velocity_trial.capacity()
                 + self.force.capacity()
                 + self.torque.capacity()
                 + self.external_force.capacity()
                 + self.wall_force.capacity())
                 * size_of::<Vector3<f64>>()
             + self.wall_spring.capacity() * size_of::<[Vector3<f64>; WALLS]>()
+            + self.contact_view.capacity() * size_of::<ContactBody>()
     }
 }
