@@ -787,11 +787,8 @@ async fn a_run_stopped_by_a_guard_ends_failed_with_its_code() {
 }
 
 /// Cancel while the solver settles the initial bed (before the first
-/// sample). Fails today: `Simulation::settle` does not poll
-/// `Observer::cancelled`, so the job stops only when settling ends. Run with
-/// `cargo test --test service_api -- --ignored` once the solver polls it.
+/// sample): the solver polls the cancel flag while settling too.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-#[ignore = "solver: settling does not poll Observer::cancelled (docs/service.md, Cancel)"]
 async fn cancel_during_settling_stops_within_two_seconds() {
     let _serial = SERIAL.lock().await;
     let local = Local::start(|c| c.threads_per_job = Some(2)).await;
@@ -800,7 +797,7 @@ async fn cancel_during_settling_stops_within_two_seconds() {
     let case = json!({
         "name": "big-settle",
         "bed": {"width": 0.1, "height": 0.3, "depth": 0.01},
-        "species": [{"name": "glass", "diameter": 0.002, "density": 2500.0, "count": 2000}],
+        "species": [{"name": "glass", "diameter": 0.002, "density": 2500.0, "count": 3000}],
         "physics": {"gas": false},
         "run": {"duration": 1.0, "sample_interval": 0.01, "seed": 1}
     });
@@ -809,7 +806,7 @@ async fn cancel_during_settling_stops_within_two_seconds() {
         j["status"] == "running"
     })
     .await;
-    tokio::time::sleep(Duration::from_millis(300)).await;
+    tokio::time::sleep(Duration::from_millis(100)).await;
     let asked = Instant::now();
     let (status, job) = post_json(http, &format!("{base}/v1/jobs/{id}/cancel"), &json!({})).await;
     assert_eq!(status, 202);
