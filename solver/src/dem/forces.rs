@@ -125,30 +125,33 @@ fn rows<M: ContactModel>(
         let si = bi.species as u8;
         let mut fi = Vector3::zeros();
         let mut ti = Vector3::zeros();
-        for k in input.start[i] as usize..input.start[i + 1] as usize {
-            let j = input.neighbour[k] as usize;
-            let local = k - base;
-            let bj = &input.body[j];
+        let (k0, k1) = (input.start[i] as usize, input.start[i + 1] as usize);
+        let pairs = input.neighbour[k0..k1]
+            .iter()
+            .zip(output.spring[k0 - base..k1 - base].iter_mut())
+            .zip(output.share[k0 - base..k1 - base].iter_mut());
+        for ((&j, spring), share) in pairs {
+            let bj = &input.body[j as usize];
             let d = bj.position - xi;
             let rj = bj.radius;
             let dist2 = d.norm_squared();
             let reach = ri + rj;
             if dist2 >= reach * reach {
-                output.spring[local] = Vector3::zeros();
-                output.share[local] = PairShare::ZERO;
+                *spring = Vector3::zeros();
+                *share = PairShare::ZERO;
                 continue;
             }
             let dist = dist2.sqrt();
             let n = d * (1.0 / dist);
             let overlap = reach - dist;
             if overlap > MAX_OVERLAP * 2.0 * ri.min(rj) && violation.is_none() {
-                violation = Some((i as u32, j as u32, overlap / (2.0 * ri.min(rj))));
+                violation = Some((i as u32, j, overlap / (2.0 * ri.min(rj))));
             }
             let v_rel = vi - bj.velocity + (wi * ri + bj.angular_velocity * rj).cross(&n);
             let p = table.pair(si, bj.species as u8);
-            let c = model.force(p, overlap, &n, &v_rel, &mut output.spring[local], dt);
+            let c = model.force(p, overlap, &n, &v_rel, spring, dt);
             let twist = n.cross(&c.tangential);
-            output.share[local] = PairShare {
+            *share = PairShare {
                 force: c.force,
                 twist,
             };
@@ -216,6 +219,7 @@ pub fn assemble<M: ContactModel>(
         external_force,
         wall_force,
         wall_spring,
+        wall_contacts,
         ..
     } = particles;
     let share = &list.share;
@@ -227,13 +231,14 @@ pub fn assemble<M: ContactModel>(
         torque.par_iter_mut(),
         wall_force.par_iter_mut(),
         wall_spring.par_iter_mut(),
+        wall_contacts.par_iter_mut(),
         full_velocity.par_iter_mut(),
         full_angular_velocity.par_iter_mut(),
     )
         .into_par_iter()
         .with_min_len(512)
         .enumerate()
-        .map(|(i, (f, t, wf, springs, v, w))| {
+        .map(|(i, (f, t, wf, springs, touching, v, w))| {
             let ri = radius[i];
             let mut fi = *f;
             let mut ti = *t;
@@ -251,10 +256,16 @@ pub fn assemble<M: ContactModel>(
                 // Distance of the centre from the wall, along the inward normal.
                 let h = (xi[wall.axis] - wall.offset) * wall.sign;
                 let overlap = ri - h;
+                let bit = 1u8 << w;
                 if overlap <= 0.0 {
-                    springs[w] = Vector3::zeros();
+                    if *touching & bit != 0 {
+                        // The contact just opened: forget its spring.
+                        springs[w] = Vector3::zeros();
+                        *touching &= !bit;
+                    }
                     continue;
                 }
+                *touching |= bit;
                 if overlap > MAX_OVERLAP * 2.0 * ri && violation.is_none() {
                     violation = Some((i as u32, WALL, overlap / (2.0 * ri)));
                 }

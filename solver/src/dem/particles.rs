@@ -77,6 +77,9 @@ pub struct Particles {
     pub wall_force: Vec<Vector3<f64>>,
     /// Tangential spring of each wall contact, m (`WALLS` per particle).
     pub wall_spring: Vec<[Vector3<f64>; WALLS]>,
+    /// Bit w set while the particle touches wall w (so the springs of
+    /// particles away from every wall are never touched in memory).
+    pub wall_contacts: Vec<u8>,
 }
 
 impl Particles {
@@ -113,6 +116,7 @@ impl Particles {
         self.external_force.push(Vector3::zeros());
         self.wall_force.push(Vector3::zeros());
         self.wall_spring.push([Vector3::zeros(); WALLS]);
+        self.wall_contacts.push(0);
     }
 
     /// Rewrites the contact view from the current state, with the current
@@ -151,6 +155,7 @@ impl Particles {
         apply(&mut self.external_force, order);
         apply(&mut self.wall_force, order);
         apply(&mut self.wall_spring, order);
+        apply(&mut self.wall_contacts, order);
     }
 
     /// Bytes held by the particle arrays (capacity, not length).
@@ -158,6 +163,7 @@ impl Particles {
         use std::mem::size_of;
         self.id.capacity() * size_of::<u32>()
             + self.species.capacity()
+            + self.wall_contacts.capacity()
             + (self.radius.capacity()
                 + self.mass.capacity()
                 + self.inv_mass.capacity()
