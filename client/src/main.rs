@@ -9,7 +9,8 @@ use std::path::{Path, PathBuf};
 use anyhow::{Context, Result, bail};
 use clap::{Parser, Subcommand};
 use indicatif::{ProgressBar, ProgressStyle};
-use spout_solver::result::{SettleReport, particles_csv};
+use spout_server::artifacts;
+use spout_solver::result::SettleReport;
 use spout_solver::{Case, CaseError, Control, Observer, Sample, Simulation};
 
 #[global_allocator]
@@ -28,7 +29,7 @@ struct Cli {
 
 #[derive(Subcommand)]
 enum Command {
-    /// Validate a case and run it in-process; writes DIR/result.json and DIR/particles_final.csv.
+    /// Validate a case and run it in-process; writes DIR/result.json, DIR/particles_final.{csv,vtk}, DIR/bed_height.{csv,svg}.
     Run {
         /// Case file (JSON, case format v1).
         case: PathBuf,
@@ -172,16 +173,18 @@ fn run(path: &Path, out: &Path, threads: Option<usize>, quiet: bool) -> Result<(
     bar.enable_steady_tick(std::time::Duration::from_millis(200));
     let mut observer = ProgressObserver { bar: bar.clone() };
     let pool = pool(threads)?;
-    let (result, csv) = pool.install(|| {
+    let (result, state) = pool.install(|| {
         let mut sim = Simulation::new(scene);
         let result = sim.run(&mut observer);
-        (result, particles_csv(&sim))
+        (result, artifacts::FinalState::capture(&sim))
     });
     bar.finish_and_clear();
     let result = result.context("the run stopped")?;
     let json = serde_json::to_string_pretty(&result)?;
-    std::fs::write(out.join("result.json"), json)?;
-    std::fs::write(out.join("particles_final.csv"), csv)?;
+    // The same files the service keeps for a job: result.json, the final
+    // state (CSV and VTK), the bed-height series (CSV) and its chart (SVG).
+    artifacts::write_all(out, &json, &result, &state)
+        .with_context(|| format!("writing results to {}", out.display()))?;
     eprintln!(
         "done: {:.3} s simulated in {:.1} s wall ({:.2e} particle-steps/s); bed height {:.4} m; \
          wrote {}",
