@@ -20,6 +20,8 @@ use crate::scene::ContactTable;
 
 /// Rows per parallel task in the pair loop.
 const PAIR_GRAIN: usize = 1024;
+/// Pairs per block of a row in the two-pass pair loop.
+const ROW_BLOCK: usize = 32;
 /// Largest overlap accepted, as a fraction of the smaller diameter.
 pub const MAX_OVERLAP: f64 = 0.1;
 /// Marks a wall as the "other body" of an overlap.
@@ -126,37 +128,52 @@ fn rows<M: ContactModel>(
         let mut fi = Vector3::zeros();
         let mut ti = Vector3::zeros();
         let (k0, k1) = (input.start[i] as usize, input.start[i + 1] as usize);
-        let pairs = input.neighbour[k0..k1]
-            .iter()
-            .zip(output.spring[k0 - base..k1 - base].iter_mut())
-            .zip(output.share[k0 - base..k1 - base].iter_mut());
-        for ((&j, spring), share) in pairs {
-            let bj = &input.body[j as usize];
-            let d = bj.position - xi;
-            let rj = bj.radius;
-            let dist2 = d.norm_squared();
-            let reach = ri + rj;
-            if dist2 >= reach * reach {
-                *spring = Vector3::zeros();
+        // About half the listed pairs touch, so "touching?" is a coin toss for
+        // the branch predictor. Each block of a row is therefore done in two
+        // passes: a branch-free distance test that clears the pairs apart and
+        // compacts the touching ones, then the contact law on those only.
+        let mut touching = [0u32; ROW_BLOCK];
+        for b0 in (k0..k1).step_by(ROW_BLOCK) {
+            let b1 = (b0 + ROW_BLOCK).min(k1);
+            let (l0, l1) = (b0 - base, b1 - base);
+            let mut count = 0;
+            let block = input.neighbour[b0..b1]
+                .iter()
+                .zip(output.spring[l0..l1].iter_mut())
+                .zip(output.share[l0..l1].iter_mut());
+            for (m, ((&j, spring), share)) in block.enumerate() {
+                let bj = &input.body[j as usize];
+                let reach = ri + bj.radius;
+                let apart = (bj.position - xi).norm_squared() >= reach * reach;
+                // Apart: the spring is forgotten; touching: it is kept.
+                *spring *= (!apart) as u8 as f64;
                 *share = PairShare::ZERO;
-                continue;
+                touching[count] = m as u32;
+                count += (!apart) as usize;
             }
-            let dist = dist2.sqrt();
-            let n = d * (1.0 / dist);
-            let overlap = reach - dist;
-            if overlap > MAX_OVERLAP * 2.0 * ri.min(rj) && violation.is_none() {
-                violation = Some((i as u32, j, overlap / (2.0 * ri.min(rj))));
+            for &m in &touching[..count] {
+                let m = m as usize;
+                let j = input.neighbour[b0 + m];
+                let bj = &input.body[j as usize];
+                let d = bj.position - xi;
+                let rj = bj.radius;
+                let dist = d.norm();
+                let n = d * (1.0 / dist);
+                let overlap = ri + rj - dist;
+                if overlap > MAX_OVERLAP * 2.0 * ri.min(rj) && violation.is_none() {
+                    violation = Some((i as u32, j, overlap / (2.0 * ri.min(rj))));
+                }
+                let v_rel = vi - bj.velocity + (wi * ri + bj.angular_velocity * rj).cross(&n);
+                let p = table.pair(si, bj.species as u8);
+                let c = model.force(p, overlap, &n, &v_rel, &mut output.spring[l0 + m], dt);
+                let twist = n.cross(&c.tangential);
+                output.share[l0 + m] = PairShare {
+                    force: c.force,
+                    twist,
+                };
+                fi += c.force;
+                ti += twist * ri;
             }
-            let v_rel = vi - bj.velocity + (wi * ri + bj.angular_velocity * rj).cross(&n);
-            let p = table.pair(si, bj.species as u8);
-            let c = model.force(p, overlap, &n, &v_rel, spring, dt);
-            let twist = n.cross(&c.tangential);
-            *share = PairShare {
-                force: c.force,
-                twist,
-            };
-            fi += c.force;
-            ti += twist * ri;
         }
         output.force[i - r0] = fi;
         output.torque[i - r0] = ti;
@@ -252,20 +269,26 @@ pub fn assemble<M: ContactModel>(
             let body = &contact_view[i];
             let xi = body.position;
             let p = &a.table.walls[species[i] as usize];
+            // Walls in two passes, like the pairs: a branch-free overlap test
+            // that compacts the touching walls, then the contact law on those.
+            let mut hits = [0u8; WALLS];
+            let mut count = 0;
             for (w, wall) in a.walls.iter().enumerate() {
                 // Distance of the centre from the wall, along the inward normal.
                 let h = (xi[wall.axis] - wall.offset) * wall.sign;
-                let overlap = ri - h;
+                let touch = ri > h;
                 let bit = 1u8 << w;
-                if overlap <= 0.0 {
-                    if *touching & bit != 0 {
-                        // The contact just opened: forget its spring.
-                        springs[w] = Vector3::zeros();
-                        *touching &= !bit;
-                    }
-                    continue;
+                if !touch && *touching & bit != 0 {
+                    // The contact just opened: forget its spring.
+                    springs[w] = Vector3::zeros();
                 }
-                *touching |= bit;
+                *touching = (*touching & !bit) | ((touch as u8) << w);
+                hits[count] = w as u8;
+                count += touch as usize;
+            }
+            for &w in &hits[..count] {
+                let wall = &a.walls[w as usize];
+                let overlap = ri - (xi[wall.axis] - wall.offset) * wall.sign;
                 if overlap > MAX_OVERLAP * 2.0 * ri && violation.is_none() {
                     violation = Some((i as u32, WALL, overlap / (2.0 * ri)));
                 }
@@ -273,7 +296,9 @@ pub fn assemble<M: ContactModel>(
                 let mut n = Vector3::zeros();
                 n[wall.axis] = -wall.sign;
                 let v_rel = body.velocity + (body.angular_velocity * ri).cross(&n);
-                let c = a.model.force(p, overlap, &n, &v_rel, &mut springs[w], a.dt);
+                let c = a
+                    .model
+                    .force(p, overlap, &n, &v_rel, &mut springs[w as usize], a.dt);
                 fw += c.force;
                 ti += n.cross(&c.tangential) * ri;
             }

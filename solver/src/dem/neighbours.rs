@@ -122,6 +122,14 @@ impl NeighbourList {
         self.neighbour.len()
     }
 
+    /// Number of listed pairs that touched in the last step.
+    pub fn contacts(&self) -> usize {
+        self.share
+            .iter()
+            .filter(|s| s.force != Vector3::zeros())
+            .count()
+    }
+
     /// True if some particle moved more than skin/2 since the last build.
     pub fn needs_rebuild(&self, max_displacement: f64) -> bool {
         self.start.is_empty() || max_displacement > 0.5 * self.skin
