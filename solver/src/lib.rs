@@ -11,6 +11,8 @@
 pub mod case;
 pub mod dem;
 pub mod error;
+pub mod gas;
+pub mod mixing;
 pub mod result;
 pub mod scene;
 pub mod simulation;
