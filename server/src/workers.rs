@@ -198,12 +198,12 @@ impl Observer for JobObserver {
     }
 
     fn sample(&mut self, _sim: &Simulation, s: &Sample) -> Control {
-        // mixing_index and pressure_drop stay null until the mixing index
-        // (issue 4) and the gas phase (issue 3) exist.
+        // mixing_index is the Lacey index (null unless the mixture is
+        // binary); pressure_drop stays null until the gas phase (issue 3).
         let progress = json!({
             "t": s.t,
             "fraction": s.fraction,
-            "mixing_index": null,
+            "mixing_index": s.mixing_index,
             "pressure_drop": null,
             "wall_s": s.wall_s,
             "bed_height": s.bed_height,
@@ -255,7 +255,7 @@ fn solve(case_json: &str, threads: usize, mut observer: JobObserver, dir: PathBu
                 Ok(text) => text,
                 Err(e) => return refused("serialize", e.to_string()),
             };
-            if result.status == RunStatus::Completed
+            if matches!(result.status, RunStatus::Completed | RunStatus::Equilibrium)
                 && let Err(e) = artifacts::write_all(&dir, &result_json, &result, &state)
             {
                 return refused(
@@ -342,7 +342,7 @@ async fn run_job(inner: &Arc<Inner>, job: Job) {
             result,
             result_json,
         } => match result.status {
-            RunStatus::Completed => Outcome {
+            RunStatus::Completed | RunStatus::Equilibrium => Outcome {
                 status: JobStatus::Succeeded,
                 error: None,
                 result_json: Some(result_json),

@@ -299,6 +299,10 @@ pub struct Run {
     /// Seed of the random placement (default 1).
     #[serde(default = "default_seed")]
     pub seed: u64,
+    /// End the run once the mixing index has reached its equilibrium (see
+    /// [`crate::mixing::equilibrium_reached`]; default `false`).
+    #[serde(default)]
+    pub stop_at_equilibrium: bool,
 }
 
 fn default_sample_interval() -> f64 {
@@ -308,23 +312,47 @@ fn default_seed() -> u64 {
     1
 }
 
-/// Mixing-index sampling grid.
+/// Lacey mixing-index sampling (see [`crate::mixing::lacey_index`]).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Mixing {
     /// Sampling cells [nx, ny] over the region the particles occupy (default [6, 10]).
     #[serde(default = "default_mixing_cells")]
     pub cells: [usize; 2],
+    /// Cells holding fewer particles are not counted (default 10).
+    #[serde(default = "default_min_particles")]
+    pub min_particles: usize,
+    /// Jetsam fraction of a cell by `"number"` (default) or `"volume"`.
+    #[serde(default)]
+    pub fraction: MixingFraction,
+}
+
+/// How a cell's jetsam fraction is measured.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum MixingFraction {
+    /// Share of the cell's particles (the default: Lacey's σr² = p(1 − p)/n̄
+    /// is exact for a random mixture counted by number).
+    #[default]
+    Number,
+    /// Share of the cell's particle volume (as a sample thief measures by
+    /// mass at equal densities; σr² is then approximate when d* ≠ 1).
+    Volume,
 }
 
 fn default_mixing_cells() -> [usize; 2] {
     [6, 10]
+}
+fn default_min_particles() -> usize {
+    10
 }
 
 impl Default for Mixing {
     fn default() -> Self {
         Mixing {
             cells: default_mixing_cells(),
+            min_particles: default_min_particles(),
+            fraction: MixingFraction::Number,
         }
     }
 }

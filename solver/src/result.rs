@@ -14,6 +14,9 @@ pub enum RunStatus {
     Completed,
     /// The observer asked to stop at a sample.
     Stopped,
+    /// `run.stop_at_equilibrium`: the mixing index reached its equilibrium
+    /// before `run.duration` (a successful, shorter run).
+    Equilibrium,
     /// The observer's cancel flag was raised.
     Cancelled,
 }
@@ -128,6 +131,9 @@ pub struct RunResult {
     pub timing: Timing,
     /// Bed height over time, m (twice the mean centre height above the bottom).
     pub bed_height: Series,
+    /// Lacey mixing index M(t) and its fit; `null` unless the mixture is
+    /// binary (see [`crate::mixing`]).
+    pub mixing: Option<crate::mixing::MixingReport>,
     /// How the initial bed settled.
     pub settling: SettleReport,
 }

@@ -136,6 +136,13 @@ pub struct Scene {
     pub seed: u64,
     /// Hold particles fixed after settling.
     pub frozen: bool,
+    /// Jetsam species of a binary mixture (largest particle mass); `None`
+    /// for 1 or more than 2 species (no Lacey index then).
+    pub jetsam: Option<u8>,
+    /// Mixing-index grid, threshold and fraction (from `mixing`).
+    pub mixing: crate::case::Mixing,
+    /// End the run once the mixing index is at equilibrium.
+    pub stop_at_equilibrium: bool,
     /// Longest settling time before the run starts anyway, s.
     pub settle_max_time: f64,
     /// Settling ends when no particle moves faster than this, m/s.
@@ -322,6 +329,19 @@ impl Scene {
                 );
             }
         }
+        let total: usize = case.species.iter().map(|s| s.count).sum();
+        if case.mixing.min_particles < 2 || case.mixing.min_particles > total.max(2) {
+            c.push(
+                "mixing.min_particles",
+                format!(
+                    "must lie in 2..={} (the particle count), got {}",
+                    total.max(2),
+                    case.mixing.min_particles
+                ),
+                case.mixing.min_particles,
+                format!("2..={}", total.max(2)),
+            );
+        }
         if let Some(dt) = case.numerics.dt_gas {
             c.positive("numerics.dt_gas", dt);
         }
@@ -438,6 +458,7 @@ impl Scene {
         if resolved.bed.inlet.kind == InletKind::Uniform {
             resolved.bed.inlet.width = None;
         }
+        let jetsam = crate::mixing::jetsam_species(&species);
         Ok(Scene {
             case: resolved,
             dimension,
@@ -457,6 +478,9 @@ impl Scene {
             sample_interval: run.sample_interval,
             seed: run.seed,
             frozen: case.physics.frozen_particles,
+            jetsam,
+            mixing: case.mixing.clone(),
+            stop_at_equilibrium: run.stop_at_equilibrium,
             settle_max_time: 5.0,
             settle_speed: 1e-3,
         })

@@ -16,6 +16,7 @@ use crate::dem::neighbours::NeighbourList;
 use crate::dem::particles::Particles;
 use crate::dem::placement;
 use crate::error::SimError;
+use crate::mixing::{self, LaceyIndex, MixingReport, Region};
 use crate::result::{RunResult, RunStatus, Series, SettleReport, StageShares, Timing};
 use crate::scene::{ContactTable, Scene};
 
@@ -44,6 +45,11 @@ pub struct Sample {
     pub bed_height: f64,
     /// Largest particle speed, m/s.
     pub max_speed: f64,
+    /// Lacey mixing index M, − (`None` unless the mixture is binary and at
+    /// least one sampling cell holds `mixing.min_particles` particles).
+    pub mixing_index: Option<f64>,
+    /// Sampling cells counted for `mixing_index`.
+    pub mixing_cells_used: usize,
     /// Wall time since the run began (settling included), s.
     pub wall_s: f64,
 }
@@ -524,14 +530,43 @@ impl Simulation {
         e
     }
 
+    /// The Lacey index of the current state ([`mixing::lacey_index`] over
+    /// the bed region of [`Region::of_bed`]: x over the bed width, y from the
+    /// bottom to the highest particle centre plus its radius), with the
+    /// case's `mixing` grid, threshold and fraction. `None` unless the
+    /// mixture is binary.
+    pub fn lacey_index(&self) -> Option<LaceyIndex> {
+        let jetsam = self.scene.jetsam?;
+        let p = &self.particles;
+        let ys: Vec<f64> = p.position.iter().map(|x| x.y).collect();
+        let region = Region::of_bed(self.scene.width, &ys, &p.radius)?;
+        let positions: Vec<[f64; 2]> = p.position.iter().map(|x| [x.x, x.y]).collect();
+        let is_jetsam: Vec<bool> = p.species.iter().map(|&s| s == jetsam).collect();
+        let diameters: Vec<f64> = p.radius.iter().map(|r| 2.0 * r).collect();
+        let m = &self.scene.mixing;
+        mixing::lacey_index(
+            &positions,
+            &is_jetsam,
+            &diameters,
+            region,
+            m.cells,
+            m.min_particles,
+            m.fraction,
+        )
+        .ok()
+    }
+
     fn sample_now(&self, wall: &Instant) -> Sample {
         let t = self.time();
+        let lacey = self.lacey_index();
         Sample {
             t,
             fraction: (t / self.scene.duration).min(1.0),
             step: self.steps,
             bed_height: self.bed_height(),
             max_speed: self.max_speed(),
+            mixing_index: lacey.as_ref().and_then(|l| l.value),
+            mixing_cells_used: lacey.as_ref().map_or(0, |l| l.cells_used),
             wall_s: wall.elapsed().as_secs_f64(),
         }
     }
@@ -560,6 +595,20 @@ impl Simulation {
         let interval = self.scene.sample_interval;
         let mut next_sample = 1u64;
         let mut bed_height = Vec::new();
+        let mut mixing_series: Vec<[f64; 2]> = Vec::new();
+        let mut cells_used = 0usize;
+        let stop_at_equilibrium = self.scene.stop_at_equilibrium;
+        // Records a sample's mixing index; `true` once the run may stop at equilibrium.
+        let mut record_mixing = |s: &Sample| -> bool {
+            if let Some(m) = s.mixing_index {
+                mixing_series.push([s.t, m]);
+                cells_used = s.mixing_cells_used;
+                return stop_at_equilibrium
+                    && mixing::equilibrium_check_due(mixing_series.len())
+                    && mixing::equilibrium_reached(&mixing_series);
+            }
+            false
+        };
         let mut status = RunStatus::Completed;
 
         if cancelled_while_settling {
@@ -567,6 +616,7 @@ impl Simulation {
         } else {
             let first = self.sample_now(&wall);
             bed_height.push([first.t, first.bed_height]);
+            record_mixing(&first);
             if observer.sample(self, &first) == Control::Stop {
                 status = RunStatus::Stopped;
             }
@@ -582,8 +632,11 @@ impl Simulation {
                 }
                 let s = self.sample_now(&wall);
                 bed_height.push([s.t, s.bed_height]);
+                let at_equilibrium = record_mixing(&s);
                 if observer.sample(self, &s) == Control::Stop {
                     status = RunStatus::Stopped;
+                } else if at_equilibrium {
+                    status = RunStatus::Equilibrium;
                 }
             }
             if done.is_multiple_of(CANCEL_POLL_EVERY) && observer.cancelled() {
@@ -591,6 +644,12 @@ impl Simulation {
             }
         }
 
+        let mixing = self.scene.jetsam.map(|_| MixingReport {
+            fit: mixing::fit_mixing_curve(&mixing_series),
+            series: mixing_series,
+            cells_used,
+            cells_total: self.scene.mixing.cells[0] * self.scene.mixing.cells[1],
+        });
         let run_wall = run_started.elapsed().as_secs_f64();
         let particle_steps = (self.steps - steps_before) * self.particles.len() as u64;
         let timers = StageTimers {
@@ -624,6 +683,7 @@ impl Simulation {
                 },
             },
             bed_height: Series::with_second_half_mean(bed_height, simulated, dt),
+            mixing,
             settling: settle,
         })
     }
