@@ -1,3 +1,572 @@
 //! The gas phase: 2D volume-averaged Navier–Stokes over the slab on a
-//! staggered (MAC) grid. Work in progress (issue 3); not yet coupled to the
-//! particles, and `physics.gas: true` is still rejected by validation.
+//! staggered (MAC) grid (issue 3). Not yet coupled to the particles, and
+//! `physics.gas: true` is still rejected by case validation; the solver takes
+//! its parameters through [`GasConfig`].
+//!
+//! One [`GasSolver::step`] is a fixed pipeline (see docs/gas.md):
+//!
+//! 1. `mass_fluxes` — lag the face mass fluxes ερu of step n;
+//! 2. `predict_u`, `predict_v` — implicit momentum predictor
+//!    ([`momentum`]), sparse LU;
+//! 3. `project` — pressure correction ([`pressure`]), sparse Cholesky;
+//! 4. `check` — finiteness guard and [`StepStats`] (continuity residual,
+//!    steadiness, flow rates).
+//!
+//! Units: SI throughout — m, s, kg/m³, Pa·s, Pa, m/s.
+
+pub mod boundary;
+pub mod grid;
+mod linsys;
+pub mod momentum;
+pub mod pressure;
+
+pub use boundary::{Inlet, Top};
+pub use grid::Grid;
+
+use linsys::{LltSolver, LuSolver, Stencil};
+
+/// Parameters of a stand-alone gas solve.
+#[derive(Debug, Clone, PartialEq)]
+pub struct GasConfig {
+    /// Domain width (x), m.
+    pub width: f64,
+    /// Domain height (y), m.
+    pub height: f64,
+    /// Slab depth (z), m; scales flow rates only.
+    pub depth: f64,
+    /// Cells along x (≥ 2).
+    pub nx: usize,
+    /// Cells along y (≥ 2).
+    pub ny: usize,
+    /// Gas density ρ_g, kg/m³ (constant).
+    pub density: f64,
+    /// Gas dynamic viscosity μ_g, Pa·s.
+    pub viscosity: f64,
+    /// Gravity (x, y), m/s².
+    pub gravity: [f64; 2],
+    /// Bottom inlet.
+    pub inlet: Inlet,
+    /// Top boundary: pressure outlet or lid.
+    pub top: Top,
+    /// Time step Δt, s.
+    pub dt: f64,
+}
+
+/// Why the gas solver refused a configuration or stopped.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum GasError {
+    /// The configuration is unusable.
+    #[error("gas config: {field}: {message}")]
+    Config {
+        field: &'static str,
+        message: String,
+    },
+    /// A porosity outside (0, 1] or a field of the wrong length.
+    #[error("gas coupling input: {0}")]
+    Input(String),
+    /// The sparse direct solver failed (e.g. a singular matrix).
+    #[error("gas {stage} solve failed: {message}")]
+    Solve {
+        stage: &'static str,
+        message: String,
+    },
+    /// The velocity or pressure became non-finite.
+    #[error("gas field {field} became non-finite at step {step} (time step {dt} s)")]
+    NonFinite {
+        field: &'static str,
+        step: u64,
+        dt: f64,
+    },
+}
+
+/// What one step did.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct StepStats {
+    /// Simulated time after the step, s.
+    pub time: f64,
+    /// Continuity residual after the projection, dimensionless:
+    /// `max_cells |∇·(εu) + ∂ε/∂t| · min(Δx, Δy) / U_ref`, with `U_ref` the
+    /// largest face speed (1 m/s if the gas is at rest).
+    pub continuity_residual: f64,
+    /// Largest change of a face velocity over the step, relative to `U_ref`
+    /// (dimensionless); a steady state drives it to zero.
+    pub relative_change: f64,
+    /// Largest face speed, m/s.
+    pub max_speed: f64,
+    /// Courant number `max(|u|Δt/Δx + |v|Δt/Δy)` (dimensionless).
+    pub courant: f64,
+    /// Volumetric inflow through the bottom, `Σ ε v Δx · D`, m³/s.
+    pub inflow: f64,
+    /// Volumetric outflow through the top, m³/s.
+    pub outflow: f64,
+    /// Whether the pressure matrix had to be refactored.
+    pub pressure_refactored: bool,
+}
+
+/// The gas state on the MAC grid and the solver machinery.
+pub struct GasSolver {
+    grid: Grid,
+    rho: f64,
+    mu: f64,
+    gravity: [f64; 2],
+    dt: f64,
+    top: Top,
+    step: u64,
+    time: f64,
+    // State (see grid.rs for the layout).
+    u: Vec<f64>,
+    v: Vec<f64>,
+    p: Vec<f64>,
+    u_old: Vec<f64>,
+    v_old: Vec<f64>,
+    eps: Vec<f64>,
+    eps_old: Vec<f64>,
+    eps_u: Vec<f64>,
+    eps_v: Vec<f64>,
+    eps_u_old: Vec<f64>,
+    eps_v_old: Vec<f64>,
+    // Particle reaction on the faces.
+    src_u: Vec<f64>,
+    src_v: Vec<f64>,
+    beta_u: Vec<f64>,
+    beta_v: Vec<f64>,
+    // Work arrays.
+    gu: Vec<f64>,
+    gv: Vec<f64>,
+    wu: Vec<f64>,
+    wv: Vec<f64>,
+    phi: Vec<f64>,
+    rhs_u: Vec<f64>,
+    rhs_v: Vec<f64>,
+    st_u: Stencil,
+    st_v: Stencil,
+    st_p: Stencil,
+    lu_u: LuSolver,
+    lu_v: LuSolver,
+    llt_p: LltSolver,
+}
+
+fn config_error(field: &'static str, message: impl Into<String>) -> GasError {
+    GasError::Config {
+        field,
+        message: message.into(),
+    }
+}
+
+fn setup_error(message: String) -> GasError {
+    GasError::Solve {
+        stage: "setup",
+        message,
+    }
+}
+
+impl GasConfig {
+    /// Checks every field; the first violation is returned.
+    pub fn validate(&self) -> Result<(), GasError> {
+        let positive = [
+            ("width", self.width),
+            ("height", self.height),
+            ("depth", self.depth),
+            ("density", self.density),
+            ("viscosity", self.viscosity),
+            ("dt", self.dt),
+        ];
+        for (field, value) in positive {
+            if !(value.is_finite() && value > 0.0) {
+                return Err(config_error(
+                    field,
+                    format!("must be finite and > 0, got {value}"),
+                ));
+            }
+        }
+        if self.nx < 2 || self.ny < 2 {
+            return Err(config_error("nx/ny", "at least 2 cells in each direction"));
+        }
+        if !self.gravity.iter().all(|g| g.is_finite()) {
+            return Err(config_error("gravity", "must be finite"));
+        }
+        match &self.inlet {
+            Inlet::Jet { width, velocity } => {
+                if !(width.is_finite() && *width > 0.0 && *width <= self.width) {
+                    return Err(config_error("inlet.width", "must be in (0, width]"));
+                }
+                if !velocity.is_finite() {
+                    return Err(config_error("inlet.velocity", "must be finite"));
+                }
+            }
+            Inlet::Uniform { velocity } if !velocity.is_finite() => {
+                return Err(config_error("inlet.velocity", "must be finite"));
+            }
+            Inlet::Profile(values)
+                if values.len() != self.nx || !values.iter().all(|v| v.is_finite()) =>
+            {
+                return Err(config_error("inlet", "profile needs nx finite values"));
+            }
+            _ => {}
+        }
+        let top_value = match self.top {
+            Top::Outlet { pressure } => pressure,
+            Top::Lid { velocity } => velocity,
+        };
+        if !top_value.is_finite() {
+            return Err(config_error("top", "must be finite"));
+        }
+        if matches!(self.top, Top::Lid { .. })
+            && boundary::inlet_velocities(
+                &self.inlet,
+                &Grid::new(self.width, self.height, self.depth, self.nx, self.ny),
+            )
+            .iter()
+            .any(|v| *v != 0.0)
+        {
+            return Err(config_error(
+                "inlet",
+                "a closed (lid) domain cannot have inflow",
+            ));
+        }
+        Ok(())
+    }
+}
+
+impl GasSolver {
+    /// A solver at rest (u = 0, ε = 1), the pressure hydrostatic below the
+    /// outlet (or zero in a closed domain).
+    pub fn new(cfg: &GasConfig) -> Result<Self, GasError> {
+        cfg.validate()?;
+        let grid = Grid::new(cfg.width, cfg.height, cfg.depth, cfg.nx, cfg.ny);
+        let (nx, ny) = (grid.nx, grid.ny);
+        let (nu, nv, nc) = (grid.n_u(), grid.n_v(), grid.n_cells());
+        let st_u = Stencil::new(nx - 1, ny).map_err(setup_error)?;
+        let st_v = Stencil::new(nx, ny - 1).map_err(setup_error)?;
+        let st_p = Stencil::new(nx, ny).map_err(setup_error)?;
+        let lu_u = LuSolver::new(&st_u).map_err(setup_error)?;
+        let lu_v = LuSolver::new(&st_v).map_err(setup_error)?;
+        let llt_p = LltSolver::new(&st_p).map_err(setup_error)?;
+        let mut v = vec![0.0; nv];
+        for (i, vin) in boundary::inlet_velocities(&cfg.inlet, &grid)
+            .into_iter()
+            .enumerate()
+        {
+            v[grid.vf(i, 0)] = vin;
+        }
+        let mut p = vec![0.0; nc];
+        if let Top::Outlet { pressure } = cfg.top {
+            for j in 0..ny {
+                for i in 0..nx {
+                    p[grid.cell(i, j)] =
+                        pressure - cfg.density * cfg.gravity[1] * (grid.height() - grid.yc(j));
+                }
+            }
+        }
+        Ok(GasSolver {
+            grid,
+            rho: cfg.density,
+            mu: cfg.viscosity,
+            gravity: cfg.gravity,
+            dt: cfg.dt,
+            top: cfg.top,
+            step: 0,
+            time: 0.0,
+            u: vec![0.0; nu],
+            u_old: vec![0.0; nu],
+            v_old: v.clone(),
+            v,
+            p,
+            eps: vec![1.0; nc],
+            eps_old: vec![1.0; nc],
+            eps_u: vec![1.0; nu],
+            eps_v: vec![1.0; nv],
+            eps_u_old: vec![1.0; nu],
+            eps_v_old: vec![1.0; nv],
+            src_u: vec![0.0; nu],
+            src_v: vec![0.0; nv],
+            beta_u: vec![0.0; nu],
+            beta_v: vec![0.0; nv],
+            gu: vec![0.0; nu],
+            gv: vec![0.0; nv],
+            wu: vec![0.0; nu],
+            wv: vec![0.0; nv],
+            phi: vec![0.0; nc],
+            rhs_u: vec![0.0; (nx - 1) * ny],
+            rhs_v: vec![0.0; nx * (ny - 1)],
+            st_u,
+            st_v,
+            st_p,
+            lu_u,
+            lu_v,
+            llt_p,
+        })
+    }
+
+    /// The grid.
+    pub fn grid(&self) -> &Grid {
+        &self.grid
+    }
+
+    /// Simulated time, s.
+    pub fn time(&self) -> f64 {
+        self.time
+    }
+
+    /// Steps taken.
+    pub fn steps(&self) -> u64 {
+        self.step
+    }
+
+    /// x-velocity on the u faces, m/s (layout: [`Grid::uf`]).
+    pub fn u(&self) -> &[f64] {
+        &self.u
+    }
+
+    /// y-velocity on the v faces, m/s (layout: [`Grid::vf`]).
+    pub fn v(&self) -> &[f64] {
+        &self.v
+    }
+
+    /// Pressure at cell centres, Pa (gauge, the outlet at its set value).
+    pub fn p(&self) -> &[f64] {
+        &self.p
+    }
+
+    /// Porosity at cell centres (dimensionless).
+    pub fn porosity(&self) -> &[f64] {
+        &self.eps
+    }
+
+    /// Sets the porosity for the next step (cell values in (0, 1]); the
+    /// current field becomes the old one of ∂ε/∂t.
+    pub fn set_porosity(&mut self, eps: &[f64]) -> Result<(), GasError> {
+        if eps.len() != self.eps.len() {
+            return Err(GasError::Input(format!(
+                "porosity has {} values, grid has {} cells",
+                eps.len(),
+                self.eps.len()
+            )));
+        }
+        if let Some((c, e)) = eps
+            .iter()
+            .enumerate()
+            .find(|(_, e)| !(**e > 0.0 && **e <= 1.0))
+        {
+            return Err(GasError::Input(format!(
+                "porosity {e} at cell {c} is outside (0, 1]"
+            )));
+        }
+        self.eps_old.copy_from_slice(&self.eps);
+        self.eps.copy_from_slice(eps);
+        self.eps_u_old.copy_from_slice(&self.eps_u);
+        self.eps_v_old.copy_from_slice(&self.eps_v);
+        self.face_porosity();
+        Ok(())
+    }
+
+    /// Sets the particle reaction on the faces: explicit sources `S_p`
+    /// (N/m³, x on u faces, y on v faces) and implicit drag coefficients β
+    /// (kg/(m³·s)); the gas feels `−S_p − β u` per unit volume.
+    pub fn set_particle_reaction(
+        &mut self,
+        src_u: &[f64],
+        src_v: &[f64],
+        beta_u: &[f64],
+        beta_v: &[f64],
+    ) -> Result<(), GasError> {
+        let ok = src_u.len() == self.u.len()
+            && beta_u.len() == self.u.len()
+            && src_v.len() == self.v.len()
+            && beta_v.len() == self.v.len();
+        if !ok {
+            return Err(GasError::Input(
+                "particle reaction arrays must match the face counts".into(),
+            ));
+        }
+        if !src_u.iter().chain(src_v).all(|s| s.is_finite())
+            || !beta_u
+                .iter()
+                .chain(beta_v)
+                .all(|b| b.is_finite() && *b >= 0.0)
+        {
+            return Err(GasError::Input(
+                "particle reaction must be finite with β ≥ 0".into(),
+            ));
+        }
+        self.src_u.copy_from_slice(src_u);
+        self.src_v.copy_from_slice(src_v);
+        self.beta_u.copy_from_slice(beta_u);
+        self.beta_v.copy_from_slice(beta_v);
+        Ok(())
+    }
+
+    /// Face porosities: mean of the two cells, the cell itself on boundaries.
+    fn face_porosity(&mut self) {
+        let g = self.grid;
+        for j in 0..g.ny {
+            for i in 0..=g.nx {
+                let l = self.eps[g.cell(i.saturating_sub(1), j)];
+                let r = self.eps[g.cell(i.min(g.nx - 1), j)];
+                self.eps_u[g.uf(i, j)] = 0.5 * (l + r);
+            }
+        }
+        for j in 0..=g.ny {
+            for i in 0..g.nx {
+                let s = self.eps[g.cell(i, j.saturating_sub(1))];
+                let n = self.eps[g.cell(i, j.min(g.ny - 1))];
+                self.eps_v[g.vf(i, j)] = 0.5 * (s + n);
+            }
+        }
+    }
+
+    /// Advances the gas by one time step Δt.
+    pub fn step(&mut self) -> Result<StepStats, GasError> {
+        self.u_old.copy_from_slice(&self.u);
+        self.v_old.copy_from_slice(&self.v);
+        self.mass_fluxes();
+        self.predict_u().map_err(|message| GasError::Solve {
+            stage: "x-momentum",
+            message,
+        })?;
+        self.predict_v().map_err(|message| GasError::Solve {
+            stage: "y-momentum",
+            message,
+        })?;
+        let refactored = self.project().map_err(|message| GasError::Solve {
+            stage: "pressure",
+            message,
+        })?;
+        self.step += 1;
+        self.time += self.dt;
+        let stats = self.check(refactored)?;
+        // From here on ε^n = ε^{n+1} until the coupling sets a new field.
+        self.eps_old.copy_from_slice(&self.eps);
+        self.eps_u_old.copy_from_slice(&self.eps_u);
+        self.eps_v_old.copy_from_slice(&self.eps_v);
+        Ok(stats)
+    }
+
+    /// Finiteness guard and statistics of the step just taken.
+    fn check(&self, pressure_refactored: bool) -> Result<StepStats, GasError> {
+        let nonfinite = |field| GasError::NonFinite {
+            field,
+            step: self.step,
+            dt: self.dt,
+        };
+        if !self.u.iter().all(|x| x.is_finite()) {
+            return Err(nonfinite("u"));
+        }
+        if !self.v.iter().all(|x| x.is_finite()) {
+            return Err(nonfinite("v"));
+        }
+        if !self.p.iter().all(|x| x.is_finite()) {
+            return Err(nonfinite("p"));
+        }
+        let g = self.grid;
+        let max_abs = |a: &[f64]| a.iter().fold(0.0f64, |m, x| m.max(x.abs()));
+        let max_speed = max_abs(&self.u).max(max_abs(&self.v));
+        let u_ref = if max_speed > 0.0 { max_speed } else { 1.0 };
+        let change = self
+            .u
+            .iter()
+            .zip(&self.u_old)
+            .chain(self.v.iter().zip(&self.v_old))
+            .fold(0.0f64, |m, (a, b)| m.max((a - b).abs()));
+        let mut div_max = 0.0f64;
+        let mut courant = 0.0f64;
+        for j in 0..g.ny {
+            for i in 0..g.nx {
+                div_max = div_max.max(self.cell_outflow(i, j).abs());
+                let uc = 0.5 * (self.u[g.uf(i, j)].abs() + self.u[g.uf(i + 1, j)].abs());
+                let vc = 0.5 * (self.v[g.vf(i, j)].abs() + self.v[g.vf(i, j + 1)].abs());
+                courant = courant.max(uc * self.dt / g.dx + vc * self.dt / g.dy);
+            }
+        }
+        let h = g.dx.min(g.dy);
+        let continuity_residual = div_max / (g.dx * g.dy) * h / u_ref;
+        let (mut inflow, mut outflow) = (0.0, 0.0);
+        for i in 0..g.nx {
+            let (b, t) = (g.vf(i, 0), g.vf(i, g.ny));
+            inflow += self.eps_v[b] * self.v[b] * g.dx * g.depth;
+            outflow += self.eps_v[t] * self.v[t] * g.dx * g.depth;
+        }
+        Ok(StepStats {
+            time: self.time,
+            continuity_residual,
+            relative_change: change / u_ref,
+            max_speed,
+            courant,
+            inflow,
+            outflow,
+            pressure_refactored,
+        })
+    }
+
+    /// Steps until `relative_change` falls below `tolerance` or `max_steps`
+    /// is reached; returns the last step's statistics.
+    pub fn run_to_steady(&mut self, max_steps: u64, tolerance: f64) -> Result<StepStats, GasError> {
+        let mut stats = self.step()?;
+        for _ in 1..max_steps {
+            if stats.relative_change < tolerance {
+                break;
+            }
+            stats = self.step()?;
+        }
+        Ok(stats)
+    }
+
+    /// x-velocity (m/s) at a point, bilinear between u faces; the wall and
+    /// lid values are used on the boundaries.
+    pub fn u_at(&self, x: f64, y: f64) -> f64 {
+        let g = self.grid;
+        let top = match self.top {
+            Top::Lid { velocity } => Some(velocity),
+            Top::Outlet { .. } => None,
+        };
+        // Rows: y_j = (j + 0.5)dy, plus y = 0 (value 0) and y = H.
+        let fx = (x / g.dx).clamp(0.0, g.nx as f64);
+        let i0 = (fx.floor() as usize).min(g.nx - 1);
+        let tx = fx - i0 as f64;
+        let row = |j: isize, i: usize| -> f64 {
+            if j < 0 {
+                0.0
+            } else if j as usize >= g.ny {
+                top.unwrap_or(self.u[g.uf(i, g.ny - 1)])
+            } else {
+                self.u[g.uf(i, j as usize)]
+            }
+        };
+        let fy = (y / g.dy - 0.5).clamp(-0.5, g.ny as f64 - 0.5);
+        let (j0, ty) = if fy < 0.0 {
+            (-1isize, (fy + 0.5) / 0.5)
+        } else if fy >= (g.ny - 1) as f64 {
+            (g.ny as isize - 1, (fy - (g.ny - 1) as f64) / 0.5)
+        } else {
+            (fy.floor() as isize, fy - fy.floor())
+        };
+        let at = |j: isize| (1.0 - tx) * row(j, i0) + tx * row(j, i0 + 1);
+        (1.0 - ty) * at(j0) + ty * at(j0 + 1)
+    }
+
+    /// y-velocity (m/s) at a point, bilinear between v faces; zero on the
+    /// side walls.
+    pub fn v_at(&self, x: f64, y: f64) -> f64 {
+        let g = self.grid;
+        let fy = (y / g.dy).clamp(0.0, g.ny as f64);
+        let j0 = (fy.floor() as usize).min(g.ny - 1);
+        let ty = fy - j0 as f64;
+        let col = |i: isize, j: usize| -> f64 {
+            if i < 0 || i as usize >= g.nx {
+                0.0
+            } else {
+                self.v[g.vf(i as usize, j)]
+            }
+        };
+        let fx = (x / g.dx - 0.5).clamp(-0.5, g.nx as f64 - 0.5);
+        let (i0, tx) = if fx < 0.0 {
+            (-1isize, (fx + 0.5) / 0.5)
+        } else if fx >= (g.nx - 1) as f64 {
+            (g.nx as isize - 1, (fx - (g.nx - 1) as f64) / 0.5)
+        } else {
+            (fx.floor() as isize, fx - fx.floor())
+        };
+        let at = |i: isize| (1.0 - ty) * col(i, j0) + ty * col(i, j0 + 1);
+        (1.0 - tx) * at(i0) + tx * at(i0 + 1)
+    }
+}

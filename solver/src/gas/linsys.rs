@@ -1,0 +1,216 @@
+//! Five-point sparse systems on a rectangular block of unknowns, and the
+//! faer direct solvers (sparse LU, sparse Cholesky) behind them. The sparsity
+//! pattern, its symbolic factorisation and the scratch memory are built once;
+//! each step only rewrites the values and refactors numerically.
+
+use faer::dyn_stack::{MemBuffer, MemStack};
+use faer::sparse::linalg::cholesky::{
+    LltRef, SymbolicCholesky, SymmetricOrdering, factorize_symbolic_cholesky,
+};
+use faer::sparse::linalg::lu::{NumericLu, SymbolicLu, factorize_symbolic_lu};
+use faer::sparse::{SparseColMat, Triplet};
+use faer::{Conj, MatMut, Par, Side};
+
+/// Slot of a neighbour in [`Stencil::pos`].
+pub(crate) const P: usize = 0;
+pub(crate) const W: usize = 1;
+pub(crate) const E: usize = 2;
+pub(crate) const S: usize = 3;
+pub(crate) const N: usize = 4;
+const NONE: usize = usize::MAX;
+
+/// A five-point matrix over `ni × nj` unknowns (`k = j·ni + i`).
+pub(crate) struct Stencil {
+    pub mat: SparseColMat<usize, f64>,
+    /// For each row, the value index of its P, W, E, S, N entries.
+    pos: Vec<[usize; 5]>,
+}
+
+impl Stencil {
+    pub fn new(ni: usize, nj: usize) -> Result<Self, String> {
+        let n = ni * nj;
+        let mut trips = Vec::with_capacity(5 * n);
+        for j in 0..nj {
+            for i in 0..ni {
+                let k = j * ni + i;
+                let mut push = |c: usize| {
+                    trips.push(Triplet {
+                        row: k,
+                        col: c,
+                        val: 1.0,
+                    })
+                };
+                push(k);
+                if i > 0 {
+                    push(k - 1);
+                }
+                if i + 1 < ni {
+                    push(k + 1);
+                }
+                if j > 0 {
+                    push(k - ni);
+                }
+                if j + 1 < nj {
+                    push(k + ni);
+                }
+            }
+        }
+        let mat = SparseColMat::<usize, f64>::try_new_from_triplets(n, n, &trips)
+            .map_err(|e| format!("sparse pattern: {e:?}"))?;
+        let find = |r: usize, c: usize| -> usize {
+            let sym = mat.symbolic();
+            let (a, b) = (sym.col_ptr()[c], sym.col_ptr()[c + 1]);
+            (a..b)
+                .find(|&q| sym.row_idx()[q] == r)
+                .expect("entry in pattern")
+        };
+        let mut pos = vec![[NONE; 5]; n];
+        for j in 0..nj {
+            for i in 0..ni {
+                let k = j * ni + i;
+                pos[k][P] = find(k, k);
+                if i > 0 {
+                    pos[k][W] = find(k, k - 1);
+                }
+                if i + 1 < ni {
+                    pos[k][E] = find(k, k + 1);
+                }
+                if j > 0 {
+                    pos[k][S] = find(k, k - ni);
+                }
+                if j + 1 < nj {
+                    pos[k][N] = find(k, k + ni);
+                }
+            }
+        }
+        Ok(Stencil { mat, pos })
+    }
+
+    /// Writes row `k`: `a[P]·x_k − Σ a[nb]·x_nb`; neighbours outside the
+    /// block must have been folded into the right-hand side (their `a` is
+    /// ignored).
+    #[inline]
+    pub fn set_row(&mut self, k: usize, a: [f64; 5]) {
+        let pos = self.pos[k];
+        let val = self.mat.val_mut();
+        val[pos[P]] = a[P];
+        for s in [W, E, S, N] {
+            if pos[s] != NONE {
+                val[pos[s]] = -a[s];
+            }
+        }
+    }
+}
+
+/// Sparse LU (faer, supernodal/simplicial with COLAMD ordering) with the
+/// symbolic factorisation reused for every numeric refactorisation.
+pub(crate) struct LuSolver {
+    symbolic: SymbolicLu<usize>,
+    numeric: NumericLu<usize, f64>,
+    buf: MemBuffer,
+}
+
+impl LuSolver {
+    pub fn new(st: &Stencil) -> Result<Self, String> {
+        let symbolic = factorize_symbolic_lu(st.mat.symbolic(), Default::default())
+            .map_err(|e| format!("symbolic LU: {e:?}"))?;
+        let req = symbolic
+            .factorize_numeric_lu_scratch::<f64>(Par::Seq, Default::default())
+            .or(symbolic.solve_in_place_scratch::<f64>(1, Par::Seq));
+        Ok(LuSolver {
+            symbolic,
+            numeric: NumericLu::new(),
+            buf: MemBuffer::new(req),
+        })
+    }
+
+    /// Factors `st.mat` and overwrites `rhs` with the solution.
+    pub fn factor_solve(&mut self, st: &Stencil, rhs: &mut [f64]) -> Result<(), String> {
+        let lu = self
+            .symbolic
+            .factorize_numeric_lu(
+                &mut self.numeric,
+                st.mat.as_ref(),
+                Par::Seq,
+                MemStack::new(&mut self.buf),
+                Default::default(),
+            )
+            .map_err(|e| format!("numeric LU: {e:?}"))?;
+        let n = rhs.len();
+        lu.solve_in_place_with_conj(
+            Conj::No,
+            MatMut::from_column_major_slice_mut(rhs, n, 1),
+            Par::Seq,
+            MemStack::new(&mut self.buf),
+        );
+        Ok(())
+    }
+}
+
+/// Sparse Cholesky `L·Lᵀ` (faer, AMD ordering) of a symmetric positive
+/// definite matrix; refactored only when its values change.
+pub(crate) struct LltSolver {
+    symbolic: SymbolicCholesky<usize>,
+    l_values: Vec<f64>,
+    /// The matrix values of the current factorisation.
+    factored: Vec<f64>,
+    buf: MemBuffer,
+    /// Numeric factorisations done so far.
+    pub factorizations: u64,
+}
+
+impl LltSolver {
+    pub fn new(st: &Stencil) -> Result<Self, String> {
+        let symbolic = factorize_symbolic_cholesky(
+            st.mat.symbolic(),
+            Side::Lower,
+            SymmetricOrdering::Amd,
+            Default::default(),
+        )
+        .map_err(|e| format!("symbolic Cholesky: {e:?}"))?;
+        let req = symbolic
+            .factorize_numeric_llt_scratch::<f64>(Par::Seq, Default::default())
+            .or(symbolic.solve_in_place_scratch::<f64>(1, Par::Seq));
+        Ok(LltSolver {
+            l_values: vec![0.0; symbolic.len_val()],
+            symbolic,
+            factored: Vec::new(),
+            buf: MemBuffer::new(req),
+            factorizations: 0,
+        })
+    }
+
+    /// Refactors `st.mat` if its values differ from the last factorisation.
+    pub fn refactor_if_changed(&mut self, st: &Stencil) -> Result<(), String> {
+        let vals = st.mat.val();
+        if self.factored.as_slice() == vals {
+            return Ok(());
+        }
+        self.symbolic
+            .factorize_numeric_llt(
+                &mut self.l_values,
+                st.mat.as_ref(),
+                Side::Lower,
+                Default::default(),
+                Par::Seq,
+                MemStack::new(&mut self.buf),
+                Default::default(),
+            )
+            .map_err(|e| format!("numeric Cholesky: {e:?}"))?;
+        self.factored.clear();
+        self.factored.extend_from_slice(vals);
+        self.factorizations += 1;
+        Ok(())
+    }
+
+    /// Overwrites `rhs` with the solution.
+    pub fn solve(&mut self, rhs: &mut [f64]) {
+        let n = rhs.len();
+        LltRef::new(&self.symbolic, &self.l_values).solve_in_place_with_conj(
+            Conj::No,
+            MatMut::from_column_major_slice_mut(rhs, n, 1),
+            Par::Seq,
+            MemStack::new(&mut self.buf),
+        );
+    }
+}
