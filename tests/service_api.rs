@@ -96,6 +96,7 @@ async fn submit_stream_to_end_and_result_matches_offline_run() {
         for key in ["t", "fraction", "wall_s", "bed_height"] {
             assert!(p.data[key].is_number(), "progress.{key}: {}", p.data);
         }
+        // One species: no Lacey index (see the binary test below).
         assert!(p.data["mixing_index"].is_null());
         assert!(p.data["pressure_drop"].is_null());
     }
@@ -186,6 +187,52 @@ async fn submit_stream_to_end_and_result_matches_offline_run() {
     )
     .await;
     assert!(closed && none.is_empty());
+    local.stop().await;
+}
+
+/// A binary mixture streams its Lacey index with every progress event, and
+/// the job keeps the M(t) series and chart as artifacts.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_binary_job_streams_its_mixing_index() {
+    let _serial = SERIAL.lock().await;
+    let local = Local::start(|c| c.threads_per_job = Some(1)).await;
+    let http = &local.http;
+    let base = &local.url;
+    let mut case = tiny_case(100, 0.02, 0.005, 11);
+    case["species"] = json!([
+        {"name": "flotsam", "diameter": 0.002, "density": 1000.0, "count": 100},
+        {"name": "jetsam", "diameter": 0.002, "density": 2500.0, "count": 100}
+    ]);
+    case["mixing"] = json!({"cells": [2, 4]});
+    let id = submit(http, base, &case).await;
+    let (events, closed) =
+        read_events(http, base, &id, None, Duration::from_secs(60), |_| false).await;
+    assert!(closed);
+    assert_eq!(statuses(&events), ["queued", "running", "succeeded"]);
+    let progress: Vec<&Sse> = events.iter().filter(|e| e.event == "progress").collect();
+    assert!(progress.len() >= 5, "{events:?}");
+    for p in &progress {
+        let m = p.data["mixing_index"]
+            .as_f64()
+            .expect("a number for a binary bed");
+        assert!((-0.5..=1.5).contains(&m), "M = {m}");
+    }
+    let (status, served) = get(http, &format!("{base}/v1/jobs/{id}/result")).await;
+    assert_eq!(status, 200);
+    let series = served["mixing"]["series"]
+        .as_array()
+        .expect("mixing series");
+    assert_eq!(series.len(), progress.len());
+    assert!(served["mixing"]["fit"].is_string(), "{}", served["mixing"]);
+    let (status, listing) = get(http, &format!("{base}/v1/jobs/{id}/artifacts")).await;
+    assert_eq!(status, 200);
+    let names: Vec<&str> = listing["artifacts"]
+        .as_array()
+        .expect("artifacts")
+        .iter()
+        .filter_map(|a| a["name"].as_str())
+        .collect();
+    assert!(names.contains(&"mixing_index.csv") && names.contains(&"mixing_index.svg"));
     local.stop().await;
 }
 

@@ -3,6 +3,7 @@
 mod alloc;
 mod bench;
 mod remote;
+mod study;
 
 use std::path::{Path, PathBuf};
 
@@ -53,6 +54,40 @@ enum Command {
         #[command(subcommand)]
         which: bench::BenchCommand,
     },
+    /// Fit the mixing correlation to a sweep table (columns rho_star,d_star,u_star,ar,me);
+    /// writes DIR/correlation.json and DIR/parity.svg (see docs/mixing.md).
+    Correlate {
+        /// Sweep table (CSV with a header).
+        table: PathBuf,
+        /// Output folder (created if missing).
+        #[arg(long, default_value = ".")]
+        out: PathBuf,
+    },
+    /// Inverse use of a correlation: the largest density ratio (and the range
+    /// of aspect ratios) that still reaches a target Me.
+    Design {
+        /// Target equilibrium Lacey index, in (0, 1].
+        #[arg(long)]
+        target_me: f64,
+        /// correlation.json written by `spout correlate`.
+        #[arg(long)]
+        correlation: PathBuf,
+        /// Diameter ratio d_jetsam/d_flotsam.
+        #[arg(long)]
+        d_star: f64,
+        /// Gas velocity over minimum fluidization velocity (> 1).
+        #[arg(long)]
+        u_star: f64,
+        /// Aspect ratio static bed height / bed width.
+        #[arg(long)]
+        ar: f64,
+        /// Density ratio at which to give the AR range (default: the largest rho* found).
+        #[arg(long)]
+        rho_star: Option<f64>,
+        /// Print the design as JSON.
+        #[arg(long)]
+        json: bool,
+    },
     /// Server commands: submit, watch, status, list, cancel, result, demo.
     #[command(flatten)]
     Remote(remote::RemoteCommand),
@@ -76,6 +111,24 @@ fn main() {
         } => run(&case, &out, threads, quiet),
         Command::Validate { case } => validate(&case),
         Command::Bench { which } => bench::run(which),
+        Command::Correlate { table, out } => study::correlate(&table, &out),
+        Command::Design {
+            target_me,
+            correlation,
+            d_star,
+            u_star,
+            ar,
+            rho_star,
+            json,
+        } => study::design(&study::DesignArgs {
+            target_me,
+            correlation,
+            d_star,
+            u_star,
+            ar,
+            rho_star,
+            json,
+        }),
         Command::Remote(command) => remote::run(command),
     };
     if let Err(err) = outcome {

@@ -10,6 +10,7 @@ use std::io;
 use std::path::Path;
 
 use serde::Serialize;
+use spout_solver::mixing::{MixingFit, MixingReport};
 use spout_solver::result::particles_csv;
 use spout_solver::{RunResult, Simulation};
 
@@ -23,6 +24,10 @@ pub const PARTICLES_VTK: &str = "particles_final.vtk";
 pub const BED_HEIGHT_CSV: &str = "bed_height.csv";
 /// Chart of bed height over time.
 pub const BED_HEIGHT_SVG: &str = "bed_height.svg";
+/// Lacey index over time, `t,mixing_index` (binary mixtures only).
+pub const MIXING_INDEX_CSV: &str = "mixing_index.csv";
+/// Chart of the Lacey index over time with its fit (binary mixtures only).
+pub const MIXING_INDEX_SVG: &str = "mixing_index.svg";
 
 /// What the solver thread captures of the final state before the
 /// simulation is dropped.
@@ -62,6 +67,13 @@ pub fn write_all(
     std::fs::write(dir.join(PARTICLES_VTK), &state.particles_vtk)?;
     std::fs::write(dir.join(BED_HEIGHT_CSV), bed_height_csv(result))?;
     std::fs::write(dir.join(BED_HEIGHT_SVG), bed_height_svg(result))?;
+    if let Some(mixing) = &result.mixing {
+        std::fs::write(dir.join(MIXING_INDEX_CSV), mixing_index_csv(mixing))?;
+        std::fs::write(
+            dir.join(MIXING_INDEX_SVG),
+            mixing_index_svg(&result.name, mixing),
+        )?;
+    }
     Ok(())
 }
 
@@ -224,18 +236,48 @@ fn tick_label(v: f64) -> String {
 /// A self-contained SVG line chart of `[x, y]` points (hand-written: no fonts
 /// or native libraries needed to produce it).
 pub fn line_chart_svg(title: &str, x_label: &str, y_label: &str, points: &[[f64; 2]]) -> String {
+    chart_svg(
+        title,
+        x_label,
+        y_label,
+        &[ChartSeries {
+            points,
+            colour: "#1f77b4",
+            markers: false,
+        }],
+    )
+}
+
+/// One series of [`chart_svg`].
+#[derive(Debug, Clone, Copy)]
+pub struct ChartSeries<'a> {
+    /// `[x, y]` points.
+    pub points: &'a [[f64; 2]],
+    /// SVG colour, e.g. `"#1f77b4"`.
+    pub colour: &'a str,
+    /// Circles at the points instead of a polyline.
+    pub markers: bool,
+}
+
+/// A self-contained SVG chart of several series on shared axes.
+pub fn chart_svg(title: &str, x_label: &str, y_label: &str, series: &[ChartSeries<'_>]) -> String {
     const W: f64 = 640.0;
     const H: f64 = 400.0;
     const LEFT: f64 = 80.0;
     const RIGHT: f64 = 20.0;
     const TOP: f64 = 40.0;
     const BOTTOM: f64 = 50.0;
-    let finite: Vec<[f64; 2]> = points
+    let finite: Vec<Vec<[f64; 2]>> = series
         .iter()
-        .copied()
-        .filter(|p| p[0].is_finite() && p[1].is_finite())
+        .map(|s| {
+            s.points
+                .iter()
+                .copied()
+                .filter(|p| p[0].is_finite() && p[1].is_finite())
+                .collect()
+        })
         .collect();
-    let (mut x0, mut x1, mut y0, mut y1) = finite.iter().fold(
+    let (mut x0, mut x1, mut y0, mut y1) = finite.iter().flatten().fold(
         (
             f64::INFINITY,
             f64::NEG_INFINITY,
@@ -244,7 +286,7 @@ pub fn line_chart_svg(title: &str, x_label: &str, y_label: &str, points: &[[f64;
         ),
         |(a, b, c, d), p| (a.min(p[0]), b.max(p[0]), c.min(p[1]), d.max(p[1])),
     );
-    if finite.is_empty() {
+    if finite.iter().all(|f| f.is_empty()) {
         (x0, x1, y0, y1) = (0.0, 1.0, 0.0, 1.0);
     }
     if x1 - x0 <= 0.0 {
@@ -308,17 +350,89 @@ pub fn line_chart_svg(title: &str, x_label: &str, y_label: &str, points: &[[f64;
         (TOP + H - BOTTOM) / 2.0,
         escape(y_label)
     );
-    let path: Vec<String> = finite
-        .iter()
-        .map(|p| format!("{:.2},{:.2}", sx(p[0]), sy(p[1])))
-        .collect();
-    let _ = writeln!(
-        svg,
-        r##"<polyline fill="none" stroke="#1f77b4" stroke-width="2" points="{}"/>"##,
-        path.join(" ")
-    );
+    for (s, points) in series.iter().zip(&finite) {
+        let colour = escape(s.colour);
+        if s.markers {
+            for p in points {
+                let _ = writeln!(
+                    svg,
+                    r#"<circle cx="{:.2}" cy="{:.2}" r="3" fill="{colour}"/>"#,
+                    sx(p[0]),
+                    sy(p[1])
+                );
+            }
+        } else {
+            let path: Vec<String> = points
+                .iter()
+                .map(|p| format!("{:.2},{:.2}", sx(p[0]), sy(p[1])))
+                .collect();
+            let _ = writeln!(
+                svg,
+                r#"<polyline fill="none" stroke="{colour}" stroke-width="2" points="{}"/>"#,
+                path.join(" ")
+            );
+        }
+    }
     svg.push_str("</svg>\n");
     svg
+}
+
+/// `t,M` rows of the mixing-index series (s, −).
+pub fn mixing_index_csv(mixing: &MixingReport) -> String {
+    let mut out = String::from("t,mixing_index\n");
+    for [t, m] in &mixing.series {
+        let _ = writeln!(out, "{t:.6e},{m:.6e}");
+    }
+    out
+}
+
+/// SVG chart of the Lacey index against time, with the fitted
+/// M(t) = Me − (Me − M0)·exp(−λt) when the fit converged.
+pub fn mixing_index_svg(name: &str, mixing: &MixingReport) -> String {
+    let fitted: Vec<[f64; 2]> = match mixing.fit {
+        MixingFit::Converged {
+            initial,
+            equilibrium,
+            decay_rate,
+            ..
+        } => {
+            let t0 = mixing.series.first().map_or(0.0, |p| p[0]);
+            let t1 = mixing.series.last().map_or(0.0, |p| p[0]);
+            (0..=100)
+                .map(|k| {
+                    let t = t0 + (t1 - t0) * k as f64 / 100.0;
+                    let m = equilibrium - (equilibrium - initial) * (-decay_rate * (t - t0)).exp();
+                    [t, m]
+                })
+                .collect()
+        }
+        MixingFit::NotConverged { .. } => Vec::new(),
+    };
+    let title = match &mixing.fit {
+        MixingFit::Converged {
+            equilibrium,
+            decay_rate,
+            ..
+        } => format!("{name}: Lacey index (Me = {equilibrium:.3}, lambda = {decay_rate:.3} 1/s)"),
+        MixingFit::NotConverged { .. } => format!("{name}: Lacey index (fit not converged)"),
+    };
+    chart_svg(
+        &title,
+        "t (s)",
+        "mixing index M (-)",
+        &[
+            ChartSeries {
+                points: &mixing.series,
+                colour: "#1f77b4",
+                markers: false,
+            },
+            ChartSeries {
+                points: &fitted,
+                colour: "#d62728",
+                markers: false,
+            },
+        ],
+    )
 }
 
 #[cfg(test)]
@@ -357,6 +471,30 @@ mod tests {
         let points = svg.split("points=\"").nth(1).unwrap_or("");
         let points = points.split('"').next().unwrap_or("");
         assert_eq!(points.split(' ').count(), 3);
+    }
+
+    #[test]
+    fn mixing_chart_draws_the_series_and_the_converged_fit() {
+        let series: Vec<[f64; 2]> = (0..50)
+            .map(|k| {
+                let t = 0.02 * k as f64;
+                [t, 0.8 - 0.7 * (-3.0 * t).exp()]
+            })
+            .collect();
+        let fit = spout_solver::mixing::fit_mixing_curve(&series);
+        assert!(matches!(fit, MixingFit::Converged { .. }), "{fit:?}");
+        let report = MixingReport {
+            series,
+            cells_used: 60,
+            cells_total: 60,
+            fit,
+        };
+        let svg = mixing_index_svg("case", &report);
+        assert_eq!(svg.matches("<polyline").count(), 2);
+        assert!(svg.contains("Me = 0.800"), "{svg}");
+        let csv = mixing_index_csv(&report);
+        assert_eq!(csv.lines().count(), 51);
+        assert!(csv.starts_with("t,mixing_index\n"));
     }
 
     #[test]

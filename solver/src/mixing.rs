@@ -589,3 +589,348 @@ pub fn equilibrium_check_due(n: usize) -> bool {
     let bucket = |n: usize| ((n as f64 / EQUILIBRIUM_MIN_SAMPLES as f64).log2() * 20.0).floor();
     n == EQUILIBRIUM_MIN_SAMPLES || (n > EQUILIBRIUM_MIN_SAMPLES && bucket(n) != bucket(n - 1))
 }
+
+// ---------------------------------------------------------------------------
+// The mixing correlation and its inverse use.
+
+/// The correlation's form, as written to `correlation.json`.
+pub const CORRELATION_FORM: &str =
+    "Me = a * rho_star^b * d_star^c * ar^e * (1 - exp(-g * (u_star - 1)))";
+
+/// One case of a sweep: the bed's dimensionless groups and its equilibrium index.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct SweepRow {
+    /// ρ* = ρ_jetsam/ρ_flotsam, −.
+    pub rho_star: f64,
+    /// d* = d_jetsam/d_flotsam, −.
+    pub d_star: f64,
+    /// u* = u/u_mf, − (> 1: the bed must be fluidized).
+    pub u_star: f64,
+    /// AR = static bed height / bed width, −.
+    pub ar: f64,
+    /// Me: equilibrium Lacey index, −.
+    pub me: f64,
+}
+
+/// The parameters of [`CORRELATION_FORM`] (all −).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct CorrelationParams {
+    /// Prefactor a: Me of ρ* = d* = AR = 1 far above u_mf.
+    pub a: f64,
+    /// Exponent b of ρ*.
+    pub b: f64,
+    /// Exponent c of d*.
+    pub c: f64,
+    /// Exponent e of AR.
+    pub e: f64,
+    /// Rate g of the approach to full agitation with u* − 1.
+    pub g: f64,
+}
+
+impl CorrelationParams {
+    fn from_slice(v: &[f64]) -> CorrelationParams {
+        CorrelationParams {
+            a: v[0],
+            b: v[1],
+            c: v[2],
+            e: v[3],
+            g: v[4],
+        }
+    }
+
+    /// Me predicted for (ρ*, d*, u*, AR), −.
+    pub fn predict(&self, rho_star: f64, d_star: f64, u_star: f64, ar: f64) -> f64 {
+        self.a
+            * rho_star.powf(self.b)
+            * d_star.powf(self.c)
+            * ar.powf(self.e)
+            * (1.0 - (-self.g * (u_star - 1.0)).exp())
+    }
+}
+
+/// Smallest and largest value of each group in the fitted data (the range
+/// where the correlation is an interpolation).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct DataRanges {
+    pub rho_star: [f64; 2],
+    pub d_star: [f64; 2],
+    pub u_star: [f64; 2],
+    pub ar: [f64; 2],
+    pub me: [f64; 2],
+}
+
+/// A fitted mixing correlation (`correlation.json`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Correlation {
+    /// [`CORRELATION_FORM`].
+    pub form: String,
+    /// Fitted parameters.
+    pub parameters: CorrelationParams,
+    /// Their standard errors, sqrt(diag(s²(JᵀJ)⁻¹)).
+    pub std_err: CorrelationParams,
+    /// Coefficient of determination over the rows, −.
+    pub r2: f64,
+    /// Residual standard deviation s, −.
+    pub residual_std: f64,
+    /// Rows fitted.
+    pub rows: usize,
+    /// Range of each group in the data.
+    pub ranges: DataRanges,
+}
+
+struct CorrelationModel<'a> {
+    rows: &'a [SweepRow],
+}
+
+impl Model for CorrelationModel<'_> {
+    fn points(&self) -> usize {
+        self.rows.len()
+    }
+    fn observed(&self, i: usize) -> f64 {
+        self.rows[i].me
+    }
+    fn predict(&self, theta: &[f64], i: usize, grad: &mut [f64]) -> f64 {
+        let r = &self.rows[i];
+        let (a, b, c, e, g) = (theta[0], theta[1], theta[2], theta[3], theta[4]);
+        let power = r.rho_star.powf(b) * r.d_star.powf(c) * r.ar.powf(e);
+        let decay = (-g * (r.u_star - 1.0)).exp();
+        let f = a * power * (1.0 - decay);
+        grad[0] = power * (1.0 - decay);
+        grad[1] = f * r.rho_star.ln();
+        grad[2] = f * r.d_star.ln();
+        grad[3] = f * r.ar.ln();
+        grad[4] = a * power * (r.u_star - 1.0) * decay;
+        f
+    }
+}
+
+fn range(values: impl Iterator<Item = f64>) -> [f64; 2] {
+    values.fold([f64::INFINITY, f64::NEG_INFINITY], |[lo, hi], v| {
+        [lo.min(v), hi.max(v)]
+    })
+}
+
+/// Fits [`CORRELATION_FORM`] to sweep rows by Levenberg–Marquardt (the same
+/// machinery as [`fit_mixing_curve`]). Start values: for each of a few g
+/// (0.5, 1, 2, 4, 8), a, b, c, e from the linear least-squares fit of
+/// ln Me − ln(1 − e^(−g(u*−1))) on ln ρ*, ln d*, ln AR; the g with the
+/// smallest residual starts the nonlinear fit.
+///
+/// Every row needs ρ*, d*, AR > 0, u* > 1 and Me > 0; each of ρ*, d*, AR and
+/// u* must vary over the rows (else its parameter is not identifiable).
+pub fn fit_correlation(rows: &[SweepRow]) -> Result<Correlation, MixingError> {
+    for (i, r) in rows.iter().enumerate() {
+        let ok = [r.rho_star, r.d_star, r.ar, r.me]
+            .iter()
+            .all(|v| v.is_finite() && *v > 0.0)
+            && r.u_star.is_finite()
+            && r.u_star > 1.0;
+        if !ok {
+            return Err(MixingError::Data(format!(
+                "row {}: need rho_star, d_star, ar, me > 0 and u_star > 1, got {r:?}",
+                i + 1
+            )));
+        }
+    }
+    if rows.len() <= 5 {
+        return Err(MixingError::Data(format!(
+            "{} rows cannot determine 5 parameters (need at least 6)",
+            rows.len()
+        )));
+    }
+    let ranges = DataRanges {
+        rho_star: range(rows.iter().map(|r| r.rho_star)),
+        d_star: range(rows.iter().map(|r| r.d_star)),
+        u_star: range(rows.iter().map(|r| r.u_star)),
+        ar: range(rows.iter().map(|r| r.ar)),
+        me: range(rows.iter().map(|r| r.me)),
+    };
+    for (name, [lo, hi]) in [
+        ("rho_star", ranges.rho_star),
+        ("d_star", ranges.d_star),
+        ("u_star", ranges.u_star),
+        ("ar", ranges.ar),
+    ] {
+        if hi <= lo {
+            return Err(MixingError::Data(format!(
+                "{name} is {lo} in every row: its parameter cannot be fitted; vary it in the sweep"
+            )));
+        }
+    }
+    let mut best: Option<(f64, Vec<f64>)> = None;
+    for g in [0.5, 1.0, 2.0, 4.0, 8.0] {
+        if let Some((ssr, theta)) = log_linear_start(rows, g)
+            && best.as_ref().is_none_or(|(s, _)| ssr < *s)
+        {
+            best = Some((ssr, theta));
+        }
+    }
+    let start = best
+        .map(|(_, theta)| theta)
+        .ok_or_else(|| MixingError::Data("the rows give no starting point (singular)".into()))?;
+    let model = CorrelationModel { rows };
+    let fit = least_squares(&model, &start).map_err(MixingError::Data)?;
+    Ok(Correlation {
+        form: CORRELATION_FORM.to_string(),
+        parameters: CorrelationParams::from_slice(&fit.theta),
+        std_err: CorrelationParams::from_slice(&fit.std_err),
+        r2: fit.r2,
+        residual_std: fit.residual_std,
+        rows: rows.len(),
+        ranges,
+    })
+}
+
+/// Linear least squares of ln Me − ln S(g) on [1, ln ρ*, ln d*, ln AR]:
+/// returns (SSR in Me, [a, b, c, e, g]).
+fn log_linear_start(rows: &[SweepRow], g: f64) -> Option<(f64, Vec<f64>)> {
+    let n = rows.len();
+    let x = DMatrix::from_fn(n, 4, |i, k| {
+        let r = &rows[i];
+        match k {
+            0 => 1.0,
+            1 => r.rho_star.ln(),
+            2 => r.d_star.ln(),
+            _ => r.ar.ln(),
+        }
+    });
+    let y = DVector::from_fn(n, |i, _| {
+        let r = &rows[i];
+        r.me.ln() - (1.0 - (-g * (r.u_star - 1.0)).exp()).ln()
+    });
+    let beta = (x.transpose() * &x).cholesky()?.solve(&(x.transpose() * y));
+    let theta = vec![beta[0].exp(), beta[1], beta[2], beta[3], g];
+    let p = CorrelationParams::from_slice(&theta);
+    let ssr = rows
+        .iter()
+        .map(|r| (p.predict(r.rho_star, r.d_star, r.u_star, r.ar) - r.me).powi(2))
+        .sum::<f64>();
+    ssr.is_finite().then_some((ssr, theta))
+}
+
+/// The values of one group for which the correlation reaches a target Me,
+/// an interval [min, max] (`None` = unbounded on that side).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Reach {
+    /// Smallest value that reaches the target (`None`: any small value does).
+    pub min: Option<f64>,
+    /// Largest value that reaches the target (`None`: any large value does).
+    pub max: Option<f64>,
+    /// No positive value reaches the target.
+    pub none: bool,
+}
+
+/// The inverse use of a correlation for one bed.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Design {
+    /// Target equilibrium index, −.
+    pub target_me: f64,
+    /// The ρ* that reach the target at the given d*, u*, AR.
+    pub rho_star: Reach,
+    /// The correlation's Me at `rho_star.max` (the largest ρ*), −.
+    pub predicted_me_at_rho_star_max: Option<f64>,
+    /// The AR that reach the target at ρ* = `ar_at_rho_star`, d* and u*.
+    pub ar: Reach,
+    /// The ρ* of the AR range: the one asked for, else the largest (or
+    /// smallest) ρ* found, else 1, −.
+    pub ar_at_rho_star: f64,
+    /// Whether the ρ* and AR bounds lie inside the fitted data's ranges
+    /// (else they are extrapolations).
+    pub within_data: bool,
+}
+
+impl Correlation {
+    /// Me predicted for (ρ*, d*, u*, AR), −.
+    pub fn predict(&self, rho_star: f64, d_star: f64, u_star: f64, ar: f64) -> f64 {
+        self.parameters.predict(rho_star, d_star, u_star, ar)
+    }
+
+    /// The inverse design: the largest ρ* that still reaches `target_me`
+    /// for the given d*, u*, AR, and the range of AR that does (at `rho_star`
+    /// if given, else at that largest ρ*).
+    ///
+    /// The form is a power law in ρ* (and in AR), so Me is monotonic in ρ*
+    /// with the sign of b (in AR with the sign of e) and each bound is the
+    /// unique root of Me(x) = target, solved in closed form:
+    /// x = (target / (Me at x = 1))^(1/exponent). With b < 0 (heavier jetsam
+    /// segregates more, the usual case) the ρ* that reach the target are
+    /// (0, ρ*_max]; with b > 0 they are [ρ*_min, ∞) and there is no largest.
+    pub fn design(
+        &self,
+        target_me: f64,
+        d_star: f64,
+        u_star: f64,
+        ar: f64,
+        rho_star: Option<f64>,
+    ) -> Result<Design, MixingError> {
+        if !(target_me.is_finite() && target_me > 0.0 && target_me <= 1.0) {
+            return Err(MixingError::Data(format!(
+                "the target Me must lie in (0, 1], got {target_me}"
+            )));
+        }
+        for (name, v) in [("d_star", d_star), ("ar", ar)] {
+            if !(v.is_finite() && v > 0.0) {
+                return Err(MixingError::Data(format!("{name} must be > 0, got {v}")));
+            }
+        }
+        if !(u_star.is_finite() && u_star > 1.0) {
+            return Err(MixingError::Data(format!(
+                "u_star must be > 1 (a fluidized bed), got {u_star}"
+            )));
+        }
+        if let Some(r) = rho_star
+            && !(r.is_finite() && r > 0.0)
+        {
+            return Err(MixingError::Data(format!("rho_star must be > 0, got {r}")));
+        }
+        let p = &self.parameters;
+        let reach = |base: f64, exponent: f64| -> Reach {
+            // Me(x) = base·x^exponent ≥ target.
+            if !(base.is_finite() && base > 0.0) {
+                return Reach {
+                    min: None,
+                    max: None,
+                    none: true,
+                };
+            }
+            if exponent == 0.0 {
+                let all = base >= target_me;
+                return Reach {
+                    min: None,
+                    max: None,
+                    none: !all,
+                };
+            }
+            let root = (target_me / base).powf(1.0 / exponent);
+            if exponent < 0.0 {
+                Reach {
+                    min: None,
+                    max: Some(root),
+                    none: false,
+                }
+            } else {
+                Reach {
+                    min: Some(root),
+                    max: None,
+                    none: false,
+                }
+            }
+        };
+        let rho = reach(p.predict(1.0, d_star, u_star, ar), p.b);
+        let rho_for_ar = rho_star.or(rho.max).or(rho.min).unwrap_or(1.0);
+        let ar_reach = reach(p.predict(rho_for_ar, d_star, u_star, 1.0), p.e);
+        let inside = |v: Option<f64>, [lo, hi]: [f64; 2]| v.is_none_or(|v| v >= lo && v <= hi);
+        let within_data = inside(rho.max, self.ranges.rho_star)
+            && inside(rho.min, self.ranges.rho_star)
+            && inside(ar_reach.max, self.ranges.ar)
+            && inside(ar_reach.min, self.ranges.ar);
+        Ok(Design {
+            target_me,
+            predicted_me_at_rho_star_max: rho.max.map(|r| p.predict(r, d_star, u_star, ar)),
+            rho_star: rho,
+            ar: ar_reach,
+            ar_at_rho_star: rho_for_ar,
+            within_data,
+        })
+    }
+}
