@@ -11,6 +11,7 @@ use anyhow::{Context, Result, bail};
 use clap::{Parser, Subcommand};
 use indicatif::{ProgressBar, ProgressStyle};
 use spout_server::artifacts;
+use spout_solver::mixing::MixingFit;
 use spout_solver::result::SettleReport;
 use spout_solver::{Case, CaseError, Control, Observer, Sample, Simulation};
 
@@ -187,8 +188,11 @@ impl Observer for ProgressObserver {
 
     fn sample(&mut self, _sim: &Simulation, s: &Sample) -> Control {
         self.bar.set_position((s.fraction * 1000.0).round() as u64);
+        let mixing = s
+            .mixing_index
+            .map_or(String::new(), |m| format!("  M = {m:.3}"));
         self.bar.set_message(format!(
-            "t = {:.3} s  bed height {:.4} m  max speed {:.3e} m/s",
+            "t = {:.3} s  bed height {:.4} m  max speed {:.3e} m/s{mixing}",
             s.t, s.bed_height, s.max_speed
         ));
         Control::Continue
@@ -238,6 +242,23 @@ fn run(path: &Path, out: &Path, threads: Option<usize>, quiet: bool) -> Result<(
     // state (CSV and VTK), the bed-height series (CSV) and its chart (SVG).
     artifacts::write_all(out, &json, &result, &state)
         .with_context(|| format!("writing results to {}", out.display()))?;
+    if let Some(mixing) = &result.mixing {
+        match &mixing.fit {
+            MixingFit::Converged {
+                equilibrium,
+                equilibrium_std_err,
+                decay_rate,
+                decay_rate_std_err,
+                ..
+            } => eprintln!(
+                "mixing: Me = {equilibrium:.4} ± {equilibrium_std_err:.4}, \
+                 lambda = {decay_rate:.4} ± {decay_rate_std_err:.4} 1/s"
+            ),
+            MixingFit::NotConverged { reason } => {
+                eprintln!("mixing: M(t) not fitted: {reason}")
+            }
+        }
+    }
     eprintln!(
         "done: {:.3} s simulated in {:.1} s wall ({:.2e} particle-steps/s); bed height {:.4} m; \
          wrote {}",

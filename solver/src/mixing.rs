@@ -464,7 +464,7 @@ pub fn fit_mixing_curve(series: &[[f64; 2]]) -> MixingFit {
             (lo.min(p[1]), hi.max(p[1]))
         });
     if hi - lo <= 0.0 {
-        return not(format!("the series is flat: every sample is {lo}"));
+        return not(format!("the series is flat: every sample is {lo:.6}"));
     }
     let t0 = series[0][0];
     let span = series[n - 1][0] - t0;

@@ -133,3 +133,54 @@ fn mixing_fields_have_defaults_and_are_validated() {
     );
     c.validate().expect("valid");
 }
+
+/// A closed box of elastic, frictionless spheres shaken hard (random
+/// velocities of up to 0.6 m/s, a granular gas): starting segregated, the
+/// species mix for real, M rises from < 0.2 to above 0.6, and with
+/// `run.stop_at_equilibrium` the run ends early once Me is stable.
+#[test]
+fn a_shaken_segregated_box_mixes_and_stops_at_equilibrium() {
+    use nalgebra::Vector3;
+    use rand::{Rng, SeedableRng};
+    let mut case = binary_case("segregated");
+    case["bed"]["height"] = json!(0.06);
+    case["contact"] = json!({"stiffness": 1000.0, "restitution": 1.0, "friction": 0.0,
+        "wall_restitution": 1.0, "wall_friction": 0.0});
+    case["run"] = json!({"duration": 3.0, "sample_interval": 0.01, "seed": 5,
+        "stop_at_equilibrium": true});
+    let mut scene = common::scene(case);
+    scene.closed_top = true;
+    let mut particles = Simulation::new(scene.clone()).particles().clone();
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(9);
+    for v in particles.velocity.iter_mut() {
+        *v = Vector3::new(
+            rng.gen_range(-0.6..0.6),
+            rng.gen_range(-0.6..0.6),
+            rng.gen_range(-0.6..0.6),
+        );
+    }
+    let mut sim = Simulation::with_particles(scene, particles);
+    let mut rec = Recorder::default();
+    let result = sim.run(&mut rec).expect("runs");
+    let mixing = result.mixing.expect("binary");
+    let first = mixing.series[0][1];
+    assert!(first < 0.2, "starts segregated: M0 = {first}");
+    assert_eq!(result.status, RunStatus::Equilibrium, "{:?}", mixing.fit);
+    assert!(
+        result.simulated_time < 3.0 - 0.1,
+        "stopped early: {}",
+        result.simulated_time
+    );
+    match mixing.fit {
+        MixingFit::Converged {
+            equilibrium,
+            decay_rate,
+            ..
+        } => {
+            // Heavier jetsam sinks in the gravitating gas: mixed, not fully.
+            assert!(equilibrium > 0.6 && equilibrium < 1.1, "Me = {equilibrium}");
+            assert!(decay_rate * result.simulated_time >= 3.0);
+        }
+        other => panic!("{other:?}"),
+    }
+}
