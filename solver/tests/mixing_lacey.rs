@@ -151,3 +151,13 @@ fn the_volume_fraction_weights_big_particles_by_their_volume() {
     let m = lacey_index(&pos, &jet, &d, region, [2, 1], 10, MixingFraction::Volume).expect("ok");
     assert!(m.value.expect("defined").abs() < 1e-12, "{m:?}");
 }
+
+#[test]
+fn the_region_spans_the_bed_width_and_reaches_the_highest_particle_top() {
+    let ys = [0.001, 0.004, 0.0125, 0.003];
+    let radii = [0.001, 0.001, 0.0015, 0.001];
+    let r = Region::of_bed(0.15, &ys, &radii).expect("particles");
+    assert_eq!((r.x_min, r.x_max, r.y_min), (0.0, 0.15, 0.0));
+    assert!((r.y_max - 0.014).abs() < 1e-15, "{r:?}");
+    assert!(Region::of_bed(0.15, &[], &[]).is_none());
+}
