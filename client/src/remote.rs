@@ -541,8 +541,10 @@ async fn demo(db: PathBuf, data_dir: PathBuf, out: PathBuf, case: Option<PathBuf
             eprintln!("  {}", path.display());
         }
         eprintln!(
-            "mixing index and pressure drop charts appear once the gas phase and the mixing \
-             analysis exist; for now the bed-height chart is {}",
+            "charts: {} (Lacey index over time, with the fitted exponential when it \
+             converged) and {}; the pressure-drop chart appears once the gas phase is \
+             coupled to the particles",
+            out.join("mixing_index.svg").display(),
             out.join("bed_height.svg").display()
         );
         Ok(())
