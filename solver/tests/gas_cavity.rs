@@ -7,7 +7,7 @@
 //! the implicit predictor) until the largest velocity change per step is
 //! below 1e-7 of the lid speed.
 
-use spout_solver::gas::{GasConfig, GasSolver, Inlet, Top};
+use spout_solver::gas::{GasConfig, GasSolver, Inlet, Top, Turbulence};
 
 const U_PATH: &str = concat!(
     env!("CARGO_MANIFEST_DIR"),
@@ -44,6 +44,7 @@ fn cavity(re: f64, n: usize) -> GasSolver {
         inlet: Inlet::Closed,
         top: Top::Lid { velocity: 1.0 },
         dt: 0.05,
+        turbulence: Turbulence::Laminar,
     };
     let mut gas = GasSolver::new(&cfg).unwrap();
     let stats = gas.run_to_steady(4000, 1e-7).unwrap();

@@ -6,7 +6,7 @@
 //! at every step (and therefore at the steady state), and a change of the
 //! porosity field shows up as exactly −∫∂ε/∂t dV in the flow balance.
 
-use spout_solver::gas::{GasConfig, GasError, GasSolver, Inlet, Top};
+use spout_solver::gas::{GasConfig, GasError, GasSolver, Inlet, Top, Turbulence};
 
 fn jet_config() -> GasConfig {
     GasConfig {
@@ -25,6 +25,7 @@ fn jet_config() -> GasConfig {
         },
         top: Top::Outlet { pressure: 0.0 },
         dt: 0.2,
+        turbulence: Turbulence::Laminar,
     }
 }
 

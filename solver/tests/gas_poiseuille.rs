@@ -7,7 +7,7 @@
 //! 1% of its peak 1.5U, and the pressure gradient the Hagen–Poiseuille value
 //! plus the hydrostatic head, dp/dy = −12μU/W² − ρg, within 1%.
 
-use spout_solver::gas::{GasConfig, GasSolver, Inlet, Top};
+use spout_solver::gas::{GasConfig, GasSolver, Inlet, Top, Turbulence};
 
 #[test]
 fn developed_channel_flow_is_the_poiseuille_parabola() {
@@ -24,6 +24,7 @@ fn developed_channel_flow_is_the_poiseuille_parabola() {
         inlet: Inlet::Uniform { velocity: u_in },
         top: Top::Outlet { pressure: 0.0 },
         dt: 0.2,
+        turbulence: Turbulence::Laminar,
     };
     let mut gas = GasSolver::new(&cfg).unwrap();
     let stats = gas.run_to_steady(5000, 1e-9).unwrap();

@@ -9,7 +9,9 @@
 //! 2. `predict_u`, `predict_v` — implicit momentum predictor
 //!    ([`momentum`]), sparse LU;
 //! 3. `project` — pressure correction ([`pressure`]), sparse Cholesky;
-//! 4. `check` — finiteness guard and [`StepStats`] (continuity residual,
+//! 4. `solve_turbulence` — k and ε_d, then μ_t ([`turbulence`]; skipped
+//!    when laminar), sparse LU;
+//! 5. `check` — finiteness guard and [`StepStats`] (continuity residual,
 //!    steadiness, flow rates).
 //!
 //! Units: SI throughout — m, s, kg/m³, Pa·s, Pa, m/s.
@@ -19,9 +21,11 @@ pub mod grid;
 mod linsys;
 pub mod momentum;
 pub mod pressure;
+pub mod turbulence;
 
 pub use boundary::{Inlet, Top};
 pub use grid::Grid;
+pub use turbulence::Turbulence;
 
 use linsys::{LltSolver, LuSolver, Stencil};
 
@@ -50,6 +54,8 @@ pub struct GasConfig {
     pub top: Top,
     /// Time step Δt, s.
     pub dt: f64,
+    /// Laminar or standard k–ε.
+    pub turbulence: Turbulence,
 }
 
 /// Why the gas solver refused a configuration or stopped.
@@ -111,6 +117,7 @@ pub struct GasSolver {
     gravity: [f64; 2],
     dt: f64,
     top: Top,
+    turbulence: Turbulence,
     step: u64,
     time: f64,
     // State (see grid.rs for the layout).
@@ -130,6 +137,16 @@ pub struct GasSolver {
     src_v: Vec<f64>,
     beta_u: Vec<f64>,
     beta_v: Vec<f64>,
+    // Turbulence (cells): k (m²/s²), ε_d (m²/s³), μ_t (Pa·s), ε·μ_eff.
+    k: Vec<f64>,
+    diss: Vec<f64>,
+    mu_t: Vec<f64>,
+    emu: Vec<f64>,
+    gamma: Vec<f64>,
+    prod: Vec<f64>,
+    wall_diss: Vec<f64>,
+    k_in: Vec<f64>,
+    diss_in: Vec<f64>,
     // Work arrays.
     gu: Vec<f64>,
     gv: Vec<f64>,
@@ -138,12 +155,15 @@ pub struct GasSolver {
     phi: Vec<f64>,
     rhs_u: Vec<f64>,
     rhs_v: Vec<f64>,
+    rhs_c: Vec<f64>,
     st_u: Stencil,
     st_v: Stencil,
     st_p: Stencil,
+    st_c: Stencil,
     lu_u: LuSolver,
     lu_v: LuSolver,
     llt_p: LltSolver,
+    lu_c: LuSolver,
 }
 
 fn config_error(field: &'static str, message: impl Into<String>) -> GasError {
@@ -208,6 +228,20 @@ impl GasConfig {
             Top::Outlet { pressure } => pressure,
             Top::Lid { velocity } => velocity,
         };
+        if let Turbulence::KEpsilon {
+            intensity,
+            length_scale,
+        } = self.turbulence
+            && !(intensity.is_finite()
+                && intensity > 0.0
+                && length_scale.is_finite()
+                && length_scale > 0.0)
+        {
+            return Err(config_error(
+                "turbulence",
+                "intensity and length_scale must be finite and > 0",
+            ));
+        }
         if !top_value.is_finite() {
             return Err(config_error("top", "must be finite"));
         }
@@ -242,13 +276,38 @@ impl GasSolver {
         let lu_u = LuSolver::new(&st_u).map_err(setup_error)?;
         let lu_v = LuSolver::new(&st_v).map_err(setup_error)?;
         let llt_p = LltSolver::new(&st_p).map_err(setup_error)?;
+        let st_c = Stencil::new(nx, ny).map_err(setup_error)?;
+        let lu_c = LuSolver::new(&st_c).map_err(setup_error)?;
         let mut v = vec![0.0; nv];
-        for (i, vin) in boundary::inlet_velocities(&cfg.inlet, &grid)
-            .into_iter()
-            .enumerate()
-        {
-            v[grid.vf(i, 0)] = vin;
+        let v_in = boundary::inlet_velocities(&cfg.inlet, &grid);
+        for (i, vin) in v_in.iter().enumerate() {
+            v[grid.vf(i, 0)] = *vin;
         }
+        let (mut k, mut diss) = (vec![0.0; nc], vec![1.0; nc]);
+        let (mut k_in, mut diss_in) = (vec![0.0; nx], vec![0.0; nx]);
+        let mut mu_t = vec![0.0; nc];
+        if let Turbulence::KEpsilon {
+            intensity,
+            length_scale,
+        } = cfg.turbulence
+        {
+            let lid = match cfg.top {
+                Top::Lid { velocity } => velocity.abs(),
+                Top::Outlet { .. } => 0.0,
+            };
+            let speed = v_in.iter().fold(lid, |m, x| m.max(x.abs()));
+            let (k0, d0) = turbulence::inflow_turbulence(speed, intensity, length_scale);
+            k.fill(k0);
+            diss.fill(d0);
+            for i in 0..nx {
+                (k_in[i], diss_in[i]) =
+                    turbulence::inflow_turbulence(v_in[i], intensity, length_scale);
+            }
+            let mt = (cfg.density * turbulence::C_MU * k0 * k0 / d0)
+                .min(turbulence::MAX_VISCOSITY_RATIO * cfg.viscosity);
+            mu_t.fill(mt);
+        }
+        let emu = mu_t.iter().map(|m| cfg.viscosity + m).collect();
         let mut p = vec![0.0; nc];
         if let Top::Outlet { pressure } = cfg.top {
             for j in 0..ny {
@@ -265,6 +324,7 @@ impl GasSolver {
             gravity: cfg.gravity,
             dt: cfg.dt,
             top: cfg.top,
+            turbulence: cfg.turbulence,
             step: 0,
             time: 0.0,
             u: vec![0.0; nu],
@@ -282,6 +342,15 @@ impl GasSolver {
             src_v: vec![0.0; nv],
             beta_u: vec![0.0; nu],
             beta_v: vec![0.0; nv],
+            k,
+            diss,
+            mu_t,
+            emu,
+            gamma: vec![0.0; nc],
+            prod: vec![0.0; nc],
+            wall_diss: vec![f64::NAN; nc],
+            k_in,
+            diss_in,
             gu: vec![0.0; nu],
             gv: vec![0.0; nv],
             wu: vec![0.0; nu],
@@ -289,12 +358,15 @@ impl GasSolver {
             phi: vec![0.0; nc],
             rhs_u: vec![0.0; (nx - 1) * ny],
             rhs_v: vec![0.0; nx * (ny - 1)],
+            rhs_c: vec![0.0; nc],
             st_u,
             st_v,
             st_p,
+            st_c,
             lu_u,
             lu_v,
             llt_p,
+            lu_c,
         })
     }
 
@@ -328,6 +400,21 @@ impl GasSolver {
         &self.p
     }
 
+    /// Turbulent kinetic energy k at cell centres, m²/s² (0 when laminar).
+    pub fn k(&self) -> &[f64] {
+        &self.k
+    }
+
+    /// Turbulent dissipation rate ε_d at cell centres, m²/s³.
+    pub fn dissipation(&self) -> &[f64] {
+        &self.diss
+    }
+
+    /// Turbulent viscosity μ_t at cell centres, Pa·s (0 when laminar).
+    pub fn turbulent_viscosity(&self) -> &[f64] {
+        &self.mu_t
+    }
+
     /// Porosity at cell centres (dimensionless).
     pub fn porosity(&self) -> &[f64] {
         &self.eps
@@ -357,6 +444,7 @@ impl GasSolver {
         self.eps_u_old.copy_from_slice(&self.eps_u);
         self.eps_v_old.copy_from_slice(&self.eps_v);
         self.face_porosity();
+        self.update_viscosity();
         Ok(())
     }
 
@@ -432,6 +520,10 @@ impl GasSolver {
             stage: "pressure",
             message,
         })?;
+        self.solve_turbulence().map_err(|message| GasError::Solve {
+            stage: "turbulence",
+            message,
+        })?;
         self.step += 1;
         self.time += self.dt;
         let stats = self.check(refactored)?;
@@ -457,6 +549,9 @@ impl GasSolver {
         }
         if !self.p.iter().all(|x| x.is_finite()) {
             return Err(nonfinite("p"));
+        }
+        if !self.k.iter().chain(&self.diss).all(|x| x.is_finite()) {
+            return Err(nonfinite("k/epsilon"));
         }
         let g = self.grid;
         let max_abs = |a: &[f64]| a.iter().fold(0.0f64, |m, x| m.max(x.abs()));

@@ -15,8 +15,10 @@
 //!   *Computational Methods for Fluid Dynamics*, 3rd ed., §5.6). At a steady
 //!   state the result is the second-order central scheme, while the matrix
 //!   stays an M-matrix for any cell Péclet number;
-//! * diffusion: central, fully implicit, conductance `εμA/δ`, with δ halved
-//!   at walls (the wall value sits on the boundary);
+//! * diffusion: central, fully implicit, conductance `εμ_eff A/δ` with
+//!   μ_eff = μ + μ_t ([`super::turbulence`]), δ halved at walls (the wall
+//!   value sits on the boundary); with k–ε the side walls use the wall
+//!   function of [`GasSolver::wall_coefficient`];
 //! * pressure: `−ε_f (p_E − p_W)·A` with p from step n (incremental
 //!   projection, see [`super::pressure`]);
 //! * the particle reaction: `−S_p` explicit, `−βu` implicit (drag
@@ -71,8 +73,8 @@ impl GasSolver {
     pub(super) fn predict_u(&mut self) -> Result<(), String> {
         let g = self.grid;
         let (nx, ny, dx, dy) = (g.nx, g.ny, g.dx, g.dy);
-        let (rho, mu, dt, vol) = (self.rho, self.mu, self.dt, dx * dy);
-        let eps = &self.eps;
+        let (rho, dt, vol) = (self.rho, self.dt, dx * dy);
+        let em = &self.emu;
         let (gu, gv, uo) = (&self.gu, &self.gv, &self.u_old);
         for j in 0..ny {
             for i in 1..nx {
@@ -81,11 +83,11 @@ impl GasSolver {
                 let up = uo[f];
                 let mut a = [0.0; 5];
                 let mut b = 0.0;
-                let (ew, ee) = (eps[g.cell(i - 1, j)], eps[g.cell(i, j)]);
-                let e_edge = 0.5 * (ew + ee);
+                let (mw, me) = (em[g.cell(i - 1, j)], em[g.cell(i, j)]);
+                let m_edge = 0.5 * (mw + me);
                 // East face (centre of cell i).
                 let fo = 0.5 * (gu[f] + gu[g.uf(i + 1, j)]) * dy;
-                let d = mu * ee * dy / dx;
+                let d = me * dy / dx;
                 if i + 1 < nx {
                     interior(fo, d, up, uo[g.uf(i + 1, j)], &mut a, E, &mut b);
                 } else {
@@ -93,7 +95,7 @@ impl GasSolver {
                 }
                 // West face (centre of cell i − 1).
                 let fo = -0.5 * (gu[g.uf(i - 1, j)] + gu[f]) * dy;
-                let d = mu * ew * dy / dx;
+                let d = mw * dy / dx;
                 if i > 1 {
                     interior(fo, d, up, uo[g.uf(i - 1, j)], &mut a, W, &mut b);
                 } else {
@@ -102,13 +104,13 @@ impl GasSolver {
                 // North face (corner i, j + 1).
                 let fo = 0.5 * (gv[g.vf(i - 1, j + 1)] + gv[g.vf(i, j + 1)]) * dx;
                 if j + 1 < ny {
-                    let ec = 0.25 * (ew + ee + eps[g.cell(i - 1, j + 1)] + eps[g.cell(i, j + 1)]);
-                    let d = mu * ec * dx / dy;
+                    let mc = 0.25 * (mw + me + em[g.cell(i - 1, j + 1)] + em[g.cell(i, j + 1)]);
+                    let d = mc * dx / dy;
                     interior(fo, d, up, uo[g.uf(i, j + 1)], &mut a, N, &mut b);
                 } else {
                     match self.top {
                         Top::Lid { velocity } => {
-                            let d = mu * e_edge * dx / (0.5 * dy);
+                            let d = m_edge * dx / (0.5 * dy);
                             dirichlet(fo, d, velocity, &mut a, &mut b);
                         }
                         Top::Outlet { .. } => zero_gradient(fo, up, &mut a, &mut b),
@@ -117,12 +119,12 @@ impl GasSolver {
                 // South face (corner i, j).
                 let fo = -0.5 * (gv[g.vf(i - 1, j)] + gv[g.vf(i, j)]) * dx;
                 if j > 0 {
-                    let ec = 0.25 * (ew + ee + eps[g.cell(i - 1, j - 1)] + eps[g.cell(i, j - 1)]);
-                    let d = mu * ec * dx / dy;
+                    let mc = 0.25 * (mw + me + em[g.cell(i - 1, j - 1)] + em[g.cell(i, j - 1)]);
+                    let d = mc * dx / dy;
                     interior(fo, d, up, uo[g.uf(i, j - 1)], &mut a, S, &mut b);
                 } else {
                     // Bottom wall or inlet: no tangential velocity.
-                    let d = mu * e_edge * dx / (0.5 * dy);
+                    let d = m_edge * dx / (0.5 * dy);
                     dirichlet(fo, d, 0.0, &mut a, &mut b);
                 }
                 let ef = self.eps_u[f];
@@ -148,8 +150,8 @@ impl GasSolver {
     pub(super) fn predict_v(&mut self) -> Result<(), String> {
         let g = self.grid;
         let (nx, ny, dx, dy) = (g.nx, g.ny, g.dx, g.dy);
-        let (rho, mu, dt, vol) = (self.rho, self.mu, self.dt, dx * dy);
-        let eps = &self.eps;
+        let (rho, dt, vol) = (self.rho, self.dt, dx * dy);
+        let (eps, em) = (&self.eps, &self.emu);
         let (gu, gv, vo) = (&self.gu, &self.gv, &self.v_old);
         for j in 1..ny {
             for i in 0..nx {
@@ -158,31 +160,34 @@ impl GasSolver {
                 let vp = vo[f];
                 let mut a = [0.0; 5];
                 let mut b = 0.0;
-                let (es, en) = (eps[g.cell(i, j - 1)], eps[g.cell(i, j)]);
-                let e_edge = 0.5 * (es + en);
+                let (ms, mn) = (em[g.cell(i, j - 1)], em[g.cell(i, j)]);
+                let e_edge = 0.5 * (eps[g.cell(i, j - 1)] + eps[g.cell(i, j)]);
+                // Side-wall conductance per unit area (wall function or μ/δ).
+                let wall = |ii: usize| {
+                    let kw = 0.5 * (self.k[g.cell(ii, j - 1)] + self.k[g.cell(ii, j)]);
+                    e_edge * self.wall_coefficient(kw, 0.5 * dx)
+                };
                 // East face (corner i + 1, j).
                 let fo = 0.5 * (gu[g.uf(i + 1, j - 1)] + gu[g.uf(i + 1, j)]) * dy;
                 if i + 1 < nx {
-                    let ec = 0.25 * (es + en + eps[g.cell(i + 1, j - 1)] + eps[g.cell(i + 1, j)]);
-                    let d = mu * ec * dy / dx;
+                    let mc = 0.25 * (ms + mn + em[g.cell(i + 1, j - 1)] + em[g.cell(i + 1, j)]);
+                    let d = mc * dy / dx;
                     interior(fo, d, vp, vo[g.vf(i + 1, j)], &mut a, E, &mut b);
                 } else {
-                    let d = mu * e_edge * dy / (0.5 * dx);
-                    dirichlet(fo, d, 0.0, &mut a, &mut b);
+                    dirichlet(fo, wall(i) * dy, 0.0, &mut a, &mut b);
                 }
                 // West face (corner i, j).
                 let fo = -0.5 * (gu[g.uf(i, j - 1)] + gu[g.uf(i, j)]) * dy;
                 if i > 0 {
-                    let ec = 0.25 * (es + en + eps[g.cell(i - 1, j - 1)] + eps[g.cell(i - 1, j)]);
-                    let d = mu * ec * dy / dx;
+                    let mc = 0.25 * (ms + mn + em[g.cell(i - 1, j - 1)] + em[g.cell(i - 1, j)]);
+                    let d = mc * dy / dx;
                     interior(fo, d, vp, vo[g.vf(i - 1, j)], &mut a, W, &mut b);
                 } else {
-                    let d = mu * e_edge * dy / (0.5 * dx);
-                    dirichlet(fo, d, 0.0, &mut a, &mut b);
+                    dirichlet(fo, wall(i) * dy, 0.0, &mut a, &mut b);
                 }
                 // North face (centre of cell j).
                 let fo = 0.5 * (gv[f] + gv[g.vf(i, j + 1)]) * dx;
-                let d = mu * en * dx / dy;
+                let d = mn * dx / dy;
                 if j + 1 < ny {
                     interior(fo, d, vp, vo[g.vf(i, j + 1)], &mut a, N, &mut b);
                 } else {
@@ -191,7 +196,7 @@ impl GasSolver {
                 }
                 // South face (centre of cell j − 1).
                 let fo = -0.5 * (gv[g.vf(i, j - 1)] + gv[f]) * dx;
-                let d = mu * es * dx / dy;
+                let d = ms * dx / dy;
                 if j > 1 {
                     interior(fo, d, vp, vo[g.vf(i, j - 1)], &mut a, S, &mut b);
                 } else {
