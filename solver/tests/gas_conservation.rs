@@ -126,3 +126,34 @@ fn bad_inputs_are_typed_errors() {
         Err(GasError::Input(_))
     ));
 }
+
+/// Issue 3, test 7 (gas part): a laminar 20 m/s jet through 5 mm cells at
+/// Δt = 1 ms (Courant ≈ 4, cell Péclet ≈ 7000) is beyond the laminar
+/// central scheme; the run must stop with the typed `Unstable` error naming
+/// the speed, never produce garbage or NaN. The same jet with k–ε runs.
+#[test]
+fn an_unstable_laminar_jet_stops_with_a_typed_error_and_k_epsilon_runs() {
+    let mut cfg = jet_config();
+    cfg.inlet = Inlet::Jet {
+        width: 0.01,
+        velocity: 20.0,
+    };
+    cfg.dt = 1e-3;
+    let mut gas = GasSolver::new(&cfg).unwrap();
+    let err = (0..500).find_map(|_| gas.step().err());
+    eprintln!("laminar: {err:?}");
+    assert!(matches!(err, Some(GasError::Unstable { .. })), "{err:?}");
+    cfg.turbulence = Turbulence::KEpsilon {
+        intensity: 0.05,
+        length_scale: 0.0007,
+    };
+    let mut gas = GasSolver::new(&cfg).unwrap();
+    let mut last = None;
+    for _ in 0..300 {
+        last = Some(gas.step().unwrap());
+    }
+    let s = last.unwrap();
+    eprintln!("k-epsilon: {s:?}");
+    assert!(s.max_speed < 2.0 * 20.0, "{s:?}");
+    assert!((s.outflow - s.inflow).abs() < 1e-10 * s.inflow, "{s:?}");
+}

@@ -76,6 +76,20 @@ pub enum GasError {
         stage: &'static str,
         message: String,
     },
+    /// The gas sped up far beyond every boundary speed: the step is unstable
+    /// (or the flow unresolved for a laminar model, see docs/gas.md).
+    #[error(
+        "gas step {step} unstable: speed {max_speed:.3} m/s exceeds {limit:.3} m/s \
+         ({SPEED_LIMIT_FACTOR} × the reference speed) at Courant number {courant:.2}, \
+         time step {dt} s"
+    )]
+    Unstable {
+        max_speed: f64,
+        limit: f64,
+        courant: f64,
+        step: u64,
+        dt: f64,
+    },
     /// The velocity or pressure became non-finite.
     #[error("gas field {field} became non-finite at step {step} (time step {dt} s)")]
     NonFinite {
@@ -84,6 +98,12 @@ pub enum GasError {
         dt: f64,
     },
 }
+
+/// A step whose largest face speed exceeds this multiple of the reference
+/// speed — the largest boundary speed (inlet or lid) plus the mean speed of
+/// the gas displaced by the step's porosity change — stops with
+/// [`GasError::Unstable`].
+pub const SPEED_LIMIT_FACTOR: f64 = 10.0;
 
 /// What one step did.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -118,6 +138,8 @@ pub struct GasSolver {
     dt: f64,
     top: Top,
     turbulence: Turbulence,
+    /// Largest boundary speed (inlet or lid), m/s.
+    speed_ref: f64,
     step: u64,
     time: f64,
     // State (see grid.rs for the layout).
@@ -325,6 +347,13 @@ impl GasSolver {
             dt: cfg.dt,
             top: cfg.top,
             turbulence: cfg.turbulence,
+            speed_ref: v_in.iter().fold(
+                match cfg.top {
+                    Top::Lid { velocity } => velocity.abs(),
+                    Top::Outlet { .. } => 0.0,
+                },
+                |m, x| m.max(x.abs()),
+            ),
             step: 0,
             time: 0.0,
             u: vec![0.0; nu],
@@ -572,6 +601,28 @@ impl GasSolver {
                 let vc = 0.5 * (self.v[g.vf(i, j)].abs() + self.v[g.vf(i, j + 1)].abs());
                 courant = courant.max(uc * self.dt / g.dx + vc * self.dt / g.dy);
             }
+        }
+        // Reference speed: the boundary speeds plus the mean speed at which a
+        // porosity change of this step displaces gas across the width.
+        let displaced: f64 = self
+            .eps
+            .iter()
+            .zip(&self.eps_old)
+            .map(|(a, b)| (a - b).abs())
+            .sum::<f64>()
+            * g.dx
+            * g.dy
+            / (self.dt * g.width());
+        let reference = self.speed_ref + displaced;
+        let limit = SPEED_LIMIT_FACTOR * reference;
+        if reference > 0.0 && max_speed > limit {
+            return Err(GasError::Unstable {
+                max_speed,
+                limit,
+                courant,
+                step: self.step,
+                dt: self.dt,
+            });
         }
         let h = g.dx.min(g.dy);
         let continuity_residual = div_max / (g.dx * g.dy) * h / u_ref;
