@@ -66,29 +66,7 @@ enum Command {
     },
     /// Inverse use of a correlation: the largest density ratio (and the range
     /// of aspect ratios) that still reaches a target Me.
-    Design {
-        /// Target equilibrium Lacey index, in (0, 1].
-        #[arg(long)]
-        target_me: f64,
-        /// correlation.json written by `spout correlate`.
-        #[arg(long)]
-        correlation: PathBuf,
-        /// Diameter ratio d_jetsam/d_flotsam.
-        #[arg(long)]
-        d_star: f64,
-        /// Gas velocity over minimum fluidization velocity (> 1).
-        #[arg(long)]
-        u_star: f64,
-        /// Aspect ratio static bed height / bed width.
-        #[arg(long)]
-        ar: f64,
-        /// Density ratio at which to give the AR range (default: the largest rho* found).
-        #[arg(long)]
-        rho_star: Option<f64>,
-        /// Print the design as JSON.
-        #[arg(long)]
-        json: bool,
-    },
+    Design(study::DesignArgs),
     /// Server commands: submit, watch, status, list, cancel, result, demo.
     #[command(flatten)]
     Remote(remote::RemoteCommand),
@@ -113,23 +91,7 @@ fn main() {
         Command::Validate { case } => validate(&case),
         Command::Bench { which } => bench::run(which),
         Command::Correlate { table, out } => study::correlate(&table, &out),
-        Command::Design {
-            target_me,
-            correlation,
-            d_star,
-            u_star,
-            ar,
-            rho_star,
-            json,
-        } => study::design(&study::DesignArgs {
-            target_me,
-            correlation,
-            d_star,
-            u_star,
-            ar,
-            rho_star,
-            json,
-        }),
+        Command::Design(args) => study::design(&args),
         Command::Remote(command) => remote::run(command),
     };
     if let Err(err) = outcome {

@@ -127,13 +127,28 @@ pub fn correlate(table: &Path, out: &Path) -> Result<()> {
 }
 
 /// Arguments of `spout design`.
+#[derive(clap::Args)]
 pub struct DesignArgs {
+    /// Target equilibrium Lacey index, in (0, 1].
+    #[arg(long)]
     pub target_me: f64,
+    /// correlation.json written by `spout correlate`.
+    #[arg(long)]
     pub correlation: PathBuf,
+    /// Diameter ratio d_jetsam/d_flotsam.
+    #[arg(long)]
     pub d_star: f64,
+    /// Gas velocity over minimum fluidization velocity (> 1).
+    #[arg(long)]
     pub u_star: f64,
+    /// Aspect ratio static bed height / bed width.
+    #[arg(long)]
     pub ar: f64,
+    /// Density ratio at which to give the AR range (default: the largest rho* found).
+    #[arg(long)]
     pub rho_star: Option<f64>,
+    /// Print the design as JSON.
+    #[arg(long)]
     pub json: bool,
 }
 

@@ -342,9 +342,8 @@ impl Simulation {
             return Err(self.bad_state_error(BadState::NonFinite(slot, "force")));
         }
         let t3 = Instant::now();
-        let t4 = t3;
         if !settling {
-            self.timers.integration += (t1 - t0) + (t4 - t3);
+            self.timers.integration += t1 - t0;
             self.timers.neighbours += t2 - t1;
             self.timers.contacts += t3 - t2;
         }

@@ -678,14 +678,7 @@ impl GasSolver {
                 self.u[g.uf(i, j as usize)]
             }
         };
-        let fy = (y / g.dy - 0.5).clamp(-0.5, g.ny as f64 - 0.5);
-        let (j0, ty) = if fy < 0.0 {
-            (-1isize, (fy + 0.5) / 0.5)
-        } else if fy >= (g.ny - 1) as f64 {
-            (g.ny as isize - 1, (fy - (g.ny - 1) as f64) / 0.5)
-        } else {
-            (fy.floor() as isize, fy - fy.floor())
-        };
+        let (j0, ty) = centre_bracket(y / g.dy, g.ny);
         let at = |j: isize| (1.0 - tx) * row(j, i0) + tx * row(j, i0 + 1);
         (1.0 - ty) * at(j0) + ty * at(j0 + 1)
     }
@@ -704,15 +697,23 @@ impl GasSolver {
                 self.v[g.vf(i as usize, j)]
             }
         };
-        let fx = (x / g.dx - 0.5).clamp(-0.5, g.nx as f64 - 0.5);
-        let (i0, tx) = if fx < 0.0 {
-            (-1isize, (fx + 0.5) / 0.5)
-        } else if fx >= (g.nx - 1) as f64 {
-            (g.nx as isize - 1, (fx - (g.nx - 1) as f64) / 0.5)
-        } else {
-            (fx.floor() as isize, fx - fx.floor())
-        };
+        let (i0, tx) = centre_bracket(x / g.dx, g.nx);
         let at = |i: isize| (1.0 - ty) * col(i, j0) + ty * col(i, j0 + 1);
         (1.0 - tx) * at(i0) + tx * at(i0 + 1)
+    }
+}
+
+/// Interpolation bracket across cell centres for a coordinate `f` in cell
+/// units (0 at one wall, `n` at the other): the lower index (−1 = the wall
+/// below the first centre, `n − 1` = the last centre) and the weight of the
+/// upper one. The half cell between a wall and the nearest centre spans 0.5.
+fn centre_bracket(f: f64, n: usize) -> (isize, f64) {
+    let f = (f - 0.5).clamp(-0.5, n as f64 - 0.5);
+    if f < 0.0 {
+        (-1, (f + 0.5) / 0.5)
+    } else if f >= (n - 1) as f64 {
+        (n as isize - 1, (f - (n - 1) as f64) / 0.5)
+    } else {
+        (f.floor() as isize, f - f.floor())
     }
 }
