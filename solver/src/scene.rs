@@ -3,7 +3,7 @@
 use nalgebra::Vector3;
 
 use crate::case::{Case, Checks, Dimension, InitialLayout, InletKind};
-use crate::dem::contact::{PairParams, contact_time, damping_ratio};
+use crate::dem::contact::PairParams;
 use crate::dem::placement;
 use crate::error::CaseError;
 
@@ -494,15 +494,5 @@ impl Scene {
     /// Largest particle diameter, m.
     pub fn max_diameter(&self) -> f64 {
         self.species.iter().map(|s| s.diameter).fold(0.0, f64::max)
-    }
-
-    /// Restitution implied by the damping of `p` (for reports).
-    pub fn damping_ratio_of(restitution: f64) -> f64 {
-        damping_ratio(restitution)
-    }
-
-    /// Contact duration for stiffness `k` (N/m), effective mass `m_eff` (kg) and restitution `e`.
-    pub fn contact_time_of(k: f64, m_eff: f64, e: f64) -> f64 {
-        contact_time(k, m_eff, e)
     }
 }

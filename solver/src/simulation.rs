@@ -10,7 +10,7 @@ use rand_chacha::ChaCha8Rng;
 
 use crate::case::Dimension;
 use crate::dem::contact::LinearSpringDashpot;
-use crate::dem::forces::{self, Assembly, OverlapViolation, WALL, Wall};
+use crate::dem::forces::{self, Assembly, WALL, Wall};
 use crate::dem::integrate::{self, BadState, Domain};
 use crate::dem::neighbours::NeighbourList;
 use crate::dem::particles::Particles;
@@ -121,7 +121,6 @@ pub struct Simulation {
     model: LinearSpringDashpot,
     settled: bool,
     steps: u64,
-    settle_steps: u64,
     timers: StageTimers,
 }
 
@@ -177,7 +176,6 @@ impl Simulation {
             model: LinearSpringDashpot,
             settled: false,
             steps: 0,
-            settle_steps: 0,
             timers: StageTimers::default(),
         }
     }
@@ -335,7 +333,7 @@ impl Simulation {
         // 4. Integration: the second half kick runs inside the assembly sweep
         //    (`kick = true`), so the particles are visited once.
         let report = forces::assemble(&assembly, &mut self.particles, &self.neighbours, true);
-        if let Some(v) = Self::first_overlap(pair, report.overlap) {
+        if let Some(v) = pair.or(report.overlap) {
             return Err(self.overlap_error(v));
         }
         if let Some(slot) = report.non_finite {
@@ -348,13 +346,6 @@ impl Simulation {
             self.timers.contacts += t3 - t2;
         }
         Ok(())
-    }
-
-    fn first_overlap(a: OverlapViolation, b: OverlapViolation) -> OverlapViolation {
-        match (a, b) {
-            (Some(x), _) => Some(x),
-            (None, y) => y,
-        }
     }
 
     fn overlap_error(&self, (slot, other, ratio): (u32, u32, f64)) -> SimError {
@@ -436,7 +427,6 @@ impl Simulation {
             }
         }
         speed = speed.min(self.max_speed());
-        self.settle_steps += steps;
         if interrupted {
             return Ok(SettleReport {
                 time: steps as f64 * dt,
