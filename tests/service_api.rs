@@ -495,11 +495,11 @@ async fn bad_requests_are_refused_with_their_field() {
             Some("bed.inlet.kind"),
         ),
         (
-            "gas phase not available",
+            "gas on without a flow rate",
             with(&|c| c["physics"]["gas"] = json!(true)),
             422,
             "invalid_case",
-            Some("physics.gas"),
+            Some("gas.superficial_velocity"),
         ),
         (
             "particle limit",

@@ -27,6 +27,9 @@ pub enum BenchCommand {
         #[arg(long)]
         json: bool,
     },
+    /// CFD–DEM: a coupled case (default examples/spouted-bed.json) timed
+    /// coupled and then DEM-only on the same particles.
+    Coupled(crate::bench_coupled::CoupledArgs),
 }
 
 #[derive(Serialize)]
@@ -71,6 +74,7 @@ pub fn dem_case(particles: usize) -> Case {
 
 pub fn run(which: BenchCommand) -> Result<()> {
     match which {
+        BenchCommand::Coupled(args) => crate::bench_coupled::run(args),
         BenchCommand::Dem {
             particles,
             steps,
@@ -148,7 +152,7 @@ pub fn run(which: BenchCommand) -> Result<()> {
 }
 
 /// User + system CPU time of this process, s (from /proc/self/stat; 0 elsewhere).
-fn process_cpu_seconds() -> f64 {
+pub(crate) fn process_cpu_seconds() -> f64 {
     let Ok(stat) = std::fs::read_to_string("/proc/self/stat") else {
         return 0.0;
     };

@@ -2,6 +2,7 @@
 
 mod alloc;
 mod bench;
+mod bench_coupled;
 mod remote;
 mod study;
 

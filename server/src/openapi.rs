@@ -147,7 +147,7 @@ pub fn document() -> Value {
                 "t": {"type": "number", "description": "Simulated time since settling, s."},
                 "fraction": {"type": "number", "description": "Fraction of run.duration done."},
                 "mixing_index": {"type": ["number", "null"], "description": "Lacey mixing index of the sample (binary cases); null for one species or more than two."},
-                "pressure_drop": {"type": ["number", "null"], "description": "Bed pressure drop, Pa; null until the gas phase exists."},
+                "pressure_drop": {"type": ["number", "null"], "description": "Bed pressure drop, Pa; null without gas (physics.gas false) or before the first gas step."},
                 "wall_s": {"type": "number", "description": "Wall time of this attempt, s."},
                 "bed_height": {"type": "number", "description": "Bed height, m."},
                 "max_speed": {"type": "number", "description": "Largest particle speed, m/s."},

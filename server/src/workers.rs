@@ -199,12 +199,12 @@ impl Observer for JobObserver {
 
     fn sample(&mut self, _sim: &Simulation, s: &Sample) -> Control {
         // mixing_index is the Lacey index (null unless the mixture is
-        // binary); pressure_drop stays null until the gas phase (issue 3).
+        // binary); pressure_drop is the bed Δp in Pa (null without gas).
         let progress = json!({
             "t": s.t,
             "fraction": s.fraction,
             "mixing_index": s.mixing_index,
-            "pressure_drop": null,
+            "pressure_drop": s.pressure_drop,
             "wall_s": s.wall_s,
             "bed_height": s.bed_height,
             "max_speed": s.max_speed,

@@ -75,6 +75,10 @@ pub struct Inlet {
     /// Orifice width along x, m (jet only; default 0.01).
     #[serde(default)]
     pub width: Option<f64>,
+    /// Start-up ramp: the gas flow rises linearly from 0 to its value over
+    /// this time after settling, s (default 0: full flow at once).
+    #[serde(default)]
+    pub ramp: f64,
 }
 
 impl Default for Inlet {
@@ -82,6 +86,7 @@ impl Default for Inlet {
         Inlet {
             kind: InletKind::Jet,
             width: Some(0.01),
+            ramp: 0.0,
         }
     }
 }
@@ -215,9 +220,19 @@ pub struct Physics {
     /// `"slab"`: spheres between front and back walls; `"disk"`: one layer of disks.
     #[serde(default)]
     pub dimension: Dimension,
-    /// Solve the gas phase and couple it (default `false` until the gas solver lands).
+    /// Solve the gas phase and couple it to the particles (default `false`:
+    /// a DEM-only run; `true` needs `gas.superficial_velocity` or
+    /// `gas.u_over_umf`).
     #[serde(default)]
     pub gas: bool,
+    /// Gas–particle drag law (default `"gidaspow"`; see
+    /// [`crate::coupling::drag::NAMES`]).
+    #[serde(default = "default_drag")]
+    pub drag: String,
+    /// Two-way coupling: the gas feels the particles' reaction (default
+    /// `true`); `false` is one-way (the gas ignores the particles' drag).
+    #[serde(default = "yes")]
+    pub two_way_coupling: bool,
     /// Gas turbulence model (default `"k-epsilon"`).
     #[serde(default)]
     pub turbulence: Turbulence,
@@ -236,11 +251,17 @@ fn yes() -> bool {
     true
 }
 
+fn default_drag() -> String {
+    "gidaspow".to_string()
+}
+
 impl Default for Physics {
     fn default() -> Self {
         Physics {
             dimension: Dimension::Slab,
             gas: false,
+            drag: default_drag(),
+            two_way_coupling: true,
             turbulence: Turbulence::KEpsilon,
             saffman: true,
             magnus: true,
@@ -279,10 +300,13 @@ pub struct Numerics {
     /// DEM time step, s. Default: t_c/50 of the stiffest contact.
     #[serde(default)]
     pub dt_dem: Option<f64>,
-    /// Gas time step, s (used once the gas solver lands).
+    /// Gas time step (the coupling interval), s; rounded to a whole number
+    /// of DEM steps. Default: the largest multiple of `dt_dem` not above
+    /// 1e-4 s.
     #[serde(default)]
     pub dt_gas: Option<f64>,
-    /// Gas grid cells [nx, ny] (used once the gas solver lands).
+    /// Gas grid cells [nx, ny]. Default: cells of at least 3 of the largest
+    /// particle diameters; cells under 1.5 diameters are refused.
     #[serde(default)]
     pub cells: Option<[usize; 2]>,
 }

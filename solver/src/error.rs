@@ -135,12 +135,35 @@ pub enum SimError {
         t: f64,
         step: u64,
     },
+    /// The gas solver stopped (unstable step, non-finite field, failed solve).
+    #[error("at t = {t:.6} s: {source}; lower numerics.dt_gas or the gas velocity")]
+    Gas {
+        source: crate::gas::GasError,
+        t: f64,
+    },
+    /// A gas cell's porosity fell to the floor: more particle volume than
+    /// any packing holds.
+    #[error(
+        "gas cell {cell} at ({x:.4}, {y:.4}) m: porosity {porosity:.3} at t = {t:.6} s is at \
+         or below the floor {floor}; the particles overlap far too much or the cells are too \
+         small for them: use coarser numerics.cells or stiffer contacts"
+    )]
+    PorosityFloor {
+        cell: usize,
+        x: f64,
+        y: f64,
+        porosity: f64,
+        floor: f64,
+        t: f64,
+    },
 }
 
 impl SimError {
     /// A short machine-readable code for this error.
     pub fn code(&self) -> &'static str {
         match self {
+            SimError::Gas { .. } => "gas_solver",
+            SimError::PorosityFloor { .. } => "porosity_floor",
             SimError::NonFinite { .. } => "non_finite_state",
             SimError::ExcessiveOverlap { .. } => "excessive_overlap",
             SimError::OutsideDomain { .. } => "outside_domain",

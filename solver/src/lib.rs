@@ -9,6 +9,7 @@
 //! [`Simulation::run`] with an [`Observer`] → [`RunResult`].
 
 pub mod case;
+pub mod coupling;
 pub mod dem;
 pub mod error;
 pub mod gas;

@@ -50,11 +50,40 @@ impl Series {
 }
 
 /// Share of the run's stage time per stage, − (they add up to 1).
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
 pub struct StageShares {
+    /// DEM: kick and drift.
     pub integration: f64,
+    /// DEM: neighbour-list rebuilds.
     pub neighbours: f64,
+    /// DEM: contact forces (with the fused second kick).
     pub contacts: f64,
+    /// Coupling: porosity from the particles.
+    #[serde(default)]
+    pub porosity: f64,
+    /// Coupling: drag, pressure-gradient and lift forces and their reaction.
+    #[serde(default)]
+    pub fluid_forces: f64,
+    /// Gas: mass fluxes and momentum predictors.
+    #[serde(default)]
+    pub gas_momentum: f64,
+    /// Gas: pressure correction.
+    #[serde(default)]
+    pub gas_pressure: f64,
+    /// Gas: k–ε transport.
+    #[serde(default)]
+    pub gas_turbulence: f64,
+}
+
+/// Share of the run's stage time in the particles, the gas and the coupling, −.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+pub struct PhaseShares {
+    /// Integration, neighbours and contacts.
+    pub dem: f64,
+    /// The gas step.
+    pub gas: f64,
+    /// Porosity and fluid forces.
+    pub coupling: f64,
 }
 
 /// Wall-clock figures of a run.
@@ -78,6 +107,32 @@ pub struct Timing {
     pub threads: usize,
     /// Share of stage time per stage.
     pub stages: StageShares,
+    /// Share of stage time in DEM, gas and coupling.
+    #[serde(default)]
+    pub shares: PhaseShares,
+}
+
+/// How the gas was coupled, and what its guards saw.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct CouplingSummary {
+    /// Gas cells [nx, ny].
+    pub cells: [usize; 2],
+    /// Gas step (coupling interval), s.
+    pub dt_gas: f64,
+    /// DEM steps per gas step.
+    pub substeps: u32,
+    /// Gas steps taken.
+    pub gas_steps: u64,
+    /// Drag law.
+    pub drag: String,
+    /// Gas velocity through the inlet (the jet's, or the uniform one), m/s.
+    pub inlet_velocity: f64,
+    /// Lowest raw cell porosity seen, −.
+    pub min_porosity: f64,
+    /// Cell-steps clamped up to the porosity minimum (0.25).
+    pub clamped_cell_steps: u64,
+    /// Largest continuity residual of any gas step, −.
+    pub max_continuity_residual: f64,
 }
 
 /// How the initial bed settled.
@@ -136,6 +191,20 @@ pub struct RunResult {
     pub mixing: Option<crate::mixing::MixingReport>,
     /// How the initial bed settled.
     pub settling: SettleReport,
+    /// Superficial gas velocity, m/s (`null` without gas).
+    #[serde(default)]
+    pub superficial_velocity: Option<f64>,
+    /// Wen–Yu minimum fluidization velocity per species name and for the
+    /// `"mixture"`, m/s.
+    #[serde(default)]
+    pub u_mf: Option<std::collections::BTreeMap<String, f64>>,
+    /// Bed pressure drop Δp(t), Pa, and its mean over the second half
+    /// (`null` without gas; see [`crate::coupling::Coupling::pressure_drop`]).
+    #[serde(default)]
+    pub pressure_drop: Option<Series>,
+    /// The gas coupling's settings and guard figures (`null` without gas).
+    #[serde(default)]
+    pub coupling: Option<CouplingSummary>,
 }
 
 /// The final particle state as CSV, one row per particle in id order:

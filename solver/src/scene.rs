@@ -2,10 +2,12 @@
 
 use nalgebra::Vector3;
 
-use crate::case::{Case, Checks, Dimension, InitialLayout, InletKind};
+use crate::case::{Case, Checks, Dimension, InitialLayout, InletKind, Turbulence};
+use crate::coupling::{CouplingSettings, drag, fluidization};
 use crate::dem::contact::PairParams;
 use crate::dem::placement;
 use crate::error::CaseError;
+use crate::gas::{self, GasConfig};
 
 /// Standard gravity, m/s².
 pub const GRAVITY: f64 = 9.81;
@@ -18,6 +20,18 @@ pub const DEFAULT_DT_FRACTION: f64 = 1.0 / 50.0;
 pub const MAX_DT_FRACTION: f64 = 1.0 / 5.0;
 /// Restitution used while the initial bed settles (extra damping so it comes to rest quickly).
 pub const SETTLE_RESTITUTION: f64 = 0.3;
+/// Default coupling interval (gas step), s: the largest multiple of the DEM
+/// step not above it.
+pub const DEFAULT_DT_GAS: f64 = 1e-4;
+/// Default gas cell size, in largest particle diameters (at least).
+pub const DEFAULT_CELL_DIAMETERS: f64 = 3.0;
+/// Smallest gas cell accepted, in largest particle diameters: below it one
+/// particle fills most of a cell and the porosity is meaningless.
+pub const MIN_CELL_DIAMETERS: f64 = 1.5;
+/// Inlet turbulence intensity of the k–ε model, −.
+pub const INLET_TURBULENCE_INTENSITY: f64 = 0.05;
+/// Inlet turbulence length scale, as a fraction of the inlet width, −.
+pub const INLET_LENGTH_SCALE_FRACTION: f64 = 0.07;
 
 /// Properties of one species, derived from the case.
 #[derive(Debug, Clone, PartialEq)]
@@ -147,6 +161,15 @@ pub struct Scene {
     pub settle_max_time: f64,
     /// Settling ends when no particle moves faster than this, m/s.
     pub settle_speed: f64,
+    /// The gas and its coupling (`None` for a DEM-only run).
+    pub coupling: Option<CouplingSettings>,
+    /// Superficial gas velocity (volumetric flow / (W·D)), m/s (`None`
+    /// without gas).
+    pub superficial_velocity: Option<f64>,
+    /// Wen–Yu minimum fluidization velocity per species (in case order), m/s.
+    pub u_mf: Vec<f64>,
+    /// The mixture's u_mf (see [`fluidization::mixture_umf`]), m/s.
+    pub mixture_umf: f64,
 }
 
 impl Scene {
@@ -157,6 +180,14 @@ impl Scene {
         c.positive("bed.width", bed.width);
         c.positive("bed.height", bed.height);
         c.positive("bed.depth", bed.depth);
+        if !(bed.inlet.ramp.is_finite() && bed.inlet.ramp >= 0.0) {
+            c.push(
+                "bed.inlet.ramp",
+                format!("must be a finite time >= 0 s, got {}", bed.inlet.ramp),
+                bed.inlet.ramp,
+                ">= 0",
+            );
+        }
         match bed.inlet.kind {
             InletKind::Jet => match bed.inlet.width {
                 None => c.push(
@@ -277,17 +308,6 @@ impl Scene {
                 "one of the two",
             );
         }
-        if case.physics.gas {
-            c.push(
-                "physics.gas",
-                "the gas phase and CFD-DEM coupling are not yet supported in this version; \
-                 set physics.gas to false for a DEM-only run"
-                    .into(),
-                true,
-                "false (until the gas solver lands)",
-            );
-        }
-
         let k = &case.contact;
         c.positive("contact.stiffness", k.stiffness);
         c.within("contact.restitution", k.restitution, 1e-3, 1.0);
@@ -429,6 +449,147 @@ impl Scene {
                 format!("<= {:.3e}", 1e10 * dt),
             );
         }
+        let u_mf: Vec<f64> = species
+            .iter()
+            .map(|s| fluidization::wen_yu_umf(s.diameter, s.density, gas.density, gas.viscosity))
+            .collect();
+        let mixture: Vec<(f64, f64, usize)> = species
+            .iter()
+            .map(|s| (s.diameter, s.density, s.count))
+            .collect();
+        let mixture_umf = fluidization::mixture_umf(&mixture, gas.density, gas.viscosity);
+        let mut superficial_velocity = None;
+        let mut coupling = None;
+        if case.physics.gas {
+            let u = match (gas.superficial_velocity, gas.u_over_umf) {
+                (Some(u), _) => Some(u),
+                (None, Some(r)) => Some(r * mixture_umf),
+                (None, None) => {
+                    c.push(
+                        "gas.superficial_velocity",
+                        "physics.gas is on: give gas.superficial_velocity (m/s) or \
+                         gas.u_over_umf"
+                            .into(),
+                        "null",
+                        ">= 0",
+                    );
+                    None
+                }
+            };
+            if drag::by_name(&case.physics.drag).is_none() {
+                c.push(
+                    "physics.drag",
+                    format!(
+                        "unknown drag law {:?}; choose one of {:?}",
+                        case.physics.drag,
+                        drag::NAMES
+                    ),
+                    &case.physics.drag,
+                    format!("{:?}", drag::NAMES),
+                );
+            }
+            let min_cell = MIN_CELL_DIAMETERS * d_max;
+            let [nx, ny] = case.numerics.cells.unwrap_or_else(|| {
+                let cell = DEFAULT_CELL_DIAMETERS * d_max;
+                [
+                    ((bed.width / cell).floor() as usize).max(2),
+                    ((bed.height / cell).floor() as usize).max(2),
+                ]
+            });
+            let (dx, dy) = (bed.width / nx as f64, bed.height / ny as f64);
+            if nx < 2 || ny < 2 {
+                c.push(
+                    "numerics.cells",
+                    format!("the gas grid needs at least 2 cells each way, got [{nx}, {ny}]"),
+                    format!("[{nx}, {ny}]"),
+                    ">= [2, 2]",
+                );
+            } else if dx < min_cell || dy < min_cell {
+                c.push(
+                    "numerics.cells",
+                    format!(
+                        "cells of {dx:.4} x {dy:.4} m are smaller than {MIN_CELL_DIAMETERS} \
+                         particle diameters ({min_cell:.4} m): the porosity of a cell would \
+                         swing with single particles. Use at most [{}, {}] cells or null \
+                         for cells of about {DEFAULT_CELL_DIAMETERS} diameters",
+                        (bed.width / min_cell).floor(),
+                        (bed.height / min_cell).floor()
+                    ),
+                    format!("[{nx}, {ny}]"),
+                    format!("cell size >= {min_cell:.4} m"),
+                );
+            }
+            let substeps = match case.numerics.dt_gas {
+                Some(dt_gas) if dt_gas.is_finite() && dt_gas > 0.0 => {
+                    if dt_gas < 0.5 * dt {
+                        c.push(
+                            "numerics.dt_gas",
+                            format!(
+                                "dt_gas = {dt_gas:.3e} s is shorter than the DEM step \
+                                 ({dt:.3e} s); the gas steps once per DEM step at most"
+                            ),
+                            dt_gas,
+                            format!(">= dt_dem = {dt:.3e}"),
+                        );
+                    }
+                    (dt_gas / dt).round().max(1.0)
+                }
+                _ => (DEFAULT_DT_GAS / dt).floor().max(1.0),
+            };
+            if substeps > 1e6 {
+                c.push(
+                    "numerics.dt_gas",
+                    format!("{substeps:.0} DEM steps per gas step are more than 1e6"),
+                    substeps,
+                    "<= 1e6 DEM steps",
+                );
+            }
+            if let Some(u) = u {
+                let (inlet, inlet_width) = match bed.inlet.kind {
+                    InletKind::Jet => {
+                        let w = bed.inlet.width.unwrap_or(bed.width);
+                        (
+                            gas::Inlet::Jet {
+                                width: w,
+                                velocity: u * bed.width / w,
+                            },
+                            w,
+                        )
+                    }
+                    InletKind::Uniform => (gas::Inlet::Uniform { velocity: u }, bed.width),
+                };
+                let turbulence = match case.physics.turbulence {
+                    Turbulence::Laminar => gas::Turbulence::Laminar,
+                    Turbulence::KEpsilon => gas::Turbulence::KEpsilon {
+                        intensity: INLET_TURBULENCE_INTENSITY,
+                        length_scale: INLET_LENGTH_SCALE_FRACTION * inlet_width,
+                    },
+                };
+                superficial_velocity = Some(u);
+                coupling = Some(CouplingSettings {
+                    gas: GasConfig {
+                        width: bed.width,
+                        height: bed.height,
+                        depth: bed.depth,
+                        nx,
+                        ny,
+                        density: gas.density,
+                        viscosity: gas.viscosity,
+                        gravity: [0.0, -GRAVITY],
+                        inlet,
+                        top: gas::Top::Outlet { pressure: 0.0 },
+                        dt: substeps * dt,
+                        turbulence,
+                    },
+                    substeps: substeps.min(1e6) as u32,
+                    drag: case.physics.drag.clone(),
+                    saffman: case.physics.saffman,
+                    magnus: case.physics.magnus,
+                    two_way: case.physics.two_way_coupling,
+                    inlet_ramp: bed.inlet.ramp,
+                });
+            }
+        }
         // Every particle needs a site of the initial lattice.
         let capacity_check = placement::capacity(
             &species,
@@ -455,6 +616,10 @@ impl Scene {
 
         let mut resolved = case.clone();
         resolved.numerics.dt_dem = Some(dt);
+        if let Some(cs) = &coupling {
+            resolved.numerics.dt_gas = Some(cs.gas.dt);
+            resolved.numerics.cells = Some([cs.gas.nx, cs.gas.ny]);
+        }
         if resolved.bed.inlet.kind == InletKind::Uniform {
             resolved.bed.inlet.width = None;
         }
@@ -483,6 +648,10 @@ impl Scene {
             stop_at_equilibrium: run.stop_at_equilibrium,
             settle_max_time: 5.0,
             settle_speed: 1e-3,
+            coupling,
+            superficial_velocity,
+            u_mf,
+            mixture_umf,
         })
     }
 

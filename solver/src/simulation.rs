@@ -1,6 +1,8 @@
 //! The simulation: one [`Simulation::step`] runs the stages in order,
-//! integration (kick–drift) → neighbours → contacts (pairs, then walls and
-//! body forces, with the second half kick fused into that sweep).
+//! coupling (every `substeps` DEM steps: porosity → fluid forces → gas step,
+//! see [`crate::coupling`]) → integration (kick–drift) → neighbours →
+//! contacts (pairs, then walls and body forces including the fluid forces,
+//! with the second half kick fused into that sweep).
 
 use std::time::{Duration, Instant};
 
@@ -9,6 +11,7 @@ use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
 use crate::case::Dimension;
+use crate::coupling::{Coupling, CouplingFailure, CouplingTimers};
 use crate::dem::contact::LinearSpringDashpot;
 use crate::dem::forces::{self, Assembly, WALL, Wall};
 use crate::dem::integrate::{self, BadState, Domain};
@@ -17,7 +20,9 @@ use crate::dem::particles::Particles;
 use crate::dem::placement;
 use crate::error::SimError;
 use crate::mixing::{self, LaceyIndex, MixingReport, Region};
-use crate::result::{RunResult, RunStatus, Series, SettleReport, StageShares, Timing};
+use crate::result::{
+    CouplingSummary, PhaseShares, RunResult, RunStatus, Series, SettleReport, StageShares, Timing,
+};
 use crate::scene::{ContactTable, Scene};
 
 /// Settling uses a step of t_c/25 (or the run's step if larger): accuracy of
@@ -48,6 +53,8 @@ pub struct Sample {
     /// Lacey mixing index M, − (`None` unless the mixture is binary and at
     /// least one sampling cell holds `mixing.min_particles` particles).
     pub mixing_index: Option<f64>,
+    /// Bed pressure drop, Pa (`None` without gas or before its first step).
+    pub pressure_drop: Option<f64>,
     /// Sampling cells counted for `mixing_index`.
     pub mixing_cells_used: usize,
     /// Wall time since the run began (settling included), s.
@@ -122,6 +129,8 @@ pub struct Simulation {
     settled: bool,
     steps: u64,
     timers: StageTimers,
+    /// The gas and its coupling, built at the first run step (after settling).
+    coupling: Option<Coupling>,
 }
 
 impl Simulation {
@@ -177,6 +186,7 @@ impl Simulation {
             settled: false,
             steps: 0,
             timers: StageTimers::default(),
+            coupling: None,
         }
     }
 
@@ -271,13 +281,74 @@ impl Simulation {
         self.settled
     }
 
-    /// One DEM step of the run.
+    /// The gas and its coupling (`None` without gas, or before the first run step).
+    pub fn coupling(&self) -> Option<&Coupling> {
+        self.coupling.as_ref()
+    }
+
+    /// Wall time per coupling stage so far (zero without gas).
+    pub fn coupling_timers(&self) -> CouplingTimers {
+        self.coupling
+            .as_ref()
+            .map(|c| c.timers())
+            .unwrap_or_default()
+    }
+
+    /// Bed pressure drop, Pa (`None` without gas or before its first step).
+    pub fn pressure_drop(&self) -> Option<f64> {
+        self.coupling
+            .as_ref()
+            .filter(|c| c.exchanges() > 0)
+            .map(|c| c.pressure_drop())
+    }
+
+    /// One DEM step of the run; every `substeps` steps it first exchanges
+    /// with the gas and advances the gas by one gas step.
     pub fn step(&mut self) -> Result<(), SimError> {
+        if self.scene.coupling.is_some() {
+            self.couple()?;
+        }
         if !(self.scene.frozen && self.settled) {
             self.advance(false)?;
         }
         self.steps += 1;
         Ok(())
+    }
+
+    /// The coupling stage: builds the gas on first use; exchanges on every
+    /// `substeps`-th DEM step.
+    fn couple(&mut self) -> Result<(), SimError> {
+        let t = self.time();
+        if self.coupling.is_none()
+            && let Some(settings) = &self.scene.coupling
+        {
+            let coupling = Coupling::new(settings, self.scene.dimension)
+                .map_err(|source| SimError::Gas { source, t })?;
+            self.coupling = Some(coupling);
+        }
+        let Some(coupling) = self.coupling.as_mut() else {
+            return Ok(());
+        };
+        if !self.steps.is_multiple_of(coupling.substeps() as u64) {
+            return Ok(());
+        }
+        match coupling.exchange(&mut self.particles) {
+            Ok(_) => Ok(()),
+            Err(CouplingFailure::Gas(source)) => Err(SimError::Gas { source, t }),
+            Err(CouplingFailure::PorosityFloor {
+                cell,
+                x,
+                y,
+                porosity,
+            }) => Err(SimError::PorosityFloor {
+                cell,
+                x,
+                y,
+                porosity,
+                floor: crate::coupling::porosity::POROSITY_FLOOR,
+                t,
+            }),
+        }
     }
 
     /// The pipeline of one step; `settling` selects the settling contact table and step.
@@ -346,6 +417,13 @@ impl Simulation {
             self.timers.contacts += t3 - t2;
         }
         Ok(())
+    }
+
+    fn gas_timers(&self) -> crate::gas::GasTimers {
+        self.coupling
+            .as_ref()
+            .map(|c| c.gas().timers())
+            .unwrap_or_default()
     }
 
     fn overlap_error(&self, (slot, other, ratio): (u32, u32, f64)) -> SimError {
@@ -555,6 +633,7 @@ impl Simulation {
             bed_height: self.bed_height(),
             max_speed: self.max_speed(),
             mixing_index: lacey.as_ref().and_then(|l| l.value),
+            pressure_drop: self.pressure_drop(),
             mixing_cells_used: lacey.as_ref().map_or(0, |l| l.cells_used),
             wall_s: wall.elapsed().as_secs_f64(),
         }
@@ -585,6 +664,9 @@ impl Simulation {
         let mut next_sample = 1u64;
         let mut bed_height = Vec::new();
         let mut mixing_series: Vec<[f64; 2]> = Vec::new();
+        let mut pressure_series: Vec<[f64; 2]> = Vec::new();
+        let coupling_before = self.coupling_timers();
+        let gas_before = self.gas_timers();
         let mut cells_used = 0usize;
         let stop_at_equilibrium = self.scene.stop_at_equilibrium;
         // Records a sample's mixing index; `true` once the run may stop at equilibrium.
@@ -605,6 +687,9 @@ impl Simulation {
         } else {
             let first = self.sample_now(&wall);
             bed_height.push([first.t, first.bed_height]);
+            if let Some(dp) = first.pressure_drop {
+                pressure_series.push([first.t, dp]);
+            }
             record_mixing(&first);
             if observer.sample(self, &first) == Control::Stop {
                 status = RunStatus::Stopped;
@@ -621,6 +706,9 @@ impl Simulation {
                 }
                 let s = self.sample_now(&wall);
                 bed_height.push([s.t, s.bed_height]);
+                if let Some(dp) = s.pressure_drop {
+                    pressure_series.push([s.t, dp]);
+                }
                 let at_equilibrium = record_mixing(&s);
                 if observer.sample(self, &s) == Control::Stop {
                     status = RunStatus::Stopped;
@@ -646,10 +734,53 @@ impl Simulation {
             neighbours: self.timers.neighbours - timers_before.neighbours,
             contacts: self.timers.contacts - timers_before.contacts,
         };
-        let staged = (timers.integration + timers.neighbours + timers.contacts)
-            .as_secs_f64()
-            .max(f64::MIN_POSITIVE);
+        let ct = self.coupling_timers();
+        let gt = self.gas_timers();
+        let secs = |d: Duration| d.as_secs_f64();
+        let porosity = secs(ct.porosity - coupling_before.porosity);
+        let fluid_forces = secs(ct.forces - coupling_before.forces);
+        let gas_momentum = secs(gt.momentum - gas_before.momentum);
+        let gas_pressure = secs(gt.pressure - gas_before.pressure);
+        let gas_turbulence = secs(gt.turbulence - gas_before.turbulence);
+        let dem = secs(timers.integration + timers.neighbours + timers.contacts);
+        let gas_total = secs(ct.gas - coupling_before.gas);
+        let coupling_total = porosity + fluid_forces;
+        let staged = (dem + gas_total + coupling_total).max(f64::MIN_POSITIVE);
+        // The gas solver's own stages add up to its step (the rest: guards).
         let simulated = self.time();
+        let scene = &self.scene;
+        let u_mf = scene.coupling.as_ref().map(|_| {
+            let mut map: std::collections::BTreeMap<String, f64> = scene
+                .species
+                .iter()
+                .zip(&scene.u_mf)
+                .map(|(s, u)| (s.name.clone(), *u))
+                .collect();
+            map.insert("mixture".into(), scene.mixture_umf);
+            map
+        });
+        let coupling = match (&self.coupling, &scene.coupling) {
+            (Some(c), Some(settings)) => Some(CouplingSummary {
+                cells: [settings.gas.nx, settings.gas.ny],
+                dt_gas: settings.gas.dt,
+                substeps: c.substeps(),
+                gas_steps: c.exchanges(),
+                drag: settings.drag.clone(),
+                inlet_velocity: match settings.gas.inlet {
+                    crate::gas::Inlet::Jet { velocity, .. }
+                    | crate::gas::Inlet::Uniform { velocity } => velocity,
+                    _ => 0.0,
+                },
+                min_porosity: c.min_raw_porosity(),
+                clamped_cell_steps: c.clamped_cell_steps(),
+                max_continuity_residual: c.max_continuity_residual(),
+            }),
+            _ => None,
+        };
+        let pressure_drop = self
+            .coupling
+            .as_ref()
+            .map(|_| Series::with_second_half_mean(pressure_series, simulated, dt));
         Ok(RunResult {
             name: self.scene.case.name.clone(),
             seed: self.scene.seed,
@@ -666,14 +797,28 @@ impl Simulation {
                 dt,
                 threads: rayon::current_num_threads(),
                 stages: StageShares {
-                    integration: timers.integration.as_secs_f64() / staged,
-                    neighbours: timers.neighbours.as_secs_f64() / staged,
-                    contacts: timers.contacts.as_secs_f64() / staged,
+                    integration: secs(timers.integration) / staged,
+                    neighbours: secs(timers.neighbours) / staged,
+                    contacts: secs(timers.contacts) / staged,
+                    porosity: porosity / staged,
+                    fluid_forces: fluid_forces / staged,
+                    gas_momentum: gas_momentum / staged,
+                    gas_pressure: gas_pressure / staged,
+                    gas_turbulence: gas_turbulence / staged,
+                },
+                shares: PhaseShares {
+                    dem: dem / staged,
+                    gas: gas_total / staged,
+                    coupling: coupling_total / staged,
                 },
             },
             bed_height: Series::with_second_half_mean(bed_height, simulated, dt),
             mixing,
             settling: settle,
+            superficial_velocity: self.scene.superficial_velocity,
+            u_mf,
+            pressure_drop,
+            coupling,
         })
     }
 }

@@ -27,6 +27,38 @@ fn with(path: &[&str], value: Value) -> Value {
     case
 }
 
+/// `with`, on a case whose gas is on at 1 m/s.
+fn gas_on(path: &[&str], value: Value) -> Value {
+    let mut case = with(path, value);
+    case["physics"]["gas"] = json!(true);
+    case["gas"]["superficial_velocity"] = json!(1.0);
+    case
+}
+
+#[test]
+fn a_gas_case_resolves_its_grid_step_and_inlet() {
+    let mut case = base_case();
+    case["physics"]["gas"] = json!(true);
+    case["gas"] = json!({"u_over_umf": 2.0});
+    case["bed"]["inlet"] = json!({"kind": "jet", "width": 0.01});
+    let scene = common::scene(case);
+    let c = scene.coupling.as_ref().expect("gas on");
+    // Cells of at least 3 diameters (2 mm): 0.05/0.006 → 8, 0.1/0.006 → 16.
+    assert_eq!((c.gas.nx, c.gas.ny), (8, 16));
+    // The coupling interval: a whole number of DEM steps, not above 1e-4 s.
+    assert!(c.gas.dt <= 1e-4 && c.gas.dt > 1e-4 - scene.dt);
+    assert_eq!(c.substeps as f64 * scene.dt, c.gas.dt);
+    // u_over_umf uses the mixture's u_mf; the jet carries the whole flow.
+    let u = scene.superficial_velocity.expect("velocity");
+    assert!((u - 2.0 * scene.mixture_umf).abs() < 1e-12);
+    match c.gas.inlet {
+        spout_solver::gas::Inlet::Jet { velocity, width } => {
+            assert!((velocity * width - u * 0.05).abs() < 1e-12)
+        }
+        ref other => panic!("expected a jet, got {other:?}"),
+    }
+}
+
 #[test]
 fn invalid_cases_name_their_field() {
     let probe = common::scene(base_case());
@@ -76,7 +108,26 @@ fn invalid_cases_name_their_field() {
             "numerics.dt_dem",
             with(&["numerics"], json!({"dt_dem": probe.contact_time})),
         ),
-        ("physics.gas", with(&["physics", "gas"], json!(true))),
+        (
+            "gas.superficial_velocity",
+            with(&["physics", "gas"], json!(true)),
+        ),
+        (
+            "physics.drag",
+            gas_on(&["physics", "drag"], json!("stokes")),
+        ),
+        (
+            "numerics.cells",
+            gas_on(&["numerics", "cells"], json!([50, 10])),
+        ),
+        (
+            "numerics.dt_gas",
+            gas_on(&["numerics", "dt_gas"], json!(probe.dt * 0.1)),
+        ),
+        (
+            "bed.inlet.ramp",
+            with(&["bed", "inlet", "ramp"], json!(-1.0)),
+        ),
         (
             "physics.dimension",
             with(&["physics", "dimension"], json!("sphere")),

@@ -1,7 +1,7 @@
 //! The gas phase: 2D volume-averaged Navier–Stokes over the slab on a
-//! staggered (MAC) grid (issue 3). Not yet coupled to the particles, and
-//! `physics.gas: true` is still rejected by case validation; the solver takes
-//! its parameters through [`GasConfig`].
+//! staggered (MAC) grid (issue 3). The solver takes its parameters through
+//! [`GasConfig`]; [`crate::coupling`] builds one from the case and couples
+//! it to the particles.
 //!
 //! One [`GasSolver::step`] is a fixed pipeline (see docs/gas.md):
 //!
@@ -101,7 +101,8 @@ pub enum GasError {
 
 /// A step whose largest face speed exceeds this multiple of the reference
 /// speed — the largest boundary speed (inlet or lid) plus the mean speed of
-/// the gas displaced by the step's porosity change — stops with
+/// the gas displaced by the step's porosity change plus the largest particle
+/// speed the coupling reports — stops with
 /// [`GasError::Unstable`].
 pub const SPEED_LIMIT_FACTOR: f64 = 10.0;
 
@@ -129,8 +130,22 @@ pub struct StepStats {
     pub pressure_refactored: bool,
 }
 
+/// Wall time spent in the stages of [`GasSolver::step`] so far.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct GasTimers {
+    /// Mass fluxes and the u, v momentum predictors.
+    pub momentum: std::time::Duration,
+    /// The pressure correction (projection).
+    pub pressure: std::time::Duration,
+    /// k–ε transport (zero when laminar).
+    pub turbulence: std::time::Duration,
+}
+
 /// The gas state on the MAC grid and the solver machinery.
 pub struct GasSolver {
+    timers: GasTimers,
+    /// The configured inlet velocity per bottom face, m/s.
+    inlet_base: Vec<f64>,
     grid: Grid,
     rho: f64,
     mu: f64,
@@ -140,6 +155,9 @@ pub struct GasSolver {
     turbulence: Turbulence,
     /// Largest boundary speed (inlet or lid), m/s.
     speed_ref: f64,
+    /// Largest particle speed, set by the coupling, m/s (part of the
+    /// reference speed of the stability guard: moving particles drag gas).
+    particle_speed: f64,
     step: u64,
     time: f64,
     // State (see grid.rs for the layout).
@@ -340,6 +358,8 @@ impl GasSolver {
             }
         }
         Ok(GasSolver {
+            timers: GasTimers::default(),
+            inlet_base: v_in.clone(),
             grid,
             rho: cfg.density,
             mu: cfg.viscosity,
@@ -354,6 +374,7 @@ impl GasSolver {
                 },
                 |m, x| m.max(x.abs()),
             ),
+            particle_speed: 0.0,
             step: 0,
             time: 0.0,
             u: vec![0.0; nu],
@@ -397,6 +418,24 @@ impl GasSolver {
             llt_p,
             lu_c,
         })
+    }
+
+    /// Sets the inlet to `fraction` (clamped to [0, 1]) of its configured
+    /// velocity from the next step on (a start-up ramp), −.
+    pub fn set_inlet_fraction(&mut self, fraction: f64) {
+        let f = if fraction.is_finite() {
+            fraction.clamp(0.0, 1.0)
+        } else {
+            1.0
+        };
+        for i in 0..self.grid.nx {
+            self.v[self.grid.vf(i, 0)] = f * self.inlet_base[i];
+        }
+    }
+
+    /// Wall time per stage of [`GasSolver::step`] so far.
+    pub fn timers(&self) -> GasTimers {
+        self.timers
     }
 
     /// The grid.
@@ -444,6 +483,16 @@ impl GasSolver {
         &self.mu_t
     }
 
+    /// Porosity on the u faces, − (layout: [`Grid::uf`]).
+    pub fn face_porosity_u(&self) -> &[f64] {
+        &self.eps_u
+    }
+
+    /// Porosity on the v faces, − (layout: [`Grid::vf`]).
+    pub fn face_porosity_v(&self) -> &[f64] {
+        &self.eps_v
+    }
+
     /// Porosity at cell centres (dimensionless).
     pub fn porosity(&self) -> &[f64] {
         &self.eps
@@ -475,6 +524,23 @@ impl GasSolver {
         self.face_porosity();
         self.update_viscosity();
         Ok(())
+    }
+
+    /// Sets the porosity as the state the gas starts from: like
+    /// [`GasSolver::set_porosity`], but the old field is set too, so no
+    /// ∂ε/∂t (a bed appearing in one step) drives the first step.
+    pub fn initialise_porosity(&mut self, eps: &[f64]) -> Result<(), GasError> {
+        self.set_porosity(eps)?;
+        self.eps_old.copy_from_slice(&self.eps);
+        self.eps_u_old.copy_from_slice(&self.eps_u);
+        self.eps_v_old.copy_from_slice(&self.eps_v);
+        Ok(())
+    }
+
+    /// Sets the largest particle speed (m/s) for the stability guard's
+    /// reference speed (see [`SPEED_LIMIT_FACTOR`]).
+    pub fn set_particle_speed(&mut self, speed: f64) {
+        self.particle_speed = if speed.is_finite() { speed.abs() } else { 0.0 };
     }
 
     /// Sets the particle reaction on the faces: explicit sources `S_p`
@@ -513,7 +579,8 @@ impl GasSolver {
         Ok(())
     }
 
-    /// Face porosities: mean of the two cells, the cell itself on boundaries.
+    /// Face porosities: mean of the two cells, the cell itself on the side
+    /// walls and the outlet, 1 on the bottom (inlet) faces.
     fn face_porosity(&mut self) {
         let g = self.grid;
         for j in 0..g.ny {
@@ -530,10 +597,17 @@ impl GasSolver {
                 self.eps_v[g.vf(i, j)] = 0.5 * (s + n);
             }
         }
+        // The bottom faces open onto the distributor (or are walls): porosity
+        // 1, so an inlet velocity is the superficial velocity and the inflow
+        // does not depend on the bed above it.
+        for i in 0..g.nx {
+            self.eps_v[g.vf(i, 0)] = 1.0;
+        }
     }
 
     /// Advances the gas by one time step Δt.
     pub fn step(&mut self) -> Result<StepStats, GasError> {
+        let t0 = std::time::Instant::now();
         self.u_old.copy_from_slice(&self.u);
         self.v_old.copy_from_slice(&self.v);
         self.mass_fluxes();
@@ -545,14 +619,20 @@ impl GasSolver {
             stage: "y-momentum",
             message,
         })?;
+        let t1 = std::time::Instant::now();
         let refactored = self.project().map_err(|message| GasError::Solve {
             stage: "pressure",
             message,
         })?;
+        let t2 = std::time::Instant::now();
         self.solve_turbulence().map_err(|message| GasError::Solve {
             stage: "turbulence",
             message,
         })?;
+        let t3 = std::time::Instant::now();
+        self.timers.momentum += t1 - t0;
+        self.timers.pressure += t2 - t1;
+        self.timers.turbulence += t3 - t2;
         self.step += 1;
         self.time += self.dt;
         let stats = self.check(refactored)?;
@@ -613,7 +693,7 @@ impl GasSolver {
             * g.dx
             * g.dy
             / (self.dt * g.width());
-        let reference = self.speed_ref + displaced;
+        let reference = self.speed_ref + displaced + self.particle_speed;
         let limit = SPEED_LIMIT_FACTOR * reference;
         if reference > 0.0 && max_speed > limit {
             return Err(GasError::Unstable {

@@ -1,0 +1,117 @@
+//! CFD–DEM coupling, single particles and guards (issue 3, tests 3 and 7).
+
+mod common;
+
+use nalgebra::Vector3;
+use serde_json::{Value, json};
+use spout_solver::coupling::drag::{self, DragInput};
+use spout_solver::coupling::porosity;
+use spout_solver::simulation::NoObserver;
+use spout_solver::{SimError, Simulation};
+
+const RHO_G: f64 = 1.205;
+const MU: f64 = 1.8e-5;
+
+fn single_case(law: &str, d: f64, density: f64) -> Value {
+    json!({
+        "name": "settling sphere",
+        "bed": {"width": 0.03, "height": 0.5, "depth": 0.01, "inlet": {"kind": "uniform"}},
+        "species": [{"name": "bead", "diameter": d, "density": density, "count": 1}],
+        "contact": {"stiffness": 1.0},
+        "physics": {"gas": true, "drag": law, "turbulence": "laminar",
+                    "saffman": false, "magnus": false},
+        "gas": {"superficial_velocity": 0.0, "density": RHO_G, "viscosity": MU},
+        "numerics": {"cells": [6, 40]},
+        "run": {"duration": 0.35, "sample_interval": 0.05, "seed": 1},
+        "mixing": {"min_particles": 2}
+    })
+}
+
+/// Terminal velocity of `law`: K(ε, w)·w = (m − ρ_g V_p) g, by bisection, m/s.
+fn terminal_velocity(law: &dyn drag::DragLaw, eps: f64, d: f64, density: f64) -> f64 {
+    let volume = std::f64::consts::PI / 6.0 * d.powi(3);
+    let net = (density - RHO_G) * volume * spout_solver::scene::GRAVITY;
+    let (mut lo, mut hi) = (0.0, 100.0);
+    for _ in 0..200 {
+        let w = 0.5 * (lo + hi);
+        let input = DragInput {
+            porosity: eps,
+            slip: w,
+            diameter: d,
+            gas_density: RHO_G,
+            gas_viscosity: MU,
+        };
+        if law.coefficient(&input) * w > net {
+            hi = w;
+        } else {
+            lo = w;
+        }
+    }
+    0.5 * (lo + hi)
+}
+
+/// Test 3: a 1 mm foam bead of 50 kg/m³ released at rest high in still air
+/// falls at the terminal velocity of the drag law within 1% after 0.35 s
+/// (about six relaxation times τ_p = v_t/g), for every law. The slip is
+/// taken against the gas at the bead (the bead's own wake drags the gas
+/// along by a few mm/s in two-way coupling).
+#[test]
+fn single_sphere_reaches_terminal_velocity() {
+    let (d, density) = (1e-3, 50.0);
+    for law_name in drag::NAMES {
+        let scene = common::scene(single_case(law_name, d, density));
+        let s = &scene.species[0];
+        let mut bead = spout_solver::dem::particles::Particles::default();
+        bead.push(
+            0,
+            0.5 * d,
+            s.mass,
+            s.inertia,
+            Vector3::new(0.015, 0.45, 0.005),
+        );
+        let mut sim = Simulation::with_particles(scene, bead);
+        sim.run(&mut NoObserver).expect("the bead falls");
+        let p = sim.particles();
+        let c = sim.coupling().expect("gas on");
+        let g = *c.gas().grid();
+        let x = p.position[0];
+        let gas_v = c.gas().v_at(x.x, x.y);
+        let slip = gas_v - p.velocity[0].y;
+        let eps = porosity::at(&g, c.porosity(), x.x, x.y, p.radius[0]);
+        let law = drag::by_name(law_name).expect("law");
+        let vt = terminal_velocity(law.as_ref(), eps, d, density);
+        println!(
+            "{law_name}: slip {slip:.5} m/s (gas {gas_v:.5}), terminal {vt:.5} m/s, ε {eps:.6}"
+        );
+        assert!(x.y > 0.05, "the bead hit the bottom");
+        assert!((slip / vt - 1.0).abs() < 0.01, "{law_name}: {slip} vs {vt}");
+    }
+}
+
+/// Test 7a: particles crammed into one cell drive its porosity to the
+/// floor: the run stops with `SimError::PorosityFloor` naming the cell.
+#[test]
+fn porosity_floor_stops_the_run() {
+    let mut case = single_case("gidaspow", 2e-3, 2500.0);
+    case["species"][0]["count"] = json!(200);
+    case["mixing"]["min_particles"] = json!(10);
+    case["physics"]["frozen_particles"] = json!(true);
+    let scene = common::scene(case);
+    let s = &scene.species[0];
+    let mut crammed = spout_solver::dem::particles::Particles::default();
+    for k in 0..200 {
+        let x = Vector3::new(0.007 + 1e-6 * k as f64, 0.02, 0.005);
+        crammed.push(0, 0.5 * s.diameter, s.mass, s.inertia, x);
+    }
+    let mut sim = Simulation::with_particles(scene, crammed);
+    match sim.run(&mut NoObserver) {
+        Err(SimError::PorosityFloor { porosity, x, y, .. }) => {
+            assert!(porosity <= porosity::POROSITY_FLOOR);
+            assert!(
+                x < 0.01 && y < 0.025,
+                "the cell named is where the particles are"
+            );
+        }
+        other => panic!("expected a porosity-floor error, got {other:?}"),
+    }
+}
