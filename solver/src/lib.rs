@@ -8,6 +8,7 @@
 //! [`Scene`] (every default resolved) → [`Simulation::new`] →
 //! [`Simulation::run`] with an [`Observer`] → [`RunResult`].
 
+pub mod averaging;
 pub mod case;
 pub mod dem;
 pub mod error;
