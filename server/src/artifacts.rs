@@ -9,6 +9,10 @@ use std::fmt::Write as _;
 use std::io;
 use std::path::Path;
 
+pub mod averages;
+
+pub use averages::{averages_csv, heat_map_svg, particle_speed_svg, porosity_svg};
+
 use serde::Serialize;
 use spout_solver::mixing::{MixingFit, MixingReport};
 use spout_solver::result::particles_csv;
@@ -28,6 +32,16 @@ pub const BED_HEIGHT_SVG: &str = "bed_height.svg";
 pub const MIXING_INDEX_CSV: &str = "mixing_index.csv";
 /// Chart of the Lacey index over time with its fit (binary mixtures only).
 pub const MIXING_INDEX_SVG: &str = "mixing_index.svg";
+/// Time-averaged fields, one row per cell (see [`averages_csv`]).
+pub const AVERAGES_CSV: &str = "averages.csv";
+/// Heat map of the time-averaged porosity (see [`porosity_svg`]).
+pub const POROSITY_SVG: &str = "porosity.svg";
+/// Heat map of the time-averaged particle speed (see [`particle_speed_svg`]).
+pub const PARTICLE_SPEED_SVG: &str = "particle_speed.svg";
+/// Bed pressure drop over time, `t,dp` (see [`pressure_drop_csv`]).
+pub const PRESSURE_DROP_CSV: &str = "pressure_drop.csv";
+/// Chart of the bed pressure drop over time (see [`pressure_drop_svg`]).
+pub const PRESSURE_DROP_SVG: &str = "pressure_drop.svg";
 
 /// What the solver thread captures of the final state before the
 /// simulation is dropped.
@@ -153,6 +167,51 @@ pub fn bed_height_svg(result: &RunResult) -> String {
     )
 }
 
+/// `t,dp` rows of a pressure-drop series (s, Pa).
+pub fn pressure_drop_csv(series: &[[f64; 2]]) -> String {
+    let mut out = String::from("t,dp\n");
+    for [t, dp] in series {
+        let _ = writeln!(out, "{t:.6e},{dp:.6e}");
+    }
+    out
+}
+
+/// SVG chart of the bed pressure drop Δp (Pa) against time t (s) from
+/// `[t, Δp]` points, with the `mean` (Pa) as a dashed horizontal line
+/// (left out if it is not finite), in the style of [`bed_height_svg`].
+pub fn pressure_drop_svg(name: &str, series: &[[f64; 2]], mean: f64) -> String {
+    let label = format!("mean {} Pa", significant(mean, 4));
+    let guides: &[Guide<'_>] = if mean.is_finite() {
+        &[Guide {
+            y: mean,
+            colour: "#d62728",
+            label: &label,
+        }]
+    } else {
+        &[]
+    };
+    chart_svg_with_guides(
+        &format!("{name}: pressure drop"),
+        "t (s)",
+        "pressure drop \u{394}p (Pa)",
+        &[ChartSeries {
+            points: series,
+            colour: "#1f77b4",
+            markers: false,
+        }],
+        guides,
+    )
+}
+
+/// `v` with `digits` significant digits (at least none after the point).
+fn significant(v: f64, digits: i32) -> String {
+    if v == 0.0 || !v.is_finite() {
+        return format!("{v}");
+    }
+    let decimals = (digits - 1 - v.abs().log10().floor() as i32).max(0) as usize;
+    format!("{v:.decimals$}")
+}
+
 /// The final particles as legacy ASCII VTK POLYDATA: one vertex per
 /// particle, with `diameter` (m), `species` (index) and `id` point fields.
 /// Open in ParaView and glyph with spheres scaled by `diameter`.
@@ -259,8 +318,30 @@ pub struct ChartSeries<'a> {
     pub markers: bool,
 }
 
+/// A dashed horizontal reference line of [`chart_svg_with_guides`].
+#[derive(Debug, Clone, Copy)]
+pub struct Guide<'a> {
+    /// Its value on the y axis (always inside the plotted range).
+    pub y: f64,
+    /// SVG colour, e.g. `"#d62728"`.
+    pub colour: &'a str,
+    /// Text written above its right end.
+    pub label: &'a str,
+}
+
 /// A self-contained SVG chart of several series on shared axes.
 pub fn chart_svg(title: &str, x_label: &str, y_label: &str, series: &[ChartSeries<'_>]) -> String {
+    chart_svg_with_guides(title, x_label, y_label, series, &[])
+}
+
+/// [`chart_svg`] with dashed horizontal reference lines.
+pub fn chart_svg_with_guides(
+    title: &str,
+    x_label: &str,
+    y_label: &str,
+    series: &[ChartSeries<'_>],
+    guides: &[Guide<'_>],
+) -> String {
     const W: f64 = 640.0;
     const H: f64 = 400.0;
     const LEFT: f64 = 80.0;
@@ -288,6 +369,10 @@ pub fn chart_svg(title: &str, x_label: &str, y_label: &str, series: &[ChartSerie
     );
     if finite.iter().all(|f| f.is_empty()) {
         (x0, x1, y0, y1) = (0.0, 1.0, 0.0, 1.0);
+    }
+    let guides: Vec<&Guide<'_>> = guides.iter().filter(|g| g.y.is_finite()).collect();
+    for g in &guides {
+        (y0, y1) = (y0.min(g.y), y1.max(g.y));
     }
     if x1 - x0 <= 0.0 {
         x1 = x0 + 1.0;
@@ -373,6 +458,18 @@ pub fn chart_svg(title: &str, x_label: &str, y_label: &str, series: &[ChartSerie
             );
         }
     }
+    for g in &guides {
+        let py = sy(g.y);
+        let colour = escape(g.colour);
+        let _ = writeln!(
+            svg,
+            r#"<line x1="{LEFT}" y1="{py:.2}" x2="{:.1}" y2="{py:.2}" stroke="{colour}" stroke-width="1.5" stroke-dasharray="6 4"/><text x="{:.1}" y="{:.2}" text-anchor="end" fill="{colour}">{}</text>"#,
+            W - RIGHT,
+            W - RIGHT - 4.0,
+            py - 5.0,
+            escape(g.label)
+        );
+    }
     svg.push_str("</svg>\n");
     svg
 }
@@ -435,9 +532,188 @@ pub fn mixing_index_svg(name: &str, mixing: &MixingReport) -> String {
     )
 }
 
+/// Checks that `xml` is well-formed XML as the charts write it: one root
+/// element, every tag closed in order, attributes quoted and unique, `<`
+/// and `&` escaped in text and attribute values (no DTD or CDATA support).
+#[cfg(test)]
+pub(crate) fn check_well_formed(xml: &str) -> Result<(), String> {
+    fn text(t: &str) -> Result<(), String> {
+        if t.contains('<') {
+            return Err(format!("unescaped < in {t:?}"));
+        }
+        for (k, _) in t.match_indices('&') {
+            let rest = &t[k + 1..];
+            let entity = ["amp;", "lt;", "gt;", "quot;", "apos;", "#"]
+                .iter()
+                .any(|e| rest.starts_with(e));
+            if !entity {
+                return Err(format!("unescaped & in {t:?}"));
+            }
+        }
+        Ok(())
+    }
+    fn name_ok(n: &str) -> bool {
+        !n.is_empty()
+            && n.chars()
+                .all(|c| c.is_ascii_alphanumeric() || matches!(c, '-' | '_' | ':' | '.'))
+    }
+    let mut stack: Vec<&str> = Vec::new();
+    let mut roots = 0;
+    let mut rest = xml;
+    while let Some(lt) = rest.find('<') {
+        let before = &rest[..lt];
+        if stack.is_empty() && !before.trim().is_empty() {
+            return Err(format!("text outside the root: {before:?}"));
+        }
+        text(before)?;
+        rest = &rest[lt + 1..];
+        if let Some(r) = rest.strip_prefix("!--") {
+            let end = r.find("-->").ok_or("unclosed comment")?;
+            rest = &r[end + 3..];
+            continue;
+        }
+        // The tag ends at the first '>' outside quotes.
+        let mut quoted = false;
+        let gt = rest
+            .char_indices()
+            .find(|&(_, c)| {
+                if c == '"' {
+                    quoted = !quoted;
+                }
+                c == '>' && !quoted
+            })
+            .map(|(k, _)| k)
+            .ok_or("unclosed tag")?;
+        let tag = &rest[..gt];
+        rest = &rest[gt + 1..];
+        if let Some(name) = tag.strip_prefix('/') {
+            match stack.pop() {
+                Some(open) if open == name.trim() => continue,
+                open => return Err(format!("</{name}> closes {open:?}")),
+            }
+        }
+        let self_closing = tag.ends_with('/');
+        let body = tag.trim_end_matches('/');
+        let (name, mut attrs) = body.split_once(char::is_whitespace).unwrap_or((body, ""));
+        if !name_ok(name) {
+            return Err(format!("bad tag name {name:?}"));
+        }
+        let mut seen: Vec<&str> = Vec::new();
+        loop {
+            attrs = attrs.trim_start();
+            if attrs.is_empty() {
+                break;
+            }
+            let (key, after) = attrs
+                .split_once("=\"")
+                .ok_or(format!("attribute without a quoted value in <{tag}>"))?;
+            let (value, after) = after.split_once('"').ok_or("unclosed attribute value")?;
+            if !name_ok(key) || seen.contains(&key) {
+                return Err(format!("bad or repeated attribute {key:?} in <{tag}>"));
+            }
+            text(value)?;
+            seen.push(key);
+            attrs = after;
+        }
+        if stack.is_empty() {
+            roots += 1;
+        }
+        if !self_closing {
+            stack.push(name);
+        }
+    }
+    if !rest.trim().is_empty() {
+        return Err(format!("text after the root: {rest:?}"));
+    }
+    match (stack.last(), roots) {
+        (Some(open), _) => Err(format!("<{open}> never closed")),
+        (None, 1) => Ok(()),
+        (None, n) => Err(format!("{n} root elements")),
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_well_formedness_check_catches_broken_svg() {
+        assert!(
+            check_well_formed(r#"<svg a="1"><g><rect x="0"/></g><text>a &amp; b</text></svg>"#)
+                .is_ok()
+        );
+        for bad in [
+            "<svg><g></svg>",
+            "<svg></svg><svg></svg>",
+            r#"<svg a="1" a="2"/>"#,
+            "<svg a=1/>",
+            "<svg><text>a & b</text></svg>",
+            "<svg><text>",
+            "x<svg/>",
+        ] {
+            assert!(check_well_formed(bad).is_err(), "{bad:?} passed");
+        }
+    }
+
+    #[test]
+    fn existing_charts_are_well_formed() {
+        let svg = line_chart_svg(
+            "a <b> & c",
+            "t (s)",
+            "h (m)",
+            &[[0.0, 1.0], [1.0, f64::NAN]],
+        );
+        check_well_formed(&svg).unwrap_or_else(|e| panic!("{e}\n{svg}"));
+    }
+
+    #[test]
+    fn pressure_drop_chart_has_the_series_and_a_dashed_mean() {
+        let series: Vec<[f64; 2]> = (0..40)
+            .map(|k| [0.05 * k as f64, 1200.0 + 30.0 * (k as f64).sin()])
+            .collect();
+        let svg = pressure_drop_svg("jet", &series, 1203.25);
+        check_well_formed(&svg).unwrap_or_else(|e| panic!("{e}\n{svg}"));
+        assert!(svg.contains(">jet: pressure drop<"), "{svg}");
+        assert!(svg.contains("pressure drop \u{394}p (Pa)"));
+        assert!(svg.contains(">t (s)<"));
+        assert_eq!(svg.matches("<polyline").count(), 1);
+        let points = svg.split("points=\"").nth(1).unwrap_or("");
+        assert_eq!(
+            points.split('"').next().unwrap_or("").split(' ').count(),
+            40
+        );
+        assert_eq!(svg.matches("stroke-dasharray").count(), 1);
+        assert!(svg.contains(">mean 1203 Pa<"), "{svg}");
+        // The dashed line sits at the mean, between the curve's extremes.
+        let dashed = svg.split("stroke-dasharray").next().unwrap_or("");
+        let y: f64 = dashed
+            .rsplit("y1=\"")
+            .next()
+            .and_then(|r| r.split('"').next())
+            .and_then(|v| v.parse().ok())
+            .unwrap_or(f64::NAN);
+        assert!(y > 40.0 && y < 350.0, "dashed line at {y}");
+        // A mean outside the data widens the axis to show it; a NaN mean is left out.
+        let high = pressure_drop_svg("jet", &series, 5000.0);
+        assert!(
+            high.contains(">5000<") || high.contains(">5000 Pa<"),
+            "{high}"
+        );
+        let none = pressure_drop_svg("jet", &series, f64::NAN);
+        check_well_formed(&none).unwrap_or_else(|e| panic!("{e}"));
+        assert_eq!(none.matches("stroke-dasharray").count(), 0);
+        let csv = pressure_drop_csv(&series);
+        assert_eq!(csv.lines().count(), 41);
+        assert!(csv.starts_with("t,dp\n"));
+    }
+
+    #[test]
+    fn significant_digits() {
+        assert_eq!(significant(1203.25, 4), "1203");
+        assert_eq!(significant(0.012345, 3), "0.0123");
+        assert_eq!(significant(-52.5, 4), "-52.50");
+        assert_eq!(significant(0.0, 4), "0");
+    }
 
     #[test]
     fn names_that_escape_are_refused() {
