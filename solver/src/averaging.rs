@@ -157,7 +157,7 @@ impl Geometry {
 /// of them, whatever the run length (the halves differ by at most one chunk,
 /// and after the first merge at least [`CHUNKS`]/2 full chunks exist).
 ///
-/// Memory: (6 + 2·[`CHUNKS`]) · nx · ny f64 values.
+/// Memory: (10 + 2·[`CHUNKS`]) · nx · ny f64 values.
 #[derive(Debug, Clone)]
 pub struct FieldAverages {
     spec: AveragingSpec,
@@ -176,6 +176,9 @@ pub struct FieldAverages {
     speed: Vec<f64>,
     gas_u: Vec<f64>,
     gas_v: Vec<f64>,
+    /// This sample's Σ w, Σ w·vx, Σ w·vy, Σ w·|v| per cell, one cache line
+    /// per cell for the particle loop.
+    scratch: Vec<[f64; 4]>,
     // Chunks: CHUNKS blocks of nx·ny values, chunk k at [k·cells, (k+1)·cells).
     chunk_weight: Vec<f64>,
     chunk_speed: Vec<f64>,
@@ -237,6 +240,7 @@ impl FieldAverages {
             speed: vec![0.0; n],
             gas_u: vec![0.0; n],
             gas_v: vec![0.0; n],
+            scratch: vec![[0.0; 4]; n],
             chunk_weight: vec![0.0; CHUNKS * n],
             chunk_speed: vec![0.0; CHUNKS * n],
             chunk_samples: [0; CHUNKS],
@@ -280,13 +284,13 @@ impl FieldAverages {
         let k = self.open_chunk(t);
         let g = self.geometry;
         let n = g.nx * g.ny;
-        let chunk_weight = &mut self.chunk_weight[k * n..(k + 1) * n];
-        let chunk_speed = &mut self.chunk_speed[k * n..(k + 1) * n];
         let (coefficient, slab) = match self.dimension {
             Dimension::Slab => (4.0 / 3.0 * PI, 1.0),
             Dimension::Disk => (PI, 0.0),
         };
         let mut outside = 0;
+        let scratch = &mut self.scratch;
+        scratch.fill([0.0; 4]);
         for ((x, v), &r) in particles
             .position
             .iter()
@@ -299,15 +303,23 @@ impl FieldAverages {
             };
             // r³ in the slab, r² in disk mode, without a branch.
             let w = coefficient * r * r * (slab * r + (1.0 - slab));
-            let s = w * v.norm();
-            self.weight[c] += w;
-            self.vx[c] += w * v.x;
-            self.vy[c] += w * v.y;
-            self.speed[c] += s;
-            chunk_weight[c] += w;
-            chunk_speed[c] += s;
+            let sums = &mut scratch[c];
+            sums[0] += w;
+            sums[1] += w * v.x;
+            sums[2] += w * v.y;
+            sums[3] += w * v.norm();
         }
         self.outside += outside;
+        let chunk_weight = &mut self.chunk_weight[k * n..(k + 1) * n];
+        let chunk_speed = &mut self.chunk_speed[k * n..(k + 1) * n];
+        for (c, sums) in scratch.iter().enumerate() {
+            self.weight[c] += sums[0];
+            self.vx[c] += sums[1];
+            self.vy[c] += sums[2];
+            self.speed[c] += sums[3];
+            chunk_weight[c] += sums[0];
+            chunk_speed[c] += sums[3];
+        }
         if let Some(gas) = gas {
             let (dx, dy) = (g.width / g.nx as f64, g.height / g.ny as f64);
             for j in 0..g.ny {
