@@ -702,6 +702,9 @@ mod tests {
         let none = pressure_drop_svg("jet", &series, f64::NAN);
         check_well_formed(&none).unwrap_or_else(|e| panic!("{e}"));
         assert_eq!(none.matches("stroke-dasharray").count(), 0);
+        let empty = pressure_drop_svg("jet", &[], 0.0);
+        check_well_formed(&empty).unwrap_or_else(|e| panic!("{e}"));
+        assert_eq!(empty.matches("stroke-dasharray").count(), 1);
         let csv = pressure_drop_csv(&series);
         assert_eq!(csv.lines().count(), 41);
         assert!(csv.starts_with("t,dp\n"));

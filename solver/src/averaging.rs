@@ -176,8 +176,8 @@ pub struct FieldAverages {
     speed: Vec<f64>,
     gas_u: Vec<f64>,
     gas_v: Vec<f64>,
-    /// This sample's Σ w, Σ w·vx, Σ w·vy, Σ w·|v| per cell, one cache line
-    /// per cell for the particle loop.
+    /// This sample's Σ w, Σ w·vx, Σ w·vy, Σ w·|v| per cell, side by side
+    /// so that the particle loop touches one place per particle.
     scratch: Vec<[f64; 4]>,
     // Chunks: CHUNKS blocks of nx·ny values, chunk k at [k·cells, (k+1)·cells).
     chunk_weight: Vec<f64>,
