@@ -81,6 +81,21 @@ pub fn write_all(
     std::fs::write(dir.join(PARTICLES_VTK), &state.particles_vtk)?;
     std::fs::write(dir.join(BED_HEIGHT_CSV), bed_height_csv(result))?;
     std::fs::write(dir.join(BED_HEIGHT_SVG), bed_height_svg(result))?;
+    if let Some(dp) = &result.pressure_drop {
+        std::fs::write(dir.join(PRESSURE_DROP_CSV), pressure_drop_csv(&dp.series))?;
+        std::fs::write(
+            dir.join(PRESSURE_DROP_SVG),
+            pressure_drop_svg(&result.name, &dp.series, dp.mean),
+        )?;
+    }
+    if let Some(averages) = &result.averages {
+        std::fs::write(dir.join(AVERAGES_CSV), averages_csv(averages))?;
+        std::fs::write(dir.join(POROSITY_SVG), porosity_svg(&result.name, averages))?;
+        std::fs::write(
+            dir.join(PARTICLE_SPEED_SVG),
+            particle_speed_svg(&result.name, averages),
+        )?;
+    }
     if let Some(mixing) = &result.mixing {
         std::fs::write(dir.join(MIXING_INDEX_CSV), mixing_index_csv(mixing))?;
         std::fs::write(

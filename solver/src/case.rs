@@ -40,6 +40,10 @@ pub struct Case {
     /// Mixing-index sampling grid.
     #[serde(default)]
     pub mixing: Mixing,
+    /// Time-averaged fields from `start` to the end of the run, on a grid of
+    /// `cells` over the bed (default `null`: none); see docs/averaging.md.
+    #[serde(default)]
+    pub averaging: Option<crate::averaging::AveragingSpec>,
 }
 
 fn default_name() -> String {

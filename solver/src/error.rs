@@ -135,6 +135,9 @@ pub enum SimError {
         t: f64,
         step: u64,
     },
+    /// The averaging grid could not be set up (validation rejects this first).
+    #[error("averaging: {0}")]
+    Averaging(String),
     /// The gas solver stopped (unstable step, non-finite field, failed solve).
     #[error("at t = {t:.6} s: {source}; lower numerics.dt_gas or the gas velocity")]
     Gas {
@@ -163,6 +166,7 @@ impl SimError {
     pub fn code(&self) -> &'static str {
         match self {
             SimError::Gas { .. } => "gas_solver",
+            SimError::Averaging(_) => "averaging",
             SimError::PorosityFloor { .. } => "porosity_floor",
             SimError::NonFinite { .. } => "non_finite_state",
             SimError::ExcessiveOverlap { .. } => "excessive_overlap",

@@ -110,6 +110,10 @@ pub struct Timing {
     /// Share of stage time in DEM, gas and coupling.
     #[serde(default)]
     pub shares: PhaseShares,
+    /// Wall time spent accumulating the time-averaged fields, s (0 without
+    /// `averaging`).
+    #[serde(default)]
+    pub averaging_wall_s: f64,
 }
 
 /// How the gas was coupled, and what its guards saw.
@@ -205,6 +209,12 @@ pub struct RunResult {
     /// The gas coupling's settings and guard figures (`null` without gas).
     #[serde(default)]
     pub coupling: Option<CouplingSummary>,
+    /// Time-averaged fields (`null` unless the case asks for `averaging`).
+    #[serde(default)]
+    pub averages: Option<crate::averaging::Averages>,
+    /// How far the two halves of the averaging window differ.
+    #[serde(default)]
+    pub averages_convergence: Option<crate::averaging::Convergence>,
 }
 
 /// The final particle state as CSV, one row per particle in id order:

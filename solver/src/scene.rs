@@ -170,6 +170,8 @@ pub struct Scene {
     pub u_mf: Vec<f64>,
     /// The mixture's u_mf (see [`fluidization::mixture_umf`]), m/s.
     pub mixture_umf: f64,
+    /// Time-averaged fields to accumulate (`averaging`).
+    pub averaging: Option<crate::averaging::AveragingSpec>,
 }
 
 impl Scene {
@@ -373,6 +375,29 @@ impl Scene {
                 format!("each count must lie in 1..=4096, got {cells:?}"),
                 format!("{cells:?}"),
                 "1..=4096",
+            );
+        }
+
+        if let Some(spec) = case.averaging
+            && let Err(e) = crate::averaging::FieldAverages::new(
+                spec, bed.width, bed.height, bed.depth, dimension,
+            )
+        {
+            use crate::averaging::AveragingError;
+            let field = match &e {
+                AveragingError::Cells { axis, .. } => format!("averaging.cells.{axis}"),
+                AveragingError::Start(_) => "averaging.start".to_string(),
+                AveragingError::Geometry { field, .. } => format!("bed.{field}"),
+            };
+            let message = e.to_string();
+            let message = message
+                .split_once(": ")
+                .map_or(message.clone(), |(_, m)| m.to_string());
+            c.push(
+                &field,
+                message,
+                format!("{spec:?}"),
+                "see docs/averaging.md",
             );
         }
 
@@ -652,6 +677,7 @@ impl Scene {
             superficial_velocity,
             u_mf,
             mixture_umf,
+            averaging: case.averaging,
         })
     }
 

@@ -666,6 +666,14 @@ impl Simulation {
         let mut mixing_series: Vec<[f64; 2]> = Vec::new();
         let mut pressure_series: Vec<[f64; 2]> = Vec::new();
         let coupling_before = self.coupling_timers();
+        let mut averages = match self.scene.averaging {
+            Some(spec) => Some(
+                crate::averaging::FieldAverages::for_scene(spec, &self.scene)
+                    .map_err(|e| SimError::Averaging(e.to_string()))?,
+            ),
+            None => None,
+        };
+        let mut averaging_wall = Duration::ZERO;
         let gas_before = self.gas_timers();
         let mut cells_used = 0usize;
         let stop_at_equilibrium = self.scene.stop_at_equilibrium;
@@ -686,6 +694,13 @@ impl Simulation {
             status = RunStatus::Cancelled;
         } else {
             let first = self.sample_now(&wall);
+            if let Some(acc) = averages.as_mut() {
+                acc.add_sample(
+                    first.t,
+                    &self.particles,
+                    self.coupling.as_ref().map(|c| c.gas()),
+                );
+            }
             bed_height.push([first.t, first.bed_height]);
             if let Some(dp) = first.pressure_drop {
                 pressure_series.push([first.t, dp]);
@@ -705,6 +720,15 @@ impl Simulation {
                     next_sample += 1;
                 }
                 let s = self.sample_now(&wall);
+                if let Some(acc) = averages.as_mut() {
+                    let t0 = Instant::now();
+                    acc.add_sample(
+                        s.t,
+                        &self.particles,
+                        self.coupling.as_ref().map(|c| c.gas()),
+                    );
+                    averaging_wall += t0.elapsed();
+                }
                 bed_height.push([s.t, s.bed_height]);
                 if let Some(dp) = s.pressure_drop {
                     pressure_series.push([s.t, dp]);
@@ -806,6 +830,7 @@ impl Simulation {
                     gas_pressure: gas_pressure / staged,
                     gas_turbulence: gas_turbulence / staged,
                 },
+                averaging_wall_s: averaging_wall.as_secs_f64(),
                 shares: PhaseShares {
                     dem: dem / staged,
                     gas: gas_total / staged,
@@ -819,6 +844,8 @@ impl Simulation {
             u_mf,
             pressure_drop,
             coupling,
+            averages_convergence: averages.as_ref().and_then(|a| a.finish().convergence()),
+            averages: averages.map(|a| a.finish()),
         })
     }
 }
