@@ -144,6 +144,17 @@ pub enum SimError {
         source: crate::gas::GasError,
         t: f64,
     },
+    /// The gas moved more cells per step than the coupling follows.
+    #[error(
+        "at t = {t:.6} s the gas Courant number reached {courant:.2} (limit {limit}) with \
+         dt_gas = {dt_gas:.3e} s: the gas step is too long for the flow; lower numerics.dt_gas"
+    )]
+    GasStepTooLong {
+        courant: f64,
+        limit: f64,
+        dt_gas: f64,
+        t: f64,
+    },
     /// A gas cell's porosity fell to the floor: more particle volume than
     /// any packing holds.
     #[error(
@@ -167,6 +178,7 @@ impl SimError {
         match self {
             SimError::Gas { .. } => "gas_solver",
             SimError::Averaging(_) => "averaging",
+            SimError::GasStepTooLong { .. } => "gas_step_too_long",
             SimError::PorosityFloor { .. } => "porosity_floor",
             SimError::NonFinite { .. } => "non_finite_state",
             SimError::ExcessiveOverlap { .. } => "excessive_overlap",

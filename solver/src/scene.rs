@@ -570,6 +570,26 @@ impl Scene {
                 );
             }
             if let Some(u) = u {
+                let jet_speed = match bed.inlet.kind {
+                    InletKind::Jet => u * bed.width / bed.inlet.width.unwrap_or(bed.width),
+                    InletKind::Uniform => u,
+                };
+                let courant = jet_speed * substeps * dt / dx.min(dy);
+                if courant > crate::coupling::MAX_COURANT {
+                    c.push(
+                        "numerics.dt_gas",
+                        format!(
+                            "the gas step {:.3e} s carries the inlet gas ({jet_speed:.2} m/s) \
+                             {courant:.1} cells per step, above the Courant limit {}; use \
+                             dt_gas <= {:.3e} s or null",
+                            substeps * dt,
+                            crate::coupling::MAX_COURANT,
+                            crate::coupling::MAX_COURANT * dx.min(dy) / jet_speed.max(1e-12)
+                        ),
+                        substeps * dt,
+                        format!("Courant <= {}", crate::coupling::MAX_COURANT),
+                    );
+                }
                 let (inlet, inlet_width) = match bed.inlet.kind {
                     InletKind::Jet => {
                         let w = bed.inlet.width.unwrap_or(bed.width);

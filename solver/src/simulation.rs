@@ -335,6 +335,14 @@ impl Simulation {
         match coupling.exchange(&mut self.particles) {
             Ok(_) => Ok(()),
             Err(CouplingFailure::Gas(source)) => Err(SimError::Gas { source, t }),
+            Err(CouplingFailure::GasStepTooLong { courant, dt_gas }) => {
+                Err(SimError::GasStepTooLong {
+                    courant,
+                    limit: crate::coupling::MAX_COURANT,
+                    dt_gas,
+                    t,
+                })
+            }
             Err(CouplingFailure::PorosityFloor {
                 cell,
                 x,

@@ -115,3 +115,39 @@ fn porosity_floor_stops_the_run() {
         other => panic!("expected a porosity-floor error, got {other:?}"),
     }
 }
+
+/// Test 7b: a gas step too long for the flow. Validation refuses a
+/// `numerics.dt_gas` whose inlet Courant number exceeds the limit, naming
+/// the field; a scene forced past validation stops at run time with
+/// `SimError::GasStepTooLong` — never NaN.
+#[test]
+fn too_long_gas_step_is_refused_and_guarded() {
+    let case = json!({
+        "name": "jet",
+        "bed": {"width": 0.06, "height": 0.3, "depth": 0.012,
+                "inlet": {"kind": "jet", "width": 0.01}},
+        "species": [{"name": "glass", "diameter": 0.002, "density": 2500.0, "count": 300}],
+        "physics": {"gas": true, "turbulence": "laminar", "saffman": false, "magnus": false},
+        "gas": {"superficial_velocity": 1.5},
+        "numerics": {"dt_gas": 0.01},
+        "run": {"duration": 0.05, "sample_interval": 0.01, "seed": 1}
+    });
+    let err = spout_solver::Case::from_value(case.clone())
+        .expect("parses")
+        .validate()
+        .expect_err("dt_gas too long");
+    assert_eq!(err.field(), Some("numerics.dt_gas"), "{err}");
+
+    let mut ok = case;
+    ok["numerics"]["dt_gas"] = json!(null);
+    let mut scene = common::scene(ok);
+    if let Some(c) = scene.coupling.as_mut() {
+        c.substeps *= 100;
+        c.gas.dt *= 100.0;
+    }
+    let mut sim = Simulation::new(scene);
+    match sim.run(&mut NoObserver) {
+        Err(SimError::GasStepTooLong { courant, limit, .. }) => assert!(courant > limit),
+        other => panic!("expected GasStepTooLong, got {other:?}"),
+    }
+}

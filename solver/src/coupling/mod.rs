@@ -67,11 +67,22 @@ pub struct CouplingTimers {
     pub gas: Duration,
 }
 
+/// Largest gas Courant number `max(|u|Δt/Δx + |v|Δt/Δy)` a coupled step may
+/// reach, −. The gas solver is implicit and stays stable well beyond it,
+/// but its mass fluxes are lagged one step and the particles hold their
+/// fluid forces over the step: past a few cells per step the gas and the
+/// exchange lag the flow (in a trial, Δp of a small spouted bed rose by 50%
+/// at Courant 7). Validation applies it to the inlet velocity; at run time
+/// it applies to the fastest gas anywhere.
+pub const MAX_COURANT: f64 = 5.0;
+
 /// Why a coupling step stopped.
 #[derive(Debug, Clone, PartialEq)]
 pub enum CouplingFailure {
     /// The gas solver failed.
     Gas(GasError),
+    /// The gas step is too long for the flow: Courant number above [`MAX_COURANT`].
+    GasStepTooLong { courant: f64, dt_gas: f64 },
     /// A cell's raw porosity fell to the floor.
     PorosityFloor {
         cell: usize,
@@ -330,6 +341,12 @@ impl Coupling {
         let t2 = Instant::now();
         let stats = self.gas.step().map_err(CouplingFailure::Gas)?;
         let t3 = Instant::now();
+        if stats.courant > MAX_COURANT {
+            return Err(CouplingFailure::GasStepTooLong {
+                courant: stats.courant,
+                dt_gas: self.dt_gas,
+            });
+        }
         self.timers.porosity += t1 - t0;
         self.timers.forces += t2 - t1;
         self.timers.gas += t3 - t2;
