@@ -4,6 +4,7 @@ mod alloc;
 mod bench;
 mod bench_coupled;
 mod remote;
+mod stability;
 mod study;
 
 use std::path::{Path, PathBuf};
@@ -68,6 +69,11 @@ enum Command {
     /// Inverse use of a correlation: the largest density ratio (and the range
     /// of aspect ratios) that still reaches a target Me.
     Design(study::DesignArgs),
+    /// Studies of the methods (see docs/stability.md).
+    Study {
+        #[command(subcommand)]
+        which: stability::StudyCommand,
+    },
     /// Server commands: submit, watch, status, list, cancel, result, demo.
     #[command(flatten)]
     Remote(remote::RemoteCommand),
@@ -93,6 +99,7 @@ fn main() {
         Command::Bench { which } => bench::run(which),
         Command::Correlate { table, out } => study::correlate(&table, &out),
         Command::Design(args) => study::design(&args),
+        Command::Study { which } => stability::run(which),
         Command::Remote(command) => remote::run(command),
     };
     if let Err(err) = outcome {

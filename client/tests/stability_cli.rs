@@ -1,0 +1,113 @@
+//! `spout study stability --quick` end to end through the binary: a sample
+//! of the stability maps (the fast points), checked against the guards and
+//! case validation. See docs/stability.md.
+
+use std::collections::HashMap;
+use std::process::Command;
+
+/// Rows of a map CSV as column → value maps (`#` lines are comments).
+fn read_csv(path: &std::path::Path) -> Vec<HashMap<String, String>> {
+    let text = std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    let mut lines = text.lines().filter(|l| !l.starts_with('#'));
+    let header: Vec<String> = lines
+        .next()
+        .expect("header")
+        .split(',')
+        .map(String::from)
+        .collect();
+    lines
+        .map(|l| {
+            // The last column (reason) may hold commas: split at most header.len() - 1 times.
+            let cells: Vec<&str> = l.splitn(header.len(), ',').collect();
+            assert_eq!(cells.len(), header.len(), "{l}");
+            header
+                .iter()
+                .cloned()
+                .zip(cells.iter().map(|c| c.to_string()))
+                .collect()
+        })
+        .collect()
+}
+
+fn num(row: &HashMap<String, String>, col: &str) -> f64 {
+    row[col]
+        .parse()
+        .unwrap_or_else(|_| panic!("{col} = {:?} is not a number", row[col]))
+}
+
+#[test]
+fn the_quick_stability_map_has_no_silent_failure_where_a_user_can_go() {
+    let dir = std::env::temp_dir().join(format!("spout-stability-{}", std::process::id()));
+    let out = Command::new(env!("CARGO_BIN_EXE_spout"))
+        .args(["study", "stability", "--quick", "--out"])
+        .arg(&dir)
+        .output()
+        .expect("runs");
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    for file in [
+        "dem.csv",
+        "dem.svg",
+        "gas_k_epsilon.csv",
+        "gas_k_epsilon.svg",
+        "gas_laminar.csv",
+        "gas_laminar.svg",
+        "porosity.csv",
+    ] {
+        assert!(dir.join(file).is_file(), "{file} missing");
+    }
+
+    // DEM: every point that is not stable has dt > t_c/5, so case validation
+    // rejects it; no point validation accepts fails, silently or otherwise.
+    let dem = read_csv(&dir.join("dem.csv"));
+    assert!(dem.len() >= 10, "{} DEM points", dem.len());
+    for p in &dem {
+        let accepted = p["validation_accepts"] == "true";
+        let fraction = num(p, "dt_over_tc");
+        // (At exactly t_c/5 validation may go either way: the case is read
+        // from JSON text, which can move the step by one ulp.)
+        assert!(!accepted || fraction <= 0.2, "accepted beyond t_c/5: {p:?}");
+        assert!(accepted || fraction >= 0.2, "rejected below t_c/5: {p:?}");
+        if p["outcome"] != "stable" {
+            assert!(
+                !accepted && fraction > 0.2,
+                "unstable point inside the validated range: {p:?}"
+            );
+        }
+    }
+    // The map reaches both failure modes beyond the limit: at dt = t_c a guard
+    // stops every run (no silent NaN).
+    assert!(dem.iter().any(|p| p["outcome"] == "guarded"));
+    for p in dem.iter().filter(|p| num(p, "dt_over_tc") >= 1.0) {
+        assert_eq!(p["outcome"], "guarded", "{p:?}");
+    }
+
+    // Gas: no validation rule for the gas step exists yet. k-epsilon (the
+    // spouted-bed model) is stable at nominal Courant numbers up to 2; the
+    // laminar model at a resolved, slow jet (at spouting speeds it fails
+    // whatever the step, see docs/stability.md).
+    for model in ["k_epsilon", "laminar"] {
+        let gas = read_csv(&dir.join(format!("gas_{model}.csv")));
+        assert!(gas.len() >= 4, "{model}: {} points", gas.len());
+        for p in &gas {
+            let in_scope = match model {
+                "k_epsilon" => num(p, "courant_nominal") <= 2.0,
+                _ => num(p, "inlet_m_per_s") <= 1.0,
+            };
+            if in_scope {
+                assert_eq!(p["outcome"], "stable", "{model}: {p:?}");
+            }
+            // Mass is conserved wherever the run went to the end.
+            if p["steps_done"] == p["steps"] {
+                assert!(num(p, "mass_imbalance") <= 1e-8, "{model}: {p:?}");
+            }
+        }
+    }
+
+    let porosity = std::fs::read_to_string(dir.join("porosity.csv")).expect("porosity.csv");
+    assert!(porosity.contains("TODO"), "{porosity}");
+    let _ = std::fs::remove_dir_all(&dir);
+}
