@@ -30,6 +30,26 @@ pub enum BenchCommand {
     /// CFD–DEM: a coupled case (default examples/spouted-bed.json) timed
     /// coupled and then DEM-only on the same particles.
     Coupled(crate::bench_coupled::CoupledArgs),
+    /// DEM cost per particle-step and memory per particle at several sizes:
+    /// one settled block of 5,000 copied side by side (the bed widens, its
+    /// height stays that of the 24,500 bed), timed over S steps per size.
+    Scaling {
+        /// Sizes, multiples of 5,000 (comma-separated).
+        #[arg(long, value_delimiter = ',', default_value = "5000,20000,80000,320000")]
+        particles: Vec<usize>,
+        /// Timed steps per size.
+        #[arg(long, default_value_t = 2000)]
+        steps: u64,
+        /// Solver threads.
+        #[arg(long, default_value_t = 1)]
+        threads: usize,
+        /// Timed runs per size (the median is reported).
+        #[arg(long, default_value_t = 1)]
+        runs: usize,
+        /// Print one JSON line instead of text.
+        #[arg(long)]
+        json: bool,
+    },
 }
 
 #[derive(Serialize)]
@@ -148,6 +168,13 @@ pub fn run(which: BenchCommand) -> Result<()> {
             }
             Ok(())
         }
+        BenchCommand::Scaling {
+            particles,
+            steps,
+            threads,
+            runs,
+            json,
+        } => crate::scaling::run(&particles, steps, threads, runs, json),
     }
 }
 

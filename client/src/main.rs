@@ -4,6 +4,7 @@ mod alloc;
 mod bench;
 mod bench_coupled;
 mod remote;
+mod scaling;
 mod stability;
 mod study;
 
