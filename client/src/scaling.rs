@@ -207,6 +207,14 @@ pub fn run(sizes: &[usize], steps: u64, threads: usize, runs: usize, json: bool)
                 row.pairs_per_particle,
                 row.max_speed_end
             );
+        } else {
+            // Progress on stderr: the JSON line comes at the end.
+            eprintln!(
+                "{} particles: {:.1} ns/particle-step (median of {})",
+                row.particles,
+                row.ns_per_particle_step,
+                row.runs_ns_per_particle_step.len()
+            );
         }
         rows.push(row);
     }
