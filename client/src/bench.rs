@@ -1,11 +1,15 @@
 //! `spout bench`: throughput benchmarks (not timed tests).
 
+use std::hash::{Hash, Hasher};
+use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use anyhow::{Context, Result};
 use clap::Subcommand;
 use serde::Serialize;
-use spout_solver::{Case, Simulation};
+use spout_solver::dem::particles::{Particles, WALLS};
+use spout_solver::result::SettleReport;
+use spout_solver::{Case, Scene, Simulation};
 
 use crate::alloc;
 
@@ -26,6 +30,17 @@ pub enum BenchCommand {
         /// Print one JSON line instead of text.
         #[arg(long)]
         json: bool,
+        /// Time the steps this many times in a row (one settling) and report
+        /// the median repeat.
+        #[arg(long, default_value_t = 1)]
+        repeats: usize,
+        /// Reuse the settled bed from `target/bench-cache/` (written by the
+        /// first run with this flag) instead of settling again. For quick
+        /// comparisons only: the cache keeps the particles and wall springs
+        /// but the pair springs restart at zero, so figures differ slightly
+        /// from a freshly settled bed.
+        #[arg(long)]
+        settled_cache: bool,
     },
     /// CFD–DEM: a coupled case (default examples/spouted-bed.json) timed
     /// coupled and then DEM-only on the same particles.
@@ -62,6 +77,10 @@ struct DemBench {
     cpu_s: f64,
     particle_steps_per_s: f64,
     ns_per_particle_step: f64,
+    /// Wall seconds of every repeat (the figures above are the median repeat).
+    wall_s_repeats: Vec<f64>,
+    /// Heap allocations during the timed steps, per step.
+    allocations_per_step: f64,
     bytes_per_particle: f64,
     neighbour_builds: u64,
     pairs_per_particle: f64,
@@ -70,6 +89,7 @@ struct DemBench {
     settle_time: f64,
     settle_at_rest: bool,
     settle_max_speed: f64,
+    settle_cached: bool,
 }
 
 /// The benchmark bed: W = 0.154 m, D = 0.014 m, d = 2.5 mm, ρ = 2505 kg/m³,
@@ -100,33 +120,58 @@ pub fn run(which: BenchCommand) -> Result<()> {
             steps,
             threads,
             json,
+            repeats,
+            settled_cache,
         } => {
-            let scene = dem_case(particles)
+            let case = dem_case(particles);
+            let cache = settled_cache.then(|| cache_path(&case)).flatten();
+            let scene = case
                 .validate()
                 .map_err(|e| anyhow::anyhow!("benchmark case: {e}"))?;
             let pool = rayon::ThreadPoolBuilder::new()
                 .num_threads(threads.max(1))
                 .build()
                 .context("starting the solver threads")?;
-            // Settling is not timed and is bit-identical for any thread count,
-            // so it runs on every core whatever --threads says.
             let heap_before = alloc::live_bytes();
-            let mut sim = Simulation::new(scene);
-            let settle = rayon::ThreadPoolBuilder::new()
-                .build()
-                .context("starting the settling threads")?
-                .install(|| sim.settle())
-                .context("settling the benchmark bed")?;
+            let cached = cache.as_deref().and_then(|p| load_bed(p, &scene));
+            let settle_cached = cached.is_some();
+            let (mut sim, settle) = match cached {
+                Some((bed, settle)) => (Simulation::with_particles(scene, bed), settle),
+                None => {
+                    // Settling is not timed and is bit-identical for any thread
+                    // count, so it runs on every core whatever --threads says.
+                    let mut sim = Simulation::new(scene);
+                    let settle = rayon::ThreadPoolBuilder::new()
+                        .build()
+                        .context("starting the settling threads")?
+                        .install(|| sim.settle())
+                        .context("settling the benchmark bed")?;
+                    if let Some(path) = cache.as_deref() {
+                        save_bed(path, sim.particles(), &settle)
+                            .with_context(|| format!("writing {}", path.display()))?;
+                    }
+                    (sim, settle)
+                }
+            };
             let heap = alloc::live_bytes().saturating_sub(heap_before);
             let report = pool.install(|| -> Result<DemBench> {
                 let builds_before = sim.neighbours().builds;
-                let cpu0 = process_cpu_seconds();
-                let started = Instant::now();
-                for _ in 0..steps {
-                    sim.step().context("benchmark step")?;
+                let mut allocs = 0;
+                let mut runs = Vec::with_capacity(repeats.max(1));
+                for _ in 0..repeats.max(1) {
+                    let cpu0 = process_cpu_seconds();
+                    let allocs_before = alloc::allocations();
+                    let started = Instant::now();
+                    for _ in 0..steps {
+                        sim.step().context("benchmark step")?;
+                    }
+                    let wall = started.elapsed().as_secs_f64();
+                    allocs += alloc::allocations() - allocs_before;
+                    runs.push((wall, process_cpu_seconds() - cpu0));
                 }
-                let wall = started.elapsed().as_secs_f64();
-                let cpu = process_cpu_seconds() - cpu0;
+                let wall_s_repeats: Vec<f64> = runs.iter().map(|r| r.0).collect();
+                runs.sort_by(|a, b| a.0.total_cmp(&b.0));
+                let (wall, cpu) = runs[runs.len() / 2];
                 let n = sim.particles().len();
                 let ps = (n as u64 * steps) as f64;
                 Ok(DemBench {
@@ -137,6 +182,9 @@ pub fn run(which: BenchCommand) -> Result<()> {
                     cpu_s: cpu,
                     particle_steps_per_s: ps / wall,
                     ns_per_particle_step: wall * 1e9 / ps,
+                    allocations_per_step: allocs as f64
+                        / (steps.max(1) as f64 * wall_s_repeats.len() as f64),
+                    wall_s_repeats,
                     bytes_per_particle: heap as f64 / n as f64,
                     neighbour_builds: sim.neighbours().builds - builds_before,
                     pairs_per_particle: sim.neighbours().pairs() as f64 / n as f64,
@@ -145,25 +193,31 @@ pub fn run(which: BenchCommand) -> Result<()> {
                     settle_time: settle.time,
                     settle_at_rest: settle.at_rest,
                     settle_max_speed: settle.max_speed,
+                    settle_cached,
                 })
             })?;
             if json {
                 println!("{}", serde_json::to_string(&report)?);
             } else {
                 println!(
-                    "DEM bench: {} particles, {} steps, {} thread(s): {:.3} s wall, {:.3e} \
-                     particle-steps/s ({:.1} ns/particle-step), {:.0} B/particle, {} rebuilds, \
-                     {:.2} listed pairs/particle (settling took {:.1} s)",
+                    "DEM bench: {} particles, {} steps, {} thread(s): {:.3} s wall ({:.3} s cpu), \
+                     {:.3e} particle-steps/s ({:.1} ns/particle-step), {:.0} B/particle, \
+                     {} rebuilds, {:.2} listed pairs/particle, {:.2} contacts/particle, \
+                     {:.1} allocations/step (settling took {:.1} s{})",
                     report.particles,
                     report.steps,
                     report.threads,
                     report.wall_s,
+                    report.cpu_s,
                     report.particle_steps_per_s,
                     report.ns_per_particle_step,
                     report.bytes_per_particle,
                     report.neighbour_builds,
                     report.pairs_per_particle,
-                    report.settle_wall_s
+                    report.contacts_per_particle,
+                    report.allocations_per_step,
+                    report.settle_wall_s,
+                    if report.settle_cached { ", cached" } else { "" }
                 );
             }
             Ok(())
@@ -176,6 +230,132 @@ pub fn run(which: BenchCommand) -> Result<()> {
             json,
         } => crate::scaling::run(&particles, steps, threads, runs, json),
     }
+}
+
+/// Version of the settled-bed cache format (part of the file name).
+const CACHE_FORMAT: u32 = 1;
+
+/// `target/bench-cache/dem-<hash of the case>.bin`, next to the binary's
+/// profile folder (`target/release/spout` → `target/bench-cache`).
+fn cache_path(case: &Case) -> Option<PathBuf> {
+    let exe = std::env::current_exe().ok()?;
+    let target = exe.parent()?.parent()?;
+    let mut h = std::collections::hash_map::DefaultHasher::new();
+    serde_json::to_string(case).ok()?.hash(&mut h);
+    CACHE_FORMAT.hash(&mut h);
+    Some(
+        target
+            .join("bench-cache")
+            .join(format!("dem-{:016x}.bin", h.finish())),
+    )
+}
+
+fn put_f64(out: &mut Vec<u8>, x: f64) {
+    out.extend_from_slice(&x.to_le_bytes());
+}
+
+/// Writes the settled particles (slot order) and the settling report.
+fn save_bed(path: &Path, p: &Particles, settle: &SettleReport) -> Result<()> {
+    let mut out = Vec::new();
+    out.extend_from_slice(&(p.len() as u64).to_le_bytes());
+    out.extend_from_slice(&settle.steps.to_le_bytes());
+    for x in [settle.time, settle.dt, settle.max_speed, settle.bed_height] {
+        put_f64(&mut out, x);
+    }
+    out.push(settle.at_rest as u8);
+    for i in 0..p.len() {
+        out.push(p.species[i]);
+        out.push(p.wall_contacts[i]);
+        for x in [p.radius[i], p.mass[i], 1.0 / p.inv_inertia[i]] {
+            put_f64(&mut out, x);
+        }
+        let vectors = [&p.position[i], &p.velocity[i], &p.angular_velocity[i]];
+        for v in vectors.into_iter().chain(p.wall_spring[i].iter()) {
+            for c in v.iter() {
+                put_f64(&mut out, *c);
+            }
+        }
+    }
+    if let Some(dir) = path.parent() {
+        std::fs::create_dir_all(dir)?;
+    }
+    std::fs::write(path, out)?;
+    Ok(())
+}
+
+/// Little-endian reader over a cache file.
+struct Reader<'a> {
+    bytes: &'a [u8],
+    at: usize,
+}
+
+impl Reader<'_> {
+    fn take<const N: usize>(&mut self) -> Option<[u8; N]> {
+        let s = self.bytes.get(self.at..self.at + N)?;
+        self.at += N;
+        s.try_into().ok()
+    }
+
+    fn u64(&mut self) -> Option<u64> {
+        Some(u64::from_le_bytes(self.take()?))
+    }
+
+    fn f64(&mut self) -> Option<f64> {
+        Some(f64::from_le_bytes(self.take()?))
+    }
+
+    fn u8(&mut self) -> Option<u8> {
+        Some(self.take::<1>()?[0])
+    }
+}
+
+/// Reads a bed written by [`save_bed`]; `None` if absent, unreadable or for
+/// another particle count.
+fn load_bed(path: &Path, scene: &Scene) -> Option<(Particles, SettleReport)> {
+    let bytes = std::fs::read(path).ok()?;
+    let mut r = Reader {
+        bytes: &bytes,
+        at: 0,
+    };
+    let n = r.u64()? as usize;
+    let total: usize = scene.species.iter().map(|s| s.count).sum();
+    if total != n {
+        return None;
+    }
+    let steps = r.u64()?;
+    let (time, dt, max_speed, bed_height) = (r.f64()?, r.f64()?, r.f64()?, r.f64()?);
+    let at_rest = r.u8()? != 0;
+    let mut p = Particles::default();
+    for i in 0..n {
+        let (species, contacts) = (r.u8()?, r.u8()?);
+        let (radius, mass, inertia) = (r.f64()?, r.f64()?, r.f64()?);
+        p.push(species, radius, mass, inertia, Default::default());
+        p.wall_contacts[i] = contacts;
+        for c in 0..3 {
+            p.position[i][c] = r.f64()?;
+        }
+        for c in 0..3 {
+            p.velocity[i][c] = r.f64()?;
+        }
+        for c in 0..3 {
+            p.angular_velocity[i][c] = r.f64()?;
+        }
+        for w in 0..WALLS {
+            for c in 0..3 {
+                p.wall_spring[i][w][c] = r.f64()?;
+            }
+        }
+    }
+    let settle = SettleReport {
+        time,
+        steps,
+        dt,
+        max_speed,
+        at_rest,
+        bed_height,
+        wall_s: 0.0,
+    };
+    Some((p, settle))
 }
 
 /// User + system CPU time of this process, s (from /proc/self/stat; 0 elsewhere).
