@@ -1,27 +1,29 @@
 //! Narrow phase and force assembly.
 //!
-//! 1. [`pair_forces`]: every listed pair once (parallel over rows); the row
-//!    owner `i` sums its own share directly, the pair's force and `n × F_t`
-//!    are stored for `j`.
-//! 2. [`assemble`]: per particle (parallel), the stored shares of the pairs in
-//!    which it is the second member (fixed order), wall contacts, gravity and
-//!    the external (gas) force.
+//! 1. [`pair_forces`]: every listed pair once, in fixed blocks of
+//!    [`ROW_BLOCK`] rows (parallel over blocks). Each block first sorts out
+//!    the touching pairs (a branch-free distance test), then runs the
+//!    contact law on them [`LANES`] at a time and adds each pair's force and
+//!    torque to both members, in pair order, in the block's own
+//!    accumulators (Newton's third law inside the block: no per-pair record
+//!    is written for a second pass).
+//! 2. [`assemble`]: per particle (parallel over the same blocks), the
+//!    accumulators of its own block, then those of the earlier blocks that
+//!    reach it (fixed order), wall contacts, gravity and the external (gas)
+//!    force.
 //!
-//! Every sum runs in an order fixed by the list, never by the thread
-//! schedule, so results are bit-identical for any thread count.
+//! The blocks depend on the particle count only and every sum runs in an
+//! order fixed by the list, never by the thread schedule, so results are
+//! bit-identical for any thread count.
 
 use nalgebra::Vector3;
 use rayon::prelude::*;
 
-use crate::dem::contact::ContactModel;
-use crate::dem::neighbours::{NeighbourList, PairShare};
+use crate::dem::contact::{ContactLanes, ContactModel, LANES};
+use crate::dem::neighbours::{Accumulator, NeighbourList, ROW_BLOCK, RowBlock};
 use crate::dem::particles::{ContactBody, Particles, WALLS};
 use crate::scene::ContactTable;
 
-/// Rows per parallel task in the pair loop.
-const PAIR_GRAIN: usize = 1024;
-/// Pairs per block of a row in the two-pass pair loop.
-const ROW_BLOCK: usize = 32;
 /// Largest overlap accepted, as a fraction of the smaller diameter.
 pub const MAX_OVERLAP: f64 = 0.1;
 /// Marks a wall as the "other body" of an overlap.
@@ -38,46 +40,18 @@ fn worst(a: OverlapViolation, b: OverlapViolation) -> OverlapViolation {
     }
 }
 
-/// Read-only particle state the pair loop needs.
-struct PairInput<'a> {
+/// Read-only state the pair loop needs.
+struct PairInput<'a, M: ContactModel> {
+    model: &'a M,
+    table: &'a ContactTable,
     body: &'a [ContactBody],
     start: &'a [u32],
     neighbour: &'a [u32],
+    dt: f64,
 }
 
-/// Mutable per-pair and per-row outputs of a range of rows.
-struct PairOutput<'a> {
-    spring: &'a mut [Vector3<f64>],
-    share: &'a mut [PairShare],
-    force: &'a mut [Vector3<f64>],
-    torque: &'a mut [Vector3<f64>],
-}
-
-impl<'a> PairOutput<'a> {
-    fn split(self, pairs: usize, rows: usize) -> (PairOutput<'a>, PairOutput<'a>) {
-        let (s0, s1) = self.spring.split_at_mut(pairs);
-        let (p0, p1) = self.share.split_at_mut(pairs);
-        let (rf0, rf1) = self.force.split_at_mut(rows);
-        let (rt0, rt1) = self.torque.split_at_mut(rows);
-        (
-            PairOutput {
-                spring: s0,
-                share: p0,
-                force: rf0,
-                torque: rt0,
-            },
-            PairOutput {
-                spring: s1,
-                share: p1,
-                force: rf1,
-                torque: rt1,
-            },
-        )
-    }
-}
-
-/// Computes every listed pair's contact force; writes each row owner's share
-/// into `particles.force` / `particles.torque` (overwriting them).
+/// Computes every listed pair's contact force into the blocks'
+/// accumulators of `list` (read by [`assemble`], which must follow).
 pub fn pair_forces<M: ContactModel>(
     model: &M,
     table: &ContactTable,
@@ -86,97 +60,161 @@ pub fn pair_forces<M: ContactModel>(
     dt: f64,
 ) -> OverlapViolation {
     let input = PairInput {
+        model,
+        table,
         body: &particles.contact_view,
         start: &list.start,
         neighbour: &list.neighbour,
+        dt,
     };
-    let output = PairOutput {
-        spring: &mut list.spring,
-        share: &mut list.share,
-        force: &mut particles.force,
-        torque: &mut particles.torque,
-    };
-    let n = input.body.len();
-    rows(model, table, &input, output, 0, n, dt)
+    blocks(&input, &mut list.blocks, &mut list.spring)
 }
 
-fn rows<M: ContactModel>(
-    model: &M,
-    table: &ContactTable,
-    input: &PairInput<'_>,
-    output: PairOutput<'_>,
-    r0: usize,
-    r1: usize,
-    dt: f64,
+/// Splits the blocks (and their springs) in halves down to one block per task.
+fn blocks<M: ContactModel>(
+    input: &PairInput<'_, M>,
+    blocks_: &mut [RowBlock],
+    spring: &mut [Vector3<f64>],
 ) -> OverlapViolation {
-    if r1 - r0 > PAIR_GRAIN {
-        let mid = r0 + (r1 - r0) / 2;
-        let pairs = (input.start[mid] - input.start[r0]) as usize;
-        let (a, b) = output.split(pairs, mid - r0);
-        let (va, vb) = rayon::join(
-            || rows(model, table, input, a, r0, mid, dt),
-            || rows(model, table, input, b, mid, r1, dt),
-        );
-        return worst(va, vb);
+    match blocks_.len() {
+        0 => None,
+        1 => block(input, &mut blocks_[0], spring),
+        len => {
+            let (a, b) = blocks_.split_at_mut(len / 2);
+            let pairs = (input.start[b[0].r0 as usize] - input.start[a[0].r0 as usize]) as usize;
+            let (sa, sb) = spring.split_at_mut(pairs);
+            let (va, vb) = rayon::join(|| blocks(input, a, sa), || blocks(input, b, sb));
+            worst(va, vb)
+        }
+    }
+}
+
+/// One block of rows; `spring` holds the springs of its pairs.
+fn block<M: ContactModel>(
+    input: &PairInput<'_, M>,
+    blk: &mut RowBlock,
+    spring: &mut [Vector3<f64>],
+) -> OverlapViolation {
+    let (r0, r1) = (blk.r0 as usize, blk.r1 as usize);
+    let base = input.start[r0] as usize;
+    let body = input.body;
+
+    // Pass 1: which listed pairs touch? About half do, so "touching?" is a
+    // coin toss for the branch predictor: the test is branch-free and only
+    // compacts the touching pairs (the springs are not touched here).
+    std::mem::swap(&mut blk.touch_pair, &mut blk.touch_prev);
+    let before = std::mem::replace(&mut blk.touching, 0);
+    let mut count = 0;
+    for i in r0..r1 {
+        let bi = &body[i];
+        let (xi, ri) = (bi.position, bi.radius);
+        let (k0, k1) = (input.start[i] as usize, input.start[i + 1] as usize);
+        for (k, &j) in (k0..k1).zip(input.neighbour[k0..k1].iter()) {
+            let bj = &body[j as usize];
+            let reach = ri + bj.radius;
+            let apart = (bj.position - xi).norm_squared() >= reach * reach;
+            blk.touch_pair[count] = k as u32;
+            blk.touch_row[count] = i as u32;
+            count += (!apart) as usize;
+        }
+    }
+    blk.touching = count;
+    // A contact that has just opened forgets its spring: the pairs touching
+    // in the last step but not now (both lists ascend; a sentinel ends the new one).
+    blk.touch_pair[count] = u32::MAX;
+    let mut q = 0;
+    for &k in &blk.touch_prev[..before] {
+        while blk.touch_pair[q] < k {
+            q += 1;
+        }
+        if blk.touch_pair[q] != k {
+            spring[k as usize - base] = Vector3::zeros();
+        }
+    }
+
+    // Pass 2: the contact law, LANES touching pairs at a time (the last
+    // group padded with copies of its first pair, whose results are dropped).
+    for a in blk.acc.iter_mut() {
+        *a = Accumulator::ZERO;
     }
     let mut violation = None;
-    let base = input.start[r0] as usize;
-    for i in r0..r1 {
-        let bi = &input.body[i];
-        let (xi, vi, wi, ri) = (bi.position, bi.velocity, bi.angular_velocity, bi.radius);
-        let si = bi.species as u8;
-        let mut fi = Vector3::zeros();
-        let mut ti = Vector3::zeros();
-        let (k0, k1) = (input.start[i] as usize, input.start[i + 1] as usize);
-        // About half the listed pairs touch, so "touching?" is a coin toss for
-        // the branch predictor. Each block of a row is therefore done in two
-        // passes: a branch-free distance test that clears the pairs apart and
-        // compacts the touching ones, then the contact law on those only.
-        let mut touching = [0u32; ROW_BLOCK];
-        for b0 in (k0..k1).step_by(ROW_BLOCK) {
-            let b1 = (b0 + ROW_BLOCK).min(k1);
-            let (l0, l1) = (b0 - base, b1 - base);
-            let mut count = 0;
-            let block = input.neighbour[b0..b1]
-                .iter()
-                .zip(output.spring[l0..l1].iter_mut())
-                .zip(output.share[l0..l1].iter_mut());
-            for (m, ((&j, spring), share)) in block.enumerate() {
-                let bj = &input.body[j as usize];
-                let reach = ri + bj.radius;
-                let apart = (bj.position - xi).norm_squared() >= reach * reach;
-                // Apart: the spring is forgotten; touching: it is kept.
-                *spring *= (!apart) as u8 as f64;
-                *share = PairShare::ZERO;
-                touching[count] = m as u32;
-                count += (!apart) as usize;
-            }
-            for &m in &touching[..count] {
-                let m = m as usize;
-                let j = input.neighbour[b0 + m];
-                let bj = &input.body[j as usize];
-                let d = bj.position - xi;
-                let rj = bj.radius;
-                let dist = d.norm();
-                let n = d * (1.0 / dist);
-                let overlap = ri + rj - dist;
-                if overlap > MAX_OVERLAP * 2.0 * ri.min(rj) && violation.is_none() {
-                    violation = Some((i as u32, j, overlap / (2.0 * ri.min(rj))));
-                }
-                let v_rel = vi - bj.velocity + (wi * ri + bj.angular_velocity * rj).cross(&n);
-                let p = table.pair(si, bj.species as u8);
-                let c = model.force(p, overlap, &n, &v_rel, &mut output.spring[l0 + m], dt);
-                let twist = n.cross(&c.tangential);
-                output.share[l0 + m] = PairShare {
-                    force: c.force,
-                    twist,
-                };
-                fi += c.force;
-                ti += twist * ri;
+    let mut g = 0;
+    while g < count {
+        let valid = (count - g).min(LANES);
+        let mut pair = [0usize; LANES];
+        let mut row = [0usize; LANES];
+        let mut other = [0usize; LANES];
+        for l in 0..LANES {
+            let m = g + if l < valid { l } else { 0 };
+            pair[l] = blk.touch_pair[m] as usize;
+            row[l] = blk.touch_row[m] as usize;
+            other[l] = input.neighbour[pair[l]] as usize;
+        }
+        // Gather the two bodies of every lane; each quantity is built as one
+        // array literal, so the lanes stay in registers.
+        let bi: [&ContactBody; LANES] = std::array::from_fn(|l| &body[row[l]]);
+        let bj: [&ContactBody; LANES] = std::array::from_fn(|l| &body[other[l]]);
+        let ri: [f64; LANES] = std::array::from_fn(|l| bi[l].radius);
+        let rj: [f64; LANES] = std::array::from_fn(|l| bj[l].radius);
+        let mut c = ContactLanes::default();
+        for l in 0..LANES {
+            c.set_params(
+                l,
+                input.table.pair(bi[l].species as u8, bj[l].species as u8),
+            );
+        }
+        let mut d = [[0.0; LANES]; 3];
+        let mut cross = [[0.0; LANES]; 3];
+        let mut dist2 = [0.0; LANES];
+        for a in 0..3 {
+            d[a] = std::array::from_fn(|l| bj[l].position[a] - bi[l].position[a]);
+            c.v_rel[a] = std::array::from_fn(|l| bi[l].velocity[a] - bj[l].velocity[a]);
+            cross[a] = std::array::from_fn(|l| {
+                bi[l].angular_velocity[a] * ri[l] + bj[l].angular_velocity[a] * rj[l]
+            });
+            c.spring[a] = std::array::from_fn(|l| spring[pair[l] - base][a]);
+            for l in 0..LANES {
+                dist2[l] += d[a][l] * d[a][l];
             }
         }
-        output.force[i - r0] = fi;
-        output.torque[i - r0] = ti;
+        // n = d/|d|, δ = r_i + r_j − |d|; v_rel = v_i − v_j + (ω_i r_i + ω_j r_j) × n.
+        for l in 0..LANES {
+            let dist = dist2[l].sqrt();
+            let inv = 1.0 / dist;
+            let n = [d[0][l] * inv, d[1][l] * inv, d[2][l] * inv];
+            c.overlap[l] = ri[l] + rj[l] - dist;
+            let w = [cross[0][l], cross[1][l], cross[2][l]];
+            let wxn = [
+                w[1] * n[2] - w[2] * n[1],
+                w[2] * n[0] - w[0] * n[2],
+                w[0] * n[1] - w[1] * n[0],
+            ];
+            for a in 0..3 {
+                c.normal[a][l] = n[a];
+                c.v_rel[a][l] += wxn[a];
+            }
+        }
+        input.model.force_lanes(&mut c, input.dt);
+        // Sums in pair order: +F on i, −F on j; torque r (n × F_t) on both.
+        for l in 0..valid {
+            let n = Vector3::new(c.normal[0][l], c.normal[1][l], c.normal[2][l]);
+            let f = Vector3::new(c.force[0][l], c.force[1][l], c.force[2][l]);
+            let ft = Vector3::new(c.tangential[0][l], c.tangential[1][l], c.tangential[2][l]);
+            let twist = n.cross(&ft);
+            spring[pair[l] - base] = Vector3::new(c.spring[0][l], c.spring[1][l], c.spring[2][l]);
+            let ai = &mut blk.acc[row[l] - r0];
+            ai.force += f;
+            ai.torque += twist * ri[l];
+            let aj = &mut blk.acc[other[l] - r0];
+            aj.force -= f;
+            aj.torque += twist * rj[l];
+            let limit = MAX_OVERLAP * 2.0 * ri[l].min(rj[l]);
+            if c.overlap[l] > limit && violation.is_none() {
+                let ratio = c.overlap[l] / (2.0 * ri[l].min(rj[l]));
+                violation = Some((row[l] as u32, other[l] as u32, ratio));
+            }
+        }
+        g += LANES;
     }
     violation
 }
@@ -212,10 +250,10 @@ pub struct AssemblyReport {
     pub non_finite: Option<u32>,
 }
 
-/// Adds the reverse-row shares, wall contacts, gravity and external forces to
-/// each particle's force and torque, then (if `kick`) applies the second half
-/// kick of the integrator, v += F/m·dt/2, ω += T/I·dt/2, in the same pass
-/// (one sweep over the particles instead of two).
+/// Sums the pair forces collected by [`pair_forces`], wall contacts, gravity
+/// and external forces into each particle's force and torque, then (if
+/// `kick`) applies the second half kick of the integrator, v += F/m·dt/2,
+/// ω += T/I·dt/2, in the same pass (one sweep over the particles instead of two).
 pub fn assemble<M: ContactModel>(
     a: &Assembly<'_, M>,
     particles: &mut Particles,
@@ -239,85 +277,57 @@ pub fn assemble<M: ContactModel>(
         wall_contacts,
         ..
     } = particles;
-    let share = &list.share;
-    let reverse_start = &list.reverse_start;
-    let reverse_pair = &list.reverse_pair;
+    let blocks = &list.blocks;
     let half = 0.5 * a.dt;
     let (overlap, non_finite) = (
-        force.par_iter_mut(),
-        torque.par_iter_mut(),
-        wall_force.par_iter_mut(),
-        wall_spring.par_iter_mut(),
-        wall_contacts.par_iter_mut(),
-        full_velocity.par_iter_mut(),
-        full_angular_velocity.par_iter_mut(),
+        force.par_chunks_mut(ROW_BLOCK),
+        torque.par_chunks_mut(ROW_BLOCK),
+        wall_force.par_chunks_mut(ROW_BLOCK),
+        wall_spring.par_chunks_mut(ROW_BLOCK),
+        wall_contacts.par_chunks_mut(ROW_BLOCK),
+        full_velocity.par_chunks_mut(ROW_BLOCK),
+        full_angular_velocity.par_chunks_mut(ROW_BLOCK),
     )
         .into_par_iter()
-        .with_min_len(512)
         .enumerate()
-        .map(|(i, (f, t, wf, springs, touching, v, w))| {
-            let ri = radius[i];
-            let mut fi = *f;
-            let mut ti = *t;
-            for &k in &reverse_pair[reverse_start[i] as usize..reverse_start[i + 1] as usize] {
-                let s = &share[k as usize];
-                fi -= s.force;
-                ti += s.twist * ri;
+        .map(|(b, (f, t, wf, springs, touching, v, w))| {
+            let own = &blocks[b];
+            let r0 = b * ROW_BLOCK;
+            let sources = &blocks[own.first_source as usize..b];
+            let mut report = (None, None);
+            for (o, f) in f.iter_mut().enumerate() {
+                let i = r0 + o;
+                let (fi, ti) = collect(own, sources, i);
+                let (v, w) = (&mut v[o], &mut w[o]);
+                let r = particle(
+                    a,
+                    i,
+                    fi,
+                    ti,
+                    ParticleIn {
+                        species: species[i],
+                        radius: radius[i],
+                        mass: mass[i],
+                        inv_mass: inv_mass[i],
+                        inv_inertia: inv_inertia[i],
+                        body: &contact_view[i],
+                        external: &external_force[i],
+                    },
+                    ParticleOut {
+                        force: f,
+                        torque: &mut t[o],
+                        wall_force: &mut wf[o],
+                        springs: &mut springs[o],
+                        touching: &mut touching[o],
+                        velocity: v,
+                        angular_velocity: w,
+                    },
+                    kick.then_some(half),
+                );
+                report.0 = worst(report.0, r.0);
+                report.1 = report.1.or(r.1);
             }
-            let mut violation = None;
-            let mut fw = Vector3::zeros();
-            let body = &contact_view[i];
-            let xi = body.position;
-            let p = &a.table.walls[species[i] as usize];
-            // Walls in two passes, like the pairs: a branch-free overlap test
-            // that compacts the touching walls, then the contact law on those.
-            let mut hits = [0u8; WALLS];
-            let mut count = 0;
-            for (w, wall) in a.walls.iter().enumerate() {
-                // Distance of the centre from the wall, along the inward normal.
-                let h = (xi[wall.axis] - wall.offset) * wall.sign;
-                let touch = ri > h;
-                let bit = 1u8 << w;
-                if !touch && *touching & bit != 0 {
-                    // The contact just opened: forget its spring.
-                    springs[w] = Vector3::zeros();
-                }
-                *touching = (*touching & !bit) | ((touch as u8) << w);
-                hits[count] = w as u8;
-                count += touch as usize;
-            }
-            for &w in &hits[..count] {
-                let wall = &a.walls[w as usize];
-                let overlap = ri - (xi[wall.axis] - wall.offset) * wall.sign;
-                if overlap > MAX_OVERLAP * 2.0 * ri && violation.is_none() {
-                    violation = Some((i as u32, WALL, overlap / (2.0 * ri)));
-                }
-                // Contact normal from the particle towards the wall.
-                let mut n = Vector3::zeros();
-                n[wall.axis] = -wall.sign;
-                let v_rel = body.velocity + (body.angular_velocity * ri).cross(&n);
-                let c = a
-                    .model
-                    .force(p, overlap, &n, &v_rel, &mut springs[w as usize], a.dt);
-                fw += c.force;
-                ti += n.cross(&c.tangential) * ri;
-            }
-            *wf = fw;
-            *f = fi + fw + a.gravity * mass[i] + external_force[i];
-            *t = ti;
-            if a.damping > 0.0 {
-                *f -= body.velocity * (mass[i] * a.damping);
-                *t -= body.angular_velocity * (a.damping / inv_inertia[i]);
-            }
-            let mut bad = None;
-            if kick {
-                *v += *f * (inv_mass[i] * half);
-                *w += *t * (inv_inertia[i] * half);
-                if !(v.sum() + w.sum()).is_finite() {
-                    bad = Some(i as u32);
-                }
-            }
-            (violation, bad)
+            report
         })
         .reduce(
             || (None, None),
@@ -327,6 +337,124 @@ pub fn assemble<M: ContactModel>(
         overlap,
         non_finite,
     }
+}
+
+/// The pair force and torque on particle `i`: its own block's accumulator,
+/// then those of the earlier blocks that reach it, in block order.
+#[inline(always)]
+fn collect(own: &RowBlock, sources: &[RowBlock], i: usize) -> (Vector3<f64>, Vector3<f64>) {
+    let Accumulator {
+        force: mut fi,
+        torque: mut ti,
+    } = own.acc[i - own.r0 as usize];
+    for s in sources {
+        if let Some(acc) = s.acc.get(i - s.r0 as usize) {
+            fi += acc.force;
+            ti += acc.torque;
+        }
+    }
+    (fi, ti)
+}
+
+/// What [`particle`] reads of one particle.
+struct ParticleIn<'a> {
+    species: u8,
+    radius: f64,
+    mass: f64,
+    inv_mass: f64,
+    inv_inertia: f64,
+    body: &'a ContactBody,
+    external: &'a Vector3<f64>,
+}
+
+/// What [`particle`] writes of one particle.
+struct ParticleOut<'a> {
+    force: &'a mut Vector3<f64>,
+    torque: &'a mut Vector3<f64>,
+    wall_force: &'a mut Vector3<f64>,
+    springs: &'a mut [Vector3<f64>; WALLS],
+    touching: &'a mut u8,
+    velocity: &'a mut Vector3<f64>,
+    angular_velocity: &'a mut Vector3<f64>,
+}
+
+/// Walls, body forces and the half kick (`Some(dt/2)`) of particle `i`
+/// whose pair force and torque are `fi`, `ti`.
+#[allow(clippy::too_many_arguments)]
+#[inline(always)]
+fn particle<M: ContactModel>(
+    a: &Assembly<'_, M>,
+    i: usize,
+    fi: Vector3<f64>,
+    mut ti: Vector3<f64>,
+    p: ParticleIn<'_>,
+    out: ParticleOut<'_>,
+    half: Option<f64>,
+) -> (OverlapViolation, Option<u32>) {
+    let ri = p.radius;
+    let mut violation = None;
+    let mut fw = Vector3::zeros();
+    let body = p.body;
+    let xi = body.position;
+    let params = &a.table.walls[p.species as usize];
+    // Walls in two passes, like the pairs: a branch-free overlap test
+    // that compacts the touching walls, then the contact law on those.
+    let mut hits = [0u8; WALLS];
+    let mut count = 0;
+    let touching = out.touching;
+    for (w, wall) in a.walls.iter().enumerate() {
+        // Distance of the centre from the wall, along the inward normal.
+        let h = (xi[wall.axis] - wall.offset) * wall.sign;
+        let touch = ri > h;
+        let bit = 1u8 << w;
+        if !touch && *touching & bit != 0 {
+            // The contact just opened: forget its spring.
+            out.springs[w] = Vector3::zeros();
+        }
+        *touching = (*touching & !bit) | ((touch as u8) << w);
+        hits[count] = w as u8;
+        count += touch as usize;
+    }
+    for &w in &hits[..count] {
+        let wall = &a.walls[w as usize];
+        let overlap = ri - (xi[wall.axis] - wall.offset) * wall.sign;
+        if overlap > MAX_OVERLAP * 2.0 * ri && violation.is_none() {
+            violation = Some((i as u32, WALL, overlap / (2.0 * ri)));
+        }
+        // Contact normal from the particle towards the wall.
+        let mut n = Vector3::zeros();
+        n[wall.axis] = -wall.sign;
+        let v_rel = body.velocity + (body.angular_velocity * ri).cross(&n);
+        let c = a.model.force(
+            params,
+            overlap,
+            &n,
+            &v_rel,
+            &mut out.springs[w as usize],
+            a.dt,
+        );
+        fw += c.force;
+        ti += n.cross(&c.tangential) * ri;
+    }
+    *out.wall_force = fw;
+    let f = out.force;
+    let t = out.torque;
+    *f = fi + fw + a.gravity * p.mass + p.external;
+    *t = ti;
+    if a.damping > 0.0 {
+        *f -= body.velocity * (p.mass * a.damping);
+        *t -= body.angular_velocity * (a.damping / p.inv_inertia);
+    }
+    let mut bad = None;
+    if let Some(half) = half {
+        let (v, w) = (out.velocity, out.angular_velocity);
+        *v += *f * (p.inv_mass * half);
+        *w += *t * (p.inv_inertia * half);
+        if !(v.sum() + w.sum()).is_finite() {
+            bad = Some(i as u32);
+        }
+    }
+    (violation, bad)
 }
 
 /// The walls of a `width × height × depth` box: left, right, bottom, then back

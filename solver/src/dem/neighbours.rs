@@ -17,21 +17,47 @@ use crate::dem::particles::Particles;
 /// Rows handled per parallel task when building the list.
 const BUILD_GRAIN: usize = 512;
 
-/// The share of one pair's contact that its second member `j` collects.
+/// Rows per block of the pair loop and the force assembly. The blocks are
+/// fixed by the particle count alone, never by the thread count, which keeps
+/// every sum in the same order for any number of threads.
+pub const ROW_BLOCK: usize = 512;
+
+/// Force and torque collected for one particle, N and N·m.
 #[derive(Debug, Clone, Copy, PartialEq)]
-pub struct PairShare {
-    /// Contact force on `i`, N (zero if apart); `j` receives −force.
+pub struct Accumulator {
     pub force: Vector3<f64>,
-    /// `n × F_t`, N: the torque on each member is its radius times this.
-    pub twist: Vector3<f64>,
+    pub torque: Vector3<f64>,
 }
 
-impl PairShare {
-    /// No contact.
-    pub const ZERO: PairShare = PairShare {
+impl Accumulator {
+    /// Nothing collected.
+    pub const ZERO: Accumulator = Accumulator {
         force: Vector3::new(0.0, 0.0, 0.0),
-        twist: Vector3::new(0.0, 0.0, 0.0),
+        torque: Vector3::new(0.0, 0.0, 0.0),
     };
+}
+
+/// The pair-loop state of one block of rows `r0..r1` (the pairs whose first
+/// member lies in the block).
+#[derive(Debug, Clone, Default)]
+pub struct RowBlock {
+    /// First row, the row after the last.
+    pub r0: u32,
+    pub r1: u32,
+    /// First block whose accumulators reach into this block's rows.
+    pub first_source: u32,
+    /// Listed pairs of the block that touched in the last step: pair index
+    /// and first member (the first `touching` entries are valid; one more
+    /// slot than pairs, for a sentinel).
+    pub touch_pair: Vec<u32>,
+    pub touch_row: Vec<u32>,
+    pub touching: usize,
+    /// The touching pairs of the step before (swapped with `touch_pair`):
+    /// the springs of pairs that left this list are reset.
+    pub touch_prev: Vec<u32>,
+    /// Force and torque the block's pairs put on particles `r0..r0 + acc.len()`
+    /// (the block's own rows, then the second members beyond them).
+    pub acc: Vec<Accumulator>,
 }
 
 /// Uniform grid of cells over the bed.
@@ -92,13 +118,8 @@ pub struct NeighbourList {
     pub neighbour: Vec<u32>,
     /// Tangential spring of each pair (displacement of i relative to j), m.
     pub spring: Vec<Vector3<f64>>,
-    /// What each pair passes to its second member (one record per pair, so
-    /// the gather touches one cache line per pair).
-    pub share: Vec<PairShare>,
-    /// Reverse rows: the pairs in which particle `j` is the second member.
-    pub reverse_start: Vec<u32>,
-    /// Pair indices of the reverse rows.
-    pub reverse_pair: Vec<u32>,
+    /// Blocks of [`ROW_BLOCK`] rows: touching pairs and force accumulators.
+    pub blocks: Vec<RowBlock>,
     /// Positions at the last build, m.
     pub position_at_build: Vec<Vector3<f64>>,
     /// Number of builds so far.
@@ -124,10 +145,7 @@ impl NeighbourList {
 
     /// Number of listed pairs that touched in the last step.
     pub fn contacts(&self) -> usize {
-        self.share
-            .iter()
-            .filter(|s| s.force != Vector3::zeros())
-            .count()
+        self.blocks.iter().map(|b| b.touching).sum()
     }
 
     /// True if some particle moved more than skin/2 since the last build.
@@ -270,27 +288,44 @@ impl NeighbourList {
                 });
         }
 
-        // Reverse rows (pairs by their second member), in ascending pair order.
-        let mut reverse_start = vec![0u32; n + 1];
-        for &j in &neighbour {
-            reverse_start[j as usize + 1] += 1;
+        // Row blocks: each accumulates forces for its own rows and for the
+        // second members beyond them (j > i, so only forward).
+        let nblocks = n.div_ceil(ROW_BLOCK);
+        self.blocks.resize_with(nblocks, RowBlock::default);
+        let mut reach = vec![0u32; nblocks];
+        for (b, block) in self.blocks.iter_mut().enumerate() {
+            let (r0, r1) = (b * ROW_BLOCK, ((b + 1) * ROW_BLOCK).min(n));
+            let pairs = &neighbour[start[r0] as usize..start[r1] as usize];
+            let end = pairs.iter().map(|&j| j as usize + 1).fold(r1, usize::max);
+            reach[b] = end as u32;
+            block.r0 = r0 as u32;
+            block.r1 = r1 as u32;
+            // The carried-over springs are those of touching pairs: they
+            // make up the "touching" list the next step compares against.
+            let first = start[r0] as usize;
+            block.touch_pair.clear();
+            block.touch_pair.extend(
+                (first..first + pairs.len())
+                    .filter(|&k| spring[k] != Vector3::zeros())
+                    .map(|k| k as u32),
+            );
+            block.touching = block.touch_pair.len();
+            block.touch_pair.resize(pairs.len() + 1, 0);
+            block.touch_prev.clear();
+            block.touch_prev.resize(pairs.len() + 1, 0);
+            block.touch_row.clear();
+            block.touch_row.resize(pairs.len() + 1, 0);
+            block.acc.clear();
+            block.acc.resize(end - r0, Accumulator::ZERO);
         }
-        for j in 0..n {
-            reverse_start[j + 1] += reverse_start[j];
-        }
-        let mut fill = reverse_start.clone();
-        let mut reverse_pair = vec![0u32; npairs];
-        for (k, &j) in neighbour.iter().enumerate() {
-            reverse_pair[fill[j as usize] as usize] = k as u32;
-            fill[j as usize] += 1;
+        for b in 0..nblocks {
+            let r0 = self.blocks[b].r0;
+            self.blocks[b].first_source = (0..b).find(|&s| reach[s] > r0).unwrap_or(b) as u32;
         }
 
         self.start = start;
         self.neighbour = neighbour;
         self.spring = spring;
-        self.share = vec![PairShare::ZERO; npairs];
-        self.reverse_start = reverse_start;
-        self.reverse_pair = reverse_pair;
         self.position_at_build.clone_from(&particles.position);
         self.builds += 1;
     }
@@ -299,14 +334,21 @@ impl NeighbourList {
     pub fn heap_bytes(&self) -> usize {
         use std::mem::size_of;
         let v3 = size_of::<Vector3<f64>>();
+        let blocks: usize = self
+            .blocks
+            .iter()
+            .map(|b| {
+                (b.touch_pair.capacity() + b.touch_prev.capacity() + b.touch_row.capacity()) * 4
+                    + b.acc.capacity() * size_of::<Accumulator>()
+            })
+            .sum();
         (self.start.capacity()
             + self.neighbour.capacity()
-            + self.reverse_start.capacity()
-            + self.reverse_pair.capacity()
             + self.cell_start.capacity()
             + self.cell_of.capacity())
             * 4
             + (self.spring.capacity() + self.position_at_build.capacity()) * v3
-            + self.share.capacity() * size_of::<PairShare>()
+            + self.blocks.capacity() * size_of::<RowBlock>()
+            + blocks
     }
 }
