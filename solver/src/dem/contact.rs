@@ -88,6 +88,19 @@ pub struct ContactLanes {
 }
 
 impl ContactLanes {
+    /// Every lane with the parameters `p`, the rest zero.
+    #[inline(always)]
+    pub fn with_params(p: &PairParams) -> ContactLanes {
+        ContactLanes {
+            kn: [p.kn; LANES],
+            eta_n: [p.eta_n; LANES],
+            kt: [p.kt; LANES],
+            eta_t: [p.eta_t; LANES],
+            mu: [p.mu; LANES],
+            ..ContactLanes::default()
+        }
+    }
+
     /// Sets the pair parameters of lane `l`.
     #[inline(always)]
     pub fn set_params(&mut self, l: usize, p: &PairParams) {
@@ -301,6 +314,24 @@ mod tests {
                 }
             }
         };
+        // Both regimes occur among the lanes: |F_t| = μ F_n (sliding) and below.
+        let sliding = (0..LANES)
+            .filter(|&l| {
+                let ft = Vector3::new(
+                    lanes.tangential[0][l],
+                    lanes.tangential[1][l],
+                    lanes.tangential[2][l],
+                );
+                let fn_mag = -(0..3)
+                    .map(|a| (lanes.force[a][l] - lanes.tangential[a][l]) * c.normal[a][l])
+                    .sum::<f64>();
+                (ft.norm() - p.mu * fn_mag).abs() < 1e-9 * ft.norm()
+            })
+            .count();
+        assert!(
+            sliding > 0 && sliding < LANES,
+            "{sliding} of {LANES} lanes slide"
+        );
         close(&lanes.force, &scalar.force);
         close(&lanes.tangential, &scalar.tangential);
         close(&lanes.spring, &scalar.spring);

@@ -89,6 +89,18 @@ fn blocks<M: ContactModel>(
     }
 }
 
+/// The 4×4 transpose: `out[c][l] = rows[l][c]` (rows of lanes → lanes of a quantity).
+#[inline(always)]
+fn transpose(rows: [[f64; LANES]; LANES]) -> [[f64; LANES]; LANES] {
+    std::array::from_fn(|c| std::array::from_fn(|l| rows[l][c]))
+}
+
+/// One value per lane.
+#[inline(always)]
+fn lanes(f: impl Fn(usize) -> f64) -> [f64; LANES] {
+    std::array::from_fn(f)
+}
+
 /// One block of rows; `spring` holds the springs of its pairs.
 fn block<M: ContactModel>(
     input: &PairInput<'_, M>,
@@ -138,6 +150,8 @@ fn block<M: ContactModel>(
         *a = Accumulator::ZERO;
     }
     let mut violation = None;
+    // One species: every lane has the same parameters.
+    let uniform = (input.table.pairs.len() == 1).then(|| &input.table.pairs[0]);
     let mut g = 0;
     while g < count {
         let valid = (count - g).min(LANES);
@@ -150,50 +164,59 @@ fn block<M: ContactModel>(
             row[l] = blk.touch_row[m] as usize;
             other[l] = input.neighbour[pair[l]] as usize;
         }
-        // Gather the two bodies of every lane; each quantity is built as one
-        // array literal, so the lanes stay in registers.
+        // Gather the two bodies of every lane: each body row is one 4-wide
+        // load, and a 4×4 transpose turns four rows into per-quantity lanes.
         let bi: [&ContactBody; LANES] = std::array::from_fn(|l| &body[row[l]]);
         let bj: [&ContactBody; LANES] = std::array::from_fn(|l| &body[other[l]]);
-        let ri: [f64; LANES] = std::array::from_fn(|l| bi[l].radius);
-        let rj: [f64; LANES] = std::array::from_fn(|l| bj[l].radius);
-        let mut c = ContactLanes::default();
-        for l in 0..LANES {
-            c.set_params(
-                l,
-                input.table.pair(bi[l].species as u8, bj[l].species as u8),
-            );
-        }
-        let mut d = [[0.0; LANES]; 3];
-        let mut cross = [[0.0; LANES]; 3];
-        let mut dist2 = [0.0; LANES];
-        for a in 0..3 {
-            d[a] = std::array::from_fn(|l| bj[l].position[a] - bi[l].position[a]);
-            c.v_rel[a] = std::array::from_fn(|l| bi[l].velocity[a] - bj[l].velocity[a]);
-            cross[a] = std::array::from_fn(|l| {
-                bi[l].angular_velocity[a] * ri[l] + bj[l].angular_velocity[a] * rj[l]
-            });
-            c.spring[a] = std::array::from_fn(|l| spring[pair[l] - base][a]);
-            for l in 0..LANES {
-                dist2[l] += d[a][l] * d[a][l];
-            }
-        }
+        let [xi, yi, zi, ri] = transpose(std::array::from_fn(|l| bi[l].position_radius()));
+        let [xj, yj, zj, rj] = transpose(std::array::from_fn(|l| bj[l].position_radius()));
+        let [vxi, vyi, vzi, _] = transpose(std::array::from_fn(|l| bi[l].velocity_row()));
+        let [vxj, vyj, vzj, _] = transpose(std::array::from_fn(|l| bj[l].velocity_row()));
+        let [wxi, wyi, wzi, _] = transpose(std::array::from_fn(|l| bi[l].angular_velocity_row()));
+        let [wxj, wyj, wzj, _] = transpose(std::array::from_fn(|l| bj[l].angular_velocity_row()));
+        let [sx, sy, sz, _] = transpose(std::array::from_fn(|l| {
+            let s = &spring[pair[l] - base];
+            [s.x, s.y, s.z, 0.0]
+        }));
         // n = d/|d|, δ = r_i + r_j − |d|; v_rel = v_i − v_j + (ω_i r_i + ω_j r_j) × n.
-        for l in 0..LANES {
-            let dist = dist2[l].sqrt();
-            let inv = 1.0 / dist;
-            let n = [d[0][l] * inv, d[1][l] * inv, d[2][l] * inv];
-            c.overlap[l] = ri[l] + rj[l] - dist;
-            let w = [cross[0][l], cross[1][l], cross[2][l]];
-            let wxn = [
-                w[1] * n[2] - w[2] * n[1],
-                w[2] * n[0] - w[0] * n[2],
-                w[0] * n[1] - w[1] * n[0],
-            ];
-            for a in 0..3 {
-                c.normal[a][l] = n[a];
-                c.v_rel[a][l] += wxn[a];
+        let (dx, dy, dz) = (
+            lanes(|l| xj[l] - xi[l]),
+            lanes(|l| yj[l] - yi[l]),
+            lanes(|l| zj[l] - zi[l]),
+        );
+        let dist = lanes(|l| (dx[l] * dx[l] + dy[l] * dy[l] + dz[l] * dz[l]).sqrt());
+        let inv = lanes(|l| 1.0 / dist[l]);
+        let (nx, ny, nz) = (
+            lanes(|l| dx[l] * inv[l]),
+            lanes(|l| dy[l] * inv[l]),
+            lanes(|l| dz[l] * inv[l]),
+        );
+        let (ox, oy, oz) = (
+            lanes(|l| wxi[l] * ri[l] + wxj[l] * rj[l]),
+            lanes(|l| wyi[l] * ri[l] + wyj[l] * rj[l]),
+            lanes(|l| wzi[l] * ri[l] + wzj[l] * rj[l]),
+        );
+        let mut c = ContactLanes {
+            overlap: lanes(|l| ri[l] + rj[l] - dist[l]),
+            normal: [nx, ny, nz],
+            v_rel: [
+                lanes(|l| vxi[l] - vxj[l] + (oy[l] * nz[l] - oz[l] * ny[l])),
+                lanes(|l| vyi[l] - vyj[l] + (oz[l] * nx[l] - ox[l] * nz[l])),
+                lanes(|l| vzi[l] - vzj[l] + (ox[l] * ny[l] - oy[l] * nx[l])),
+            ],
+            spring: [sx, sy, sz],
+            ..match uniform {
+                Some(p) => ContactLanes::with_params(p),
+                None => {
+                    let mut c = ContactLanes::default();
+                    for l in 0..LANES {
+                        let p = input.table.pair(bi[l].species as u8, bj[l].species as u8);
+                        c.set_params(l, p);
+                    }
+                    c
+                }
             }
-        }
+        };
         input.model.force_lanes(&mut c, input.dt);
         // Sums in pair order: +F on i, −F on j; torque r (n × F_t) on both.
         for l in 0..valid {

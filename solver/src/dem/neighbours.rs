@@ -20,7 +20,7 @@ const BUILD_GRAIN: usize = 512;
 /// Rows per block of the pair loop and the force assembly. The blocks are
 /// fixed by the particle count alone, never by the thread count, which keeps
 /// every sum in the same order for any number of threads.
-pub const ROW_BLOCK: usize = 512;
+pub const ROW_BLOCK: usize = 1024;
 
 /// Force and torque collected for one particle, N and N·m.
 #[derive(Debug, Clone, Copy, PartialEq)]

@@ -26,6 +26,30 @@ pub struct ContactBody {
 }
 
 impl ContactBody {
+    /// `[x, y, z, radius]`, m (one aligned 32-byte row).
+    #[inline(always)]
+    pub fn position_radius(&self) -> [f64; 4] {
+        [
+            self.position.x,
+            self.position.y,
+            self.position.z,
+            self.radius,
+        ]
+    }
+
+    /// `[v_x, v_y, v_z, 0]`, m/s.
+    #[inline(always)]
+    pub fn velocity_row(&self) -> [f64; 4] {
+        [self.velocity.x, self.velocity.y, self.velocity.z, 0.0]
+    }
+
+    /// `[ω_x, ω_y, ω_z, 0]`, rad/s.
+    #[inline(always)]
+    pub fn angular_velocity_row(&self) -> [f64; 4] {
+        let w = &self.angular_velocity;
+        [w.x, w.y, w.z, 0.0]
+    }
+
     pub fn new(
         position: Vector3<f64>,
         radius: f64,
