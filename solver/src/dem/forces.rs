@@ -420,44 +420,51 @@ fn particle<M: ContactModel>(
     let body = p.body;
     let xi = body.position;
     let params = &a.table.walls[p.species as usize];
-    // Walls in two passes, like the pairs: a branch-free overlap test
-    // that compacts the touching walls, then the contact law on those.
-    let mut hits = [0u8; WALLS];
-    let mut count = 0;
-    let touching = out.touching;
-    for (w, wall) in a.walls.iter().enumerate() {
-        // Distance of the centre from the wall, along the inward normal.
-        let h = (xi[wall.axis] - wall.offset) * wall.sign;
-        let touch = ri > h;
-        let bit = 1u8 << w;
-        if !touch && *touching & bit != 0 {
-            // The contact just opened: forget its spring.
-            out.springs[w] = Vector3::zeros();
+    // Most particles of a bed are away from every wall (and touched none
+    // in the last step): one test each skips the walls for them.
+    let near = a.walls.iter().fold(false, |near, wall| {
+        near | ((xi[wall.axis] - wall.offset) * wall.sign < ri)
+    });
+    if near || *out.touching != 0 {
+        // Walls in two passes, like the pairs: a branch-free overlap test
+        // that compacts the touching walls, then the contact law on those.
+        let mut hits = [0u8; WALLS];
+        let mut count = 0;
+        let touching = out.touching;
+        for (w, wall) in a.walls.iter().enumerate() {
+            // Distance of the centre from the wall, along the inward normal.
+            let h = (xi[wall.axis] - wall.offset) * wall.sign;
+            let touch = ri > h;
+            let bit = 1u8 << w;
+            if !touch && *touching & bit != 0 {
+                // The contact just opened: forget its spring.
+                out.springs[w] = Vector3::zeros();
+            }
+            *touching = (*touching & !bit) | ((touch as u8) << w);
+            hits[count] = w as u8;
+            count += touch as usize;
         }
-        *touching = (*touching & !bit) | ((touch as u8) << w);
-        hits[count] = w as u8;
-        count += touch as usize;
-    }
-    for &w in &hits[..count] {
-        let wall = &a.walls[w as usize];
-        let overlap = ri - (xi[wall.axis] - wall.offset) * wall.sign;
-        if overlap > MAX_OVERLAP * 2.0 * ri && violation.is_none() {
-            violation = Some((i as u32, WALL, overlap / (2.0 * ri)));
+        for &w in &hits[..count] {
+            let wall = &a.walls[w as usize];
+            let overlap = ri - (xi[wall.axis] - wall.offset) * wall.sign;
+            if overlap > MAX_OVERLAP * 2.0 * ri && violation.is_none() {
+                violation = Some((i as u32, WALL, overlap / (2.0 * ri)));
+            }
+            // Contact normal from the particle towards the wall.
+            let mut n = Vector3::zeros();
+            n[wall.axis] = -wall.sign;
+            let v_rel = body.velocity + (body.angular_velocity * ri).cross(&n);
+            let c = a.model.force(
+                params,
+                overlap,
+                &n,
+                &v_rel,
+                &mut out.springs[w as usize],
+                a.dt,
+            );
+            fw += c.force;
+            ti += n.cross(&c.tangential) * ri;
         }
-        // Contact normal from the particle towards the wall.
-        let mut n = Vector3::zeros();
-        n[wall.axis] = -wall.sign;
-        let v_rel = body.velocity + (body.angular_velocity * ri).cross(&n);
-        let c = a.model.force(
-            params,
-            overlap,
-            &n,
-            &v_rel,
-            &mut out.springs[w as usize],
-            a.dt,
-        );
-        fw += c.force;
-        ti += n.cross(&c.tangential) * ri;
     }
     *out.wall_force = fw;
     let f = out.force;
