@@ -231,7 +231,7 @@ fn finish_line(id: &str, status: &str) -> Result<()> {
     }
 }
 
-fn str_of<'a>(value: &'a Value, key: &str) -> &'a str {
+pub(crate) fn str_of<'a>(value: &'a Value, key: &str) -> &'a str {
     value.get(key).and_then(Value::as_str).unwrap_or("-")
 }
 
@@ -274,13 +274,13 @@ fn progress_text(p: &Value) -> String {
 }
 
 /// A client of one server.
-struct Api {
-    base: String,
+pub(crate) struct Api {
+    pub(crate) base: String,
     http: reqwest::Client,
 }
 
 impl Api {
-    fn new(url: &str) -> Result<Api> {
+    pub(crate) fn new(url: &str) -> Result<Api> {
         let base = url.trim_end_matches('/').to_string();
         if !base.starts_with("http://") {
             bail!("--server must be an http:// URL (this client speaks plain HTTP), got {url:?}");
@@ -337,7 +337,7 @@ impl Api {
         self.check(response).await
     }
 
-    async fn get_json(&self, path: &str) -> Result<Value> {
+    pub(crate) async fn get_json(&self, path: &str) -> Result<Value> {
         let response = self
             .send(self.http.get(format!("{}{path}", self.base)))
             .await?;
@@ -351,7 +351,7 @@ impl Api {
         response.json().await.context("reading the server's JSON")
     }
 
-    async fn submit(&self, case_text: String) -> Result<Value> {
+    pub(crate) async fn submit(&self, case_text: String) -> Result<Value> {
         let request = self
             .http
             .post(format!("{}/v1/jobs", self.base))
@@ -465,8 +465,20 @@ impl Api {
         outcome
     }
 
+    /// Polls a job (once a second, quietly) until it ends; returns the job's
+    /// JSON at its terminal status (`succeeded`, `failed` or `cancelled`).
+    pub(crate) async fn wait(&self, id: &str) -> Result<Value> {
+        loop {
+            let job = self.get_json(&format!("/v1/jobs/{id}")).await?;
+            if matches!(str_of(&job, "status"), "succeeded" | "failed" | "cancelled") {
+                return Ok(job);
+            }
+            tokio::time::sleep(Duration::from_millis(500)).await;
+        }
+    }
+
     /// Downloads result.json and every artifact into `out`.
-    async fn download(&self, id: &str, out: &Path) -> Result<Vec<PathBuf>> {
+    pub(crate) async fn download(&self, id: &str, out: &Path) -> Result<Vec<PathBuf>> {
         let result = self
             .send(self.http.get(format!("{}/v1/jobs/{id}/result", self.base)))
             .await?

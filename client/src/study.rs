@@ -11,8 +11,11 @@ use spout_solver::mixing::{Correlation, SweepRow, fit_correlation};
 const COLUMNS: [&str; 5] = ["rho_star", "d_star", "u_star", "ar", "me"];
 
 /// Parses a sweep table: a header naming at least [`COLUMNS`], then one row
-/// per case. Blank lines and lines starting with `#` are skipped.
-pub fn read_sweep_csv(text: &str) -> Result<Vec<SweepRow>> {
+/// per case. Blank lines and lines starting with `#` are skipped, and so
+/// are rows whose `me` cell is empty (a run whose M(t) fit did not converge,
+/// or that failed, as `spout sweep` writes them); their number is returned
+/// with the rows.
+pub fn read_sweep_csv(text: &str) -> Result<(Vec<SweepRow>, usize)> {
     let mut lines = text
         .lines()
         .enumerate()
@@ -27,8 +30,13 @@ pub fn read_sweep_csv(text: &str) -> Result<Vec<SweepRow>> {
             .with_context(|| format!("the header has no column {col:?} (need {COLUMNS:?})"))?;
     }
     let mut rows = Vec::new();
+    let mut skipped = 0;
     for (line_no, line) in lines {
         let cells: Vec<&str> = line.split(',').map(str::trim).collect();
+        if cells.get(index[4]).is_some_and(|me| me.is_empty()) {
+            skipped += 1;
+            continue;
+        }
         let mut v = [0.0f64; 5];
         for (k, &i) in index.iter().enumerate() {
             let cell = cells
@@ -50,7 +58,7 @@ pub fn read_sweep_csv(text: &str) -> Result<Vec<SweepRow>> {
             me: v[4],
         });
     }
-    Ok(rows)
+    Ok((rows, skipped))
 }
 
 /// Parity chart: predicted against observed Me, with the line y = x.
@@ -98,7 +106,11 @@ pub fn parity_svg(correlation: &Correlation, rows: &[SweepRow]) -> String {
 pub fn correlate(table: &Path, out: &Path) -> Result<()> {
     let text =
         std::fs::read_to_string(table).with_context(|| format!("reading {}", table.display()))?;
-    let rows = read_sweep_csv(&text).with_context(|| format!("reading {}", table.display()))?;
+    let (rows, skipped) =
+        read_sweep_csv(&text).with_context(|| format!("reading {}", table.display()))?;
+    if skipped > 0 {
+        eprintln!("skipped {skipped} rows without an Me (fit not converged or run failed)");
+    }
     let fit = fit_correlation(&rows).context("fitting the correlation")?;
     let (p, se) = (fit.parameters, fit.std_err);
     println!("{}", fit.form);
@@ -217,9 +229,11 @@ mod tests {
 
     #[test]
     fn the_sweep_table_is_read_by_column_name() {
-        let rows =
-            read_sweep_csv("# a sweep\nseed,me,ar,u_star,d_star,rho_star\n1,0.8,1,2,1.5,2.5\n\n")
-                .expect("reads");
+        let (rows, skipped) = read_sweep_csv(
+            "# a sweep\nseed,me,ar,u_star,d_star,rho_star\n1,0.8,1,2,1.5,2.5\n\n2,,1,2,1.5,2.5\n",
+        )
+        .expect("reads");
+        assert_eq!(skipped, 1);
         assert_eq!(
             rows,
             [SweepRow {
