@@ -7,6 +7,7 @@ mod remote;
 mod scaling;
 mod stability;
 mod study;
+mod sweep;
 
 use std::path::{Path, PathBuf};
 
@@ -67,6 +68,34 @@ enum Command {
         #[arg(long, default_value = ".")]
         out: PathBuf,
     },
+    /// Run a parameter sweep of a binary base case over rho*, d*, u*, AR and
+    /// seeds; writes DIR/cases, DIR/runs, DIR/sweep.csv, DIR/sweep_summary.csv
+    /// and DIR/sweep.svg (see docs/mixing.md).
+    Sweep {
+        /// Sweep file (JSON: base, rho_star, d_star, u_star, ar, seeds, design, keep).
+        sweep: PathBuf,
+        /// Output folder (created if missing).
+        #[arg(long, default_value = "sweep-out")]
+        out: PathBuf,
+        /// Submit the cases to this Spout server instead of running them here.
+        #[arg(long)]
+        server: Option<String>,
+        /// Solver threads per in-process run (default: all cores).
+        #[arg(long)]
+        threads: Option<usize>,
+    },
+    /// Run the case's mixture at the same u/u_mf in a spouted and a fluidized
+    /// bed; writes DIR/compare.csv and DIR/compare_mixing.svg.
+    CompareBeds {
+        /// Case file (JSON, case format v1) with physics.gas: true.
+        case: PathBuf,
+        /// Output folder (created if missing).
+        #[arg(long, default_value = "compare-out")]
+        out: PathBuf,
+        /// Solver threads (default: all cores).
+        #[arg(long)]
+        threads: Option<usize>,
+    },
     /// Inverse use of a correlation: the largest density ratio (and the range
     /// of aspect ratios) that still reaches a target Me.
     Design(study::DesignArgs),
@@ -101,6 +130,13 @@ fn main() {
         Command::Correlate { table, out } => study::correlate(&table, &out),
         Command::Design(args) => study::design(&args),
         Command::Study { which } => stability::run(which),
+        Command::Sweep {
+            sweep,
+            out,
+            server,
+            threads,
+        } => sweep::sweep(&sweep, &out, server.as_deref(), threads),
+        Command::CompareBeds { case, out, threads } => sweep::compare_beds(&case, &out, threads),
         Command::Remote(command) => remote::run(command),
     };
     if let Err(err) = outcome {

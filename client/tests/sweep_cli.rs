@@ -1,0 +1,265 @@
+//! `spout sweep` and `spout compare-beds` end to end through the binary, on
+//! tiny beds (tens of particles, 0.02 s) so the whole file runs in seconds.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+use serde_json::{Value, json};
+
+fn temp_dir(tag: &str) -> PathBuf {
+    let nanos = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map(|d| d.subsec_nanos())
+        .unwrap_or(0);
+    let dir =
+        std::env::temp_dir().join(format!("spout-sweep-{tag}-{}-{nanos}", std::process::id()));
+    std::fs::create_dir_all(&dir).expect("temp dir");
+    dir
+}
+
+fn spout(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_spout"))
+        .args(args)
+        .output()
+        .expect("spout runs")
+}
+
+fn text(bytes: &[u8]) -> String {
+    String::from_utf8_lossy(bytes).to_string()
+}
+
+fn read(path: &Path) -> String {
+    std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()))
+}
+
+/// A DEM-only binary bed of 60 particles, 0.02 s.
+fn tiny_base() -> Value {
+    json!({
+        "name": "tiny",
+        "bed": {"width": 0.03, "height": 0.1, "depth": 0.008},
+        "species": [
+            {"name": "flotsam", "diameter": 0.002, "density": 1000.0, "count": 30},
+            {"name": "jetsam", "diameter": 0.002, "density": 2000.0, "count": 30}
+        ],
+        "physics": {"gas": false},
+        "mixing": {"cells": [2, 3], "min_particles": 5},
+        "run": {"duration": 0.02, "sample_interval": 0.002}
+    })
+}
+
+fn write(dir: &Path, name: &str, value: &Value) -> String {
+    let path = dir.join(name);
+    std::fs::write(&path, value.to_string()).expect("write");
+    path.display().to_string()
+}
+
+#[test]
+fn a_tiny_density_sweep_writes_cases_runs_and_tables() {
+    let dir = temp_dir("e2e");
+    // The base as a path, relative to the sweep file.
+    write(&dir, "base.json", &tiny_base());
+    let sweep = write(
+        &dir,
+        "sweep.json",
+        &json!({"base": "base.json", "rho_star": [1.5, 3.0], "seeds": 2}),
+    );
+    let out_dir = dir.join("out");
+    let out = spout(&[
+        "sweep",
+        &sweep,
+        "--out",
+        out_dir.to_str().expect("utf-8"),
+        "--threads",
+        "1",
+    ]);
+    let stderr = text(&out.stderr);
+    assert!(out.status.success(), "{stderr}");
+    // One progress line per finished case.
+    assert_eq!(stderr.matches("] case ").count(), 4, "{stderr}");
+
+    let csv = read(&out_dir.join("sweep.csv"));
+    let lines: Vec<&str> = csv.lines().collect();
+    assert_eq!(
+        lines[0],
+        "case,rho_star,d_star,u_star,ar,seed,status,me,me_std_err,decay_rate,r2,pressure_drop,wall_s"
+    );
+    assert_eq!(lines.len(), 5, "{csv}");
+    let rows: Vec<Vec<&str>> = lines[1..].iter().map(|l| l.split(',').collect()).collect();
+    let col = |name: &str| lines[0].split(',').position(|c| c == name).expect(name);
+    let (rho, seed, status) = (col("rho_star"), col("seed"), col("status"));
+    let got: Vec<(&str, &str, &str)> = rows.iter().map(|r| (r[rho], r[seed], r[status])).collect();
+    assert_eq!(
+        got,
+        [
+            ("1.5", "1", "completed"),
+            ("1.5", "2", "completed"),
+            ("3", "1", "completed"),
+            ("3", "2", "completed")
+        ]
+    );
+    // Without gas the bed barely moves: the fit does not converge and the
+    // cells stay empty rather than invented.
+    assert!(rows.iter().all(|r| r[col("me")].is_empty()), "{csv}");
+    assert!(rows.iter().all(|r| r[col("pressure_drop")].is_empty()));
+
+    let summary = read(&out_dir.join("sweep_summary.csv"));
+    let summary_lines: Vec<&str> = summary.lines().collect();
+    assert_eq!(summary_lines.len(), 3, "{summary}");
+    assert!(summary_lines[0].starts_with("rho_star,d_star,u_star,ar,"));
+    for name in ["n", "me_mean", "me_spread", "me_min", "me_max"] {
+        assert!(summary_lines[0].split(',').any(|c| c == name), "{name}");
+    }
+    assert!(summary_lines[1].starts_with("1.5,1,,"), "{summary}");
+    assert!(out_dir.join("sweep.svg").exists(), "one parameter varies");
+
+    // The derived cases and their runs.
+    for k in 0..4 {
+        let case: Value =
+            serde_json::from_str(&read(&out_dir.join(format!("cases/00{k}.json")))).expect("case");
+        let result: Value =
+            serde_json::from_str(&read(&out_dir.join(format!("runs/00{k}/result.json"))))
+                .expect("result");
+        assert_eq!(case["run"]["seed"], json!(k % 2 + 1));
+        assert_eq!(result["seed"], case["run"]["seed"]);
+        let rho = if k < 2 { 1500.0 } else { 3000.0 };
+        assert_eq!(case["species"][1]["density"], json!(rho));
+        assert_eq!(case["species"][0]["density"], json!(1000.0));
+    }
+
+    // `spout correlate` reads the header (and skips the rows without Me).
+    let out = spout(&[
+        "correlate",
+        out_dir.join("sweep.csv").to_str().expect("utf-8"),
+        "--out",
+        out_dir.join("fit").to_str().expect("utf-8"),
+    ]);
+    let stderr = text(&out.stderr);
+    assert!(stderr.contains("skipped 4 rows"), "{stderr}");
+    assert!(!stderr.contains("has no column"), "{stderr}");
+}
+
+#[test]
+fn an_invalid_derived_case_refuses_the_whole_sweep() {
+    let dir = temp_dir("invalid");
+    let sweep = write(
+        &dir,
+        "sweep.json",
+        &json!({"base": tiny_base(), "d_star": [1.0, 5.0]}),
+    );
+    let out_dir = dir.join("out");
+    let out = spout(&["sweep", &sweep, "--out", out_dir.to_str().expect("utf-8")]);
+    assert!(!out.status.success());
+    let stderr = text(&out.stderr);
+    assert!(stderr.contains("case 001"), "{stderr}");
+    assert!(stderr.contains("species[1].diameter"), "{stderr}");
+    assert!(!out_dir.join("runs").exists(), "nothing ran");
+
+    let bad = write(&dir, "bad.json", &json!({"base": tiny_base(), "rho": [2]}));
+    let out = spout(&["sweep", &bad, "--out", out_dir.to_str().expect("utf-8")]);
+    assert!(!out.status.success());
+    assert!(text(&out.stderr).contains("rho"), "{}", text(&out.stderr));
+}
+
+#[test]
+fn compare_beds_runs_a_spouted_and_a_fluidized_bed() {
+    let dir = temp_dir("compare");
+    let case = write(
+        &dir,
+        "case.json",
+        &json!({
+            "name": "cmp",
+            "bed": {"width": 0.04, "height": 0.12, "depth": 0.008,
+                    "inlet": {"kind": "jet", "width": 0.008}},
+            "species": [
+                {"name": "flotsam", "diameter": 0.002, "density": 1000.0, "count": 50},
+                {"name": "jetsam", "diameter": 0.002, "density": 2000.0, "count": 50}
+            ],
+            "gas": {"superficial_velocity": 1.5},
+            "physics": {"gas": true},
+            "numerics": {"cells": [4, 10]},
+            "mixing": {"cells": [2, 3], "min_particles": 5},
+            "run": {"duration": 0.02, "sample_interval": 0.002}
+        }),
+    );
+    let out_dir = dir.join("out");
+    let out = spout(&[
+        "compare-beds",
+        &case,
+        "--out",
+        out_dir.to_str().expect("utf-8"),
+        "--threads",
+        "1",
+    ]);
+    assert!(out.status.success(), "{}", text(&out.stderr));
+    let table = text(&out.stdout);
+    assert!(
+        table.contains("spouted") && table.contains("fluidized"),
+        "{table}"
+    );
+    let csv = read(&out_dir.join("compare.csv"));
+    let lines: Vec<&str> = csv.lines().collect();
+    assert_eq!(lines[0], "bed,me,decay_rate,pressure_drop,status");
+    assert!(lines[1].starts_with("spouted,"), "{csv}");
+    assert!(lines[2].starts_with("fluidized,"), "{csv}");
+    assert_eq!(lines.len(), 3);
+    for line in &lines[1..] {
+        assert!(line.ends_with(",completed"), "{csv}");
+        let dp = line.split(',').nth(3).expect("pressure_drop");
+        dp.parse::<f64>().expect("a gas run has a pressure drop");
+    }
+    let svg = read(&out_dir.join("compare_mixing.svg"));
+    assert_eq!(svg.matches("<polyline").count(), 2, "two M(t) curves");
+    // Both beds ran at the same u* (the superficial velocity converted once).
+    let spouted: Value =
+        serde_json::from_str(&read(&out_dir.join("spouted/result.json"))).expect("result");
+    let fluidized: Value =
+        serde_json::from_str(&read(&out_dir.join("fluidized/result.json"))).expect("result");
+    let u = |r: &Value| r["superficial_velocity"].as_f64().expect("u");
+    assert!((u(&spouted) - 1.5).abs() < 1e-9, "{}", u(&spouted));
+    assert!((u(&fluidized) - 1.5).abs() < 1e-9);
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_sweep_can_run_on_a_server() {
+    let dir = temp_dir("server");
+    let mut config = spout_server::Config::local(dir.join("spout.db"), dir.join("data"));
+    config.threads_per_job = Some(1);
+    let server = spout_server::start(config).await.expect("server");
+    let url = server.url();
+    let sweep = write(
+        &dir,
+        "sweep.json",
+        &json!({"base": tiny_base(), "seeds": [3, 4]}),
+    );
+    let out_dir = dir.join("out");
+    let args: Vec<String> = vec![
+        "sweep".into(),
+        sweep,
+        "--out".into(),
+        out_dir.display().to_string(),
+        "--server".into(),
+        url,
+    ];
+    let out = tokio::task::spawn_blocking(move || {
+        Command::new(env!("CARGO_BIN_EXE_spout"))
+            .args(&args)
+            .output()
+            .expect("spout runs")
+    })
+    .await
+    .expect("join");
+    server.shutdown().await;
+    assert!(out.status.success(), "{}", text(&out.stderr));
+    let csv = read(&out_dir.join("sweep.csv"));
+    assert_eq!(csv.lines().count(), 3, "{csv}");
+    assert!(
+        csv.lines().nth(2).expect("row").contains(",4,completed,"),
+        "{csv}"
+    );
+    assert!(out_dir.join("runs/001/result.json").exists());
+    assert!(out_dir.join("runs/001/mixing_index.csv").exists());
+    assert!(
+        !out_dir.join("sweep.svg").exists(),
+        "nothing varies but the seed"
+    );
+}
