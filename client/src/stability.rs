@@ -18,6 +18,7 @@ use std::path::{Path, PathBuf};
 use anyhow::{Context, Result};
 use clap::{Args, Subcommand};
 use nalgebra::Vector3;
+use spout_server::artifacts::{escape, svg_open};
 use spout_solver::gas::{GasConfig, GasError, GasSolver, Inlet, Top, Turbulence};
 use spout_solver::scene::MAX_DT_FRACTION;
 use spout_solver::{Case, Scene, SimError, Simulation};
@@ -629,12 +630,6 @@ pub struct MapChart<'a> {
     pub limit: Option<(f64, &'a str)>,
 }
 
-fn escape(s: &str) -> String {
-    s.replace('&', "&amp;")
-        .replace('<', "&lt;")
-        .replace('>', "&gt;")
-}
-
 /// A self-contained SVG of the map: log axes spanning the ticks, one marker per point.
 pub fn map_svg(c: &MapChart<'_>) -> String {
     const W: f64 = 680.0;
@@ -656,18 +651,7 @@ pub fn map_svg(c: &MapChart<'_>) -> String {
     let (y0, y1) = span(c.y_ticks);
     let sx = |x: f64| LEFT + (x.log10() - x0) / (x1 - x0) * (W - LEFT - RIGHT);
     let sy = |y: f64| H - BOTTOM - (y.log10() - y0) / (y1 - y0) * (H - TOP - BOTTOM);
-    let mut svg = String::new();
-    let _ = writeln!(
-        svg,
-        r#"<svg xmlns="http://www.w3.org/2000/svg" width="{W}" height="{H}" viewBox="0 0 {W} {H}" font-family="sans-serif" font-size="12">"#
-    );
-    let _ = writeln!(svg, r#"<rect width="{W}" height="{H}" fill="white"/>"#);
-    let _ = writeln!(
-        svg,
-        r#"<text x="{}" y="24" text-anchor="middle" font-size="15">{}</text>"#,
-        (LEFT + W - RIGHT) / 2.0,
-        escape(c.title)
-    );
+    let mut svg = svg_open(W, H, (LEFT + W - RIGHT) / 2.0, c.title);
     for (x, label) in c.x_ticks {
         let px = sx(*x);
         let _ = writeln!(

@@ -272,7 +272,28 @@ pub fn particles_vtk(sim: &Simulation) -> String {
     out
 }
 
-fn escape(text: &str) -> String {
+/// Opens an SVG document: the root element of `width` × `height` px, a
+/// white background and `title` centred on `title_x` at y = 24.
+pub fn svg_open(width: f64, height: f64, title_x: f64, title: &str) -> String {
+    let mut svg = String::new();
+    let _ = writeln!(
+        svg,
+        r#"<svg xmlns="http://www.w3.org/2000/svg" width="{width}" height="{height}" viewBox="0 0 {width} {height}" font-family="sans-serif" font-size="12">"#
+    );
+    let _ = writeln!(
+        svg,
+        r#"<rect width="{width}" height="{height}" fill="white"/>"#
+    );
+    let _ = writeln!(
+        svg,
+        r#"<text x="{title_x}" y="24" text-anchor="middle" font-size="15">{}</text>"#,
+        escape(title)
+    );
+    svg
+}
+
+/// Escapes text for SVG content and attribute values.
+pub fn escape(text: &str) -> String {
     text.replace('&', "&amp;")
         .replace('<', "&lt;")
         .replace('>', "&gt;")
@@ -397,18 +418,7 @@ pub fn chart_svg_with_guides(
     y1 += pad;
     let sx = |x: f64| LEFT + (x - x0) / (x1 - x0) * (W - LEFT - RIGHT);
     let sy = |y: f64| H - BOTTOM - (y - y0) / (y1 - y0) * (H - TOP - BOTTOM);
-    let mut svg = String::new();
-    let _ = writeln!(
-        svg,
-        r#"<svg xmlns="http://www.w3.org/2000/svg" width="{W}" height="{H}" viewBox="0 0 {W} {H}" font-family="sans-serif" font-size="12">"#
-    );
-    let _ = writeln!(svg, r#"<rect width="{W}" height="{H}" fill="white"/>"#);
-    let _ = writeln!(
-        svg,
-        r#"<text x="{}" y="24" text-anchor="middle" font-size="15">{}</text>"#,
-        W / 2.0,
-        escape(title)
-    );
+    let mut svg = svg_open(W, H, W / 2.0, title);
     for x in ticks(x0, x1) {
         let px = sx(x);
         let _ = writeln!(

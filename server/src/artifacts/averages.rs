@@ -140,18 +140,7 @@ pub fn heat_map_svg(title: &str, colour_label: &str, averages: &Averages, field:
         (lo, hi) = (lo - pad, hi + pad);
     }
 
-    let mut svg = String::new();
-    let _ = writeln!(
-        svg,
-        r#"<svg xmlns="http://www.w3.org/2000/svg" width="{w}" height="{h}" viewBox="0 0 {w} {h}" font-family="sans-serif" font-size="12">"#
-    );
-    let _ = writeln!(svg, r#"<rect width="{w}" height="{h}" fill="white"/>"#);
-    let _ = writeln!(
-        svg,
-        r#"<text x="{}" y="24" text-anchor="middle" font-size="15">{}</text>"#,
-        w / 2.0,
-        escape(title)
-    );
+    let mut svg = super::svg_open(w, h, w / 2.0, title);
     let _ = writeln!(
         svg,
         r#"<defs><linearGradient id="colour-bar" x1="0" y1="1" x2="0" y2="0">"#
