@@ -809,6 +809,7 @@ impl Simulation {
             }),
             _ => None,
         };
+        let averages = averages.map(|a| a.finish());
         let pressure_drop = self
             .coupling
             .as_ref()
@@ -852,8 +853,8 @@ impl Simulation {
             u_mf,
             pressure_drop,
             coupling,
-            averages_convergence: averages.as_ref().and_then(|a| a.finish().convergence()),
-            averages: averages.map(|a| a.finish()),
+            averages_convergence: averages.as_ref().and_then(|a| a.convergence()),
+            averages,
         })
     }
 }
