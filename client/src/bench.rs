@@ -90,6 +90,18 @@ struct DemBench {
     settle_at_rest: bool,
     settle_max_speed: f64,
     settle_cached: bool,
+    /// Wall seconds per stage, summed over every repeat: half kick + drift,
+    /// neighbour rebuilds, pair forces, force assembly (+ second half kick).
+    /// Comparing 1 and 2 threads shows which stage scales.
+    stage_s: StageSeconds,
+}
+
+#[derive(Serialize)]
+struct StageSeconds {
+    integration: f64,
+    neighbours: f64,
+    pair_forces: f64,
+    assembly: f64,
 }
 
 /// The benchmark bed: W = 0.154 m, D = 0.014 m, d = 2.5 mm, ρ = 2505 kg/m³,
@@ -156,6 +168,7 @@ pub fn run(which: BenchCommand) -> Result<()> {
             let heap = alloc::live_bytes().saturating_sub(heap_before);
             let report = pool.install(|| -> Result<DemBench> {
                 let builds_before = sim.neighbours().builds;
+                let timers_before = sim.timers();
                 let mut allocs = 0;
                 let mut runs = Vec::with_capacity(repeats.max(1));
                 for _ in 0..repeats.max(1) {
@@ -174,6 +187,14 @@ pub fn run(which: BenchCommand) -> Result<()> {
                 let (wall, cpu) = runs[runs.len() / 2];
                 let n = sim.particles().len();
                 let ps = (n as u64 * steps) as f64;
+                let (t0, t1) = (timers_before, sim.timers());
+                let secs = |d: std::time::Duration| d.as_secs_f64();
+                let stage_s = StageSeconds {
+                    integration: secs(t1.integration - t0.integration),
+                    neighbours: secs(t1.neighbours - t0.neighbours),
+                    pair_forces: secs(t1.pair_forces - t0.pair_forces),
+                    assembly: secs((t1.contacts - t0.contacts) - (t1.pair_forces - t0.pair_forces)),
+                };
                 Ok(DemBench {
                     particles: n,
                     steps,
@@ -194,6 +215,7 @@ pub fn run(which: BenchCommand) -> Result<()> {
                     settle_at_rest: settle.at_rest,
                     settle_max_speed: settle.max_speed,
                     settle_cached,
+                    stage_s,
                 })
             })?;
             if json {
@@ -218,6 +240,11 @@ pub fn run(which: BenchCommand) -> Result<()> {
                     report.allocations_per_step,
                     report.settle_wall_s,
                     if report.settle_cached { ", cached" } else { "" }
+                );
+                let st = &report.stage_s;
+                println!(
+                    "  stage wall s (all repeats): drift {:.3}, neighbours {:.3}, pair forces {:.3}, assembly {:.3}",
+                    st.integration, st.neighbours, st.pair_forces, st.assembly
                 );
             }
             Ok(())

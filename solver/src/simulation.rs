@@ -93,9 +93,14 @@ impl Observer for NoObserver {
 /// Wall time spent in each stage.
 #[derive(Debug, Clone, Copy, Default)]
 pub struct StageTimers {
+    /// Half kick and drift (the second half kick runs inside `contacts`), s.
     pub integration: Duration,
+    /// Verlet list rebuilds, s.
     pub neighbours: Duration,
+    /// Pair forces plus force assembly (walls, body forces, second half kick), s.
     pub contacts: Duration,
+    /// The pair-force part of `contacts`, s.
+    pub pair_forces: Duration,
 }
 
 /// Energy of the particle system, J.
@@ -397,6 +402,7 @@ impl Simulation {
             &mut self.neighbours,
             dt,
         );
+        let t_pair = Instant::now();
         let assembly = Assembly {
             model: &self.model,
             table,
@@ -423,6 +429,7 @@ impl Simulation {
             self.timers.integration += t1 - t0;
             self.timers.neighbours += t2 - t1;
             self.timers.contacts += t3 - t2;
+            self.timers.pair_forces += t_pair - t2;
         }
         Ok(())
     }
@@ -765,6 +772,7 @@ impl Simulation {
             integration: self.timers.integration - timers_before.integration,
             neighbours: self.timers.neighbours - timers_before.neighbours,
             contacts: self.timers.contacts - timers_before.contacts,
+            pair_forces: self.timers.pair_forces - timers_before.pair_forces,
         };
         let ct = self.coupling_timers();
         let gt = self.gas_timers();
