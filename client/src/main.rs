@@ -3,6 +3,7 @@
 mod alloc;
 mod bench;
 mod bench_coupled;
+mod porosity_map;
 mod remote;
 mod scaling;
 mod stability;

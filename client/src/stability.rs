@@ -598,15 +598,6 @@ pub fn gas_csv(points: &[GasPoint], grid: &GasGrid) -> String {
     s
 }
 
-/// The porosity-cell grid: not measured until the gas–particle coupling lands.
-pub fn porosity_csv() -> String {
-    "# porosity cell size / particle diameter stability map\n\
-     cell_over_diameter,outcome,reason\n\
-     TODO,not_measured,TODO: needs the gas-particle coupling (porosity averaging onto the gas \
-     cells); no point of this grid has been run\n"
-        .to_string()
-}
-
 // ---------------------------------------------------------------- charts
 
 /// One coloured point of a map chart.
@@ -901,7 +892,37 @@ fn stability(args: &StabilityArgs) -> Result<()> {
             &gas_svg(&gas, model, &points),
         )?;
     }
-    write(&args.out.join("porosity.csv"), &porosity_csv())?;
+    let porosity = if args.quick {
+        crate::porosity_map::PorosityGrid::quick()
+    } else {
+        crate::porosity_map::PorosityGrid::full()
+    };
+    let mut porosity_points = Vec::new();
+    for &u in &porosity.u_over_umf {
+        for &r in &porosity.cell_over_diameter {
+            let p = pool.install(|| crate::porosity_map::porosity_point(&porosity, u, r))?;
+            eprintln!(
+                "porosity  cell/d = {:>5.2}  u/u_mf = {u:>3}  {:<7}  validation {}  dp/W = {:.3}  \
+                 min eps {:.3}  clamped {}  {}",
+                p.cell_over_diameter,
+                p.outcome.label(),
+                if p.accepted { "accepts" } else { "rejects" },
+                p.weight_ratio,
+                p.min_porosity,
+                p.clamped_cell_steps,
+                p.reason
+            );
+            porosity_points.push(p);
+        }
+    }
+    write(
+        &args.out.join("porosity.csv"),
+        &crate::porosity_map::csv(&porosity, &porosity_points),
+    )?;
+    write(
+        &args.out.join("porosity.svg"),
+        &crate::porosity_map::svg(&porosity, &porosity_points),
+    )?;
     eprintln!("wrote the maps to {}", args.out.display());
     Ok(())
 }

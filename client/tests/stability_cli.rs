@@ -107,7 +107,24 @@ fn the_quick_stability_map_has_no_silent_failure_where_a_user_can_go() {
         }
     }
 
-    let porosity = std::fs::read_to_string(dir.join("porosity.csv")).expect("porosity.csv");
-    assert!(porosity.contains("TODO"), "{porosity}");
+    // Porosity cells: a fluidized bed at 2 u_mf carries its buoyant weight
+    // (within 10%) at every cell size validation accepts, down to its limit
+    // of 1.5 d; the gas conserves mass there.
+    let porosity = read_csv(&dir.join("porosity.csv"));
+    assert!(porosity.len() >= 2, "{} porosity points", porosity.len());
+    for p in &porosity {
+        let accepted = p["validation_accepts"] == "true";
+        assert_eq!(
+            accepted,
+            num(p, "cell_over_diameter") >= 1.5 - 1e-9,
+            "validation's cell rule: {p:?}"
+        );
+        if accepted {
+            assert_eq!(p["outcome"], "stable", "{p:?}");
+            assert!((num(p, "dp_over_weight") - 1.0).abs() <= 0.1, "{p:?}");
+            assert!(num(p, "max_continuity_residual") <= 1e-8, "{p:?}");
+        }
+    }
+    assert!(dir.join("porosity.svg").is_file(), "porosity.svg missing");
     let _ = std::fs::remove_dir_all(&dir);
 }
