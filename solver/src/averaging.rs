@@ -117,7 +117,7 @@ impl Field {
 }
 
 /// Grid geometry shared by the accumulator's hot loop.
-#[derive(Debug, Clone, Copy)]
+#[derive(Debug, Clone, Copy, Serialize, Deserialize)]
 struct Geometry {
     nx: usize,
     ny: usize,
@@ -158,7 +158,7 @@ impl Geometry {
 /// and after the first merge at least [`CHUNKS`]/2 full chunks exist).
 ///
 /// Memory: (10 + 2·[`CHUNKS`]) · nx · ny f64 values.
-#[derive(Debug, Clone)]
+#[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct FieldAverages {
     spec: AveragingSpec,
     geometry: Geometry,

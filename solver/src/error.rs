@@ -138,6 +138,9 @@ pub enum SimError {
     /// The averaging grid could not be set up (validation rejects this first).
     #[error("averaging: {0}")]
     Averaging(String),
+    /// A checkpoint's state does not fit the case it is resumed with.
+    #[error("checkpoint: {0}")]
+    Checkpoint(String),
     /// The gas solver stopped (unstable step, non-finite field, failed solve).
     #[error("at t = {t:.6} s: {source}; lower numerics.dt_gas or the gas velocity")]
     Gas {
@@ -178,6 +181,7 @@ impl SimError {
         match self {
             SimError::Gas { .. } => "gas_solver",
             SimError::Averaging(_) => "averaging",
+            SimError::Checkpoint(_) => "checkpoint",
             SimError::GasStepTooLong { .. } => "gas_step_too_long",
             SimError::PorosityFloor { .. } => "porosity_floor",
             SimError::NonFinite { .. } => "non_finite_state",

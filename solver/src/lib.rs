@@ -10,6 +10,7 @@
 
 pub mod averaging;
 pub mod case;
+pub mod checkpoint;
 pub mod coupling;
 pub mod dem;
 pub mod error;

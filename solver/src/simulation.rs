@@ -136,6 +136,8 @@ pub struct Simulation {
     timers: StageTimers,
     /// The gas and its coupling, built at the first run step (after settling).
     coupling: Option<Coupling>,
+    /// The run loop's state while (and after) [`Simulation::run`] runs.
+    progress: Option<RunProgress>,
 }
 
 impl Simulation {
@@ -192,6 +194,7 @@ impl Simulation {
             steps: 0,
             timers: StageTimers::default(),
             coupling: None,
+            progress: None,
         }
     }
 
@@ -638,7 +641,7 @@ impl Simulation {
         .ok()
     }
 
-    fn sample_now(&self, wall: &Instant) -> Sample {
+    fn sample_now(&self, wall: &Instant, pr: &RunProgress) -> Sample {
         let t = self.time();
         let lacey = self.lacey_index();
         Sample {
@@ -650,106 +653,98 @@ impl Simulation {
             mixing_index: lacey.as_ref().and_then(|l| l.value),
             pressure_drop: self.pressure_drop(),
             mixing_cells_used: lacey.as_ref().map_or(0, |l| l.cells_used),
-            wall_s: wall.elapsed().as_secs_f64(),
+            wall_s: pr.wall_before_s + wall.elapsed().as_secs_f64(),
         }
     }
 
     /// Settles the bed (if not yet done), then runs `run.duration`, sampling
     /// every `run.sample_interval`. Returns the result record; a runtime guard
     /// stops the run with its typed error.
+    ///
+    /// The run's own state (series, averages, sample clock) lives in the
+    /// simulation while it runs and stays there afterwards
+    /// ([`Simulation::progress`]), so an observer can take a
+    /// [`Simulation::state`] at any sample and a cancelled run can be
+    /// checkpointed. Called again on a simulation that holds a run's
+    /// progress (a restored checkpoint, or a cancelled run), `run` continues
+    /// that run up to `run.duration` instead of starting a new one.
     pub fn run(&mut self, observer: &mut dyn Observer) -> Result<RunResult, SimError> {
         let wall = Instant::now();
-        let settle = if self.settled {
-            SettleReport::skipped(self.bed_height())
-        } else {
-            self.settle_until_cancelled(&mut || observer.cancelled())?
+        let (mut pr, cancelled_while_settling, resumed) = match self.progress.take() {
+            Some(mut pr) => {
+                pr.wall_before_s = pr.wall_s;
+                pr.run_wall_before_s = pr.run_wall_s;
+                (pr, false, true)
+            }
+            None => {
+                let settle = if self.settled {
+                    SettleReport::skipped(self.bed_height())
+                } else {
+                    self.settle_until_cancelled(&mut || observer.cancelled())?
+                };
+                let cancelled_while_settling = !self.settled;
+                if !cancelled_while_settling {
+                    observer.settled(&settle);
+                }
+                let averages = match self.scene.averaging {
+                    Some(spec) => Some(
+                        crate::averaging::FieldAverages::for_scene(spec, &self.scene)
+                            .map_err(|e| SimError::Averaging(e.to_string()))?,
+                    ),
+                    None => None,
+                };
+                let pr = RunProgress {
+                    settle,
+                    steps_before: self.steps,
+                    next_sample: 1,
+                    bed_height: Vec::new(),
+                    mixing: Vec::new(),
+                    pressure: Vec::new(),
+                    averages,
+                    averaging_wall_s: 0.0,
+                    cells_used: 0,
+                    wall_before_s: 0.0,
+                    wall_s: 0.0,
+                    run_wall_before_s: 0.0,
+                    run_wall_s: 0.0,
+                };
+                (pr, cancelled_while_settling, false)
+            }
         };
-        let cancelled_while_settling = !self.settled;
-        if !cancelled_while_settling {
-            observer.settled(&settle);
-        }
         let run_started = Instant::now();
         let timers_before = self.timers;
-        let steps_before = self.steps;
         let dt = self.scene.dt;
         let total_steps = (self.scene.duration / dt).round() as u64;
         // Sample k is taken at the first step within dt/2 of k·interval, so
         // sample times never drift from the nominal grid.
         let interval = self.scene.sample_interval;
-        let mut next_sample = 1u64;
-        let mut bed_height = Vec::new();
-        let mut mixing_series: Vec<[f64; 2]> = Vec::new();
-        let mut pressure_series: Vec<[f64; 2]> = Vec::new();
         let coupling_before = self.coupling_timers();
-        let mut averages = match self.scene.averaging {
-            Some(spec) => Some(
-                crate::averaging::FieldAverages::for_scene(spec, &self.scene)
-                    .map_err(|e| SimError::Averaging(e.to_string()))?,
-            ),
-            None => None,
-        };
-        let mut averaging_wall = Duration::ZERO;
         let gas_before = self.gas_timers();
-        let mut cells_used = 0usize;
         let stop_at_equilibrium = self.scene.stop_at_equilibrium;
-        // Records a sample's mixing index; `true` once the run may stop at equilibrium.
-        let mut record_mixing = |s: &Sample| -> bool {
-            if let Some(m) = s.mixing_index {
-                mixing_series.push([s.t, m]);
-                cells_used = s.mixing_cells_used;
-                return stop_at_equilibrium
-                    && mixing::equilibrium_check_due(mixing_series.len())
-                    && mixing::equilibrium_reached(&mixing_series);
-            }
-            false
-        };
         let mut status = RunStatus::Completed;
 
         if cancelled_while_settling {
             status = RunStatus::Cancelled;
-        } else {
-            let first = self.sample_now(&wall);
-            if let Some(acc) = averages.as_mut() {
-                acc.add_sample(
-                    first.t,
-                    &self.particles,
-                    self.coupling.as_ref().map(|c| c.gas()),
-                );
-            }
-            bed_height.push([first.t, first.bed_height]);
-            if let Some(dp) = first.pressure_drop {
-                pressure_series.push([first.t, dp]);
-            }
-            record_mixing(&first);
-            if observer.sample(self, &first) == Control::Stop {
+        } else if !resumed {
+            let first = self.sample_now(&wall, &pr);
+            pr.record(&first, self, None, stop_at_equilibrium);
+            if self.offer(observer, &mut pr, &first, &wall, &run_started) == Control::Stop {
                 status = RunStatus::Stopped;
             }
         }
-        let mut done = 0u64;
+        let mut done = self.steps - pr.steps_before;
         while status == RunStatus::Completed && done < total_steps {
             self.step()?;
             done += 1;
             let t = self.time();
-            if t >= next_sample as f64 * interval - 0.5 * dt || done == total_steps {
-                while next_sample as f64 * interval - 0.5 * dt <= t {
-                    next_sample += 1;
+            if t >= pr.next_sample as f64 * interval - 0.5 * dt || done == total_steps {
+                while pr.next_sample as f64 * interval - 0.5 * dt <= t {
+                    pr.next_sample += 1;
                 }
-                let s = self.sample_now(&wall);
-                if let Some(acc) = averages.as_mut() {
-                    let t0 = Instant::now();
-                    acc.add_sample(
-                        s.t,
-                        &self.particles,
-                        self.coupling.as_ref().map(|c| c.gas()),
-                    );
-                    averaging_wall += t0.elapsed();
-                }
-                bed_height.push([s.t, s.bed_height]);
-                if let Some(dp) = s.pressure_drop {
-                    pressure_series.push([s.t, dp]);
-                }
-                let at_equilibrium = record_mixing(&s);
-                if observer.sample(self, &s) == Control::Stop {
+                let s = self.sample_now(&wall, &pr);
+                let t0 = Instant::now();
+                let at_equilibrium = pr.record(&s, self, Some(t0), stop_at_equilibrium);
+                if self.offer(observer, &mut pr, &s, &wall, &run_started) == Control::Stop {
                     status = RunStatus::Stopped;
                 } else if at_equilibrium {
                     status = RunStatus::Equilibrium;
@@ -759,15 +754,18 @@ impl Simulation {
                 status = RunStatus::Cancelled;
             }
         }
+        pr.wall_s = pr.wall_before_s + wall.elapsed().as_secs_f64();
+        pr.run_wall_s = pr.run_wall_before_s + run_started.elapsed().as_secs_f64();
 
         let mixing = self.scene.jetsam.map(|_| MixingReport {
-            fit: mixing::fit_mixing_curve(&mixing_series),
-            series: mixing_series,
-            cells_used,
+            fit: mixing::fit_mixing_curve(&pr.mixing),
+            series: pr.mixing.clone(),
+            cells_used: pr.cells_used,
             cells_total: self.scene.mixing.cells[0] * self.scene.mixing.cells[1],
         });
-        let run_wall = run_started.elapsed().as_secs_f64();
-        let particle_steps = (self.steps - steps_before) * self.particles.len() as u64;
+        let run_wall = pr.run_wall_s;
+        let particle_steps = (self.steps - pr.steps_before) * self.particles.len() as u64;
+        // Stage shares: this session's steps (timers are wall time, not state).
         let timers = StageTimers {
             integration: self.timers.integration - timers_before.integration,
             neighbours: self.timers.neighbours - timers_before.neighbours,
@@ -817,24 +815,24 @@ impl Simulation {
             }),
             _ => None,
         };
-        let averages = averages.map(|a| a.finish());
+        let averages = pr.averages.as_ref().map(|a| a.finish());
         let pressure_drop = self
             .coupling
             .as_ref()
-            .map(|_| Series::with_second_half_mean(pressure_series, simulated, dt));
-        Ok(RunResult {
+            .map(|_| Series::with_second_half_mean(pr.pressure.clone(), simulated, dt));
+        let result = RunResult {
             name: self.scene.case.name.clone(),
             seed: self.scene.seed,
             status,
             particles: self.particles.len(),
             simulated_time: simulated,
             timing: Timing {
-                wall_s: wall.elapsed().as_secs_f64(),
+                wall_s: pr.wall_s,
                 run_wall_s: run_wall,
-                settle_wall_s: settle.wall_s,
+                settle_wall_s: pr.settle.wall_s,
                 particle_steps,
                 particle_steps_per_s: particle_steps as f64 / run_wall.max(f64::MIN_POSITIVE),
-                steps: self.steps - steps_before,
+                steps: self.steps - pr.steps_before,
                 dt,
                 threads: rayon::current_num_threads(),
                 stages: StageShares {
@@ -847,22 +845,197 @@ impl Simulation {
                     gas_pressure: gas_pressure / staged,
                     gas_turbulence: gas_turbulence / staged,
                 },
-                averaging_wall_s: averaging_wall.as_secs_f64(),
+                averaging_wall_s: pr.averaging_wall_s,
                 shares: PhaseShares {
                     dem: dem / staged,
                     gas: gas_total / staged,
                     coupling: coupling_total / staged,
                 },
             },
-            bed_height: Series::with_second_half_mean(bed_height, simulated, dt),
+            bed_height: Series::with_second_half_mean(pr.bed_height.clone(), simulated, dt),
             mixing,
-            settling: settle,
+            settling: pr.settle.clone(),
             superficial_velocity: self.scene.superficial_velocity,
             u_mf,
             pressure_drop,
             coupling,
             averages_convergence: averages.as_ref().and_then(|a| a.convergence()),
             averages,
-        })
+        };
+        self.progress = Some(pr);
+        Ok(result)
     }
+
+    /// Hands a sample to the observer with the run's progress in place (so
+    /// that [`Simulation::state`] is complete), then takes the progress back.
+    fn offer(
+        &mut self,
+        observer: &mut dyn Observer,
+        pr: &mut RunProgress,
+        sample: &Sample,
+        wall: &Instant,
+        run_started: &Instant,
+    ) -> Control {
+        pr.wall_s = pr.wall_before_s + wall.elapsed().as_secs_f64();
+        pr.run_wall_s = pr.run_wall_before_s + run_started.elapsed().as_secs_f64();
+        self.progress = Some(std::mem::replace(pr, RunProgress::placeholder()));
+        let control = observer.sample(self, sample);
+        if let Some(back) = self.progress.take() {
+            *pr = back;
+        }
+        control
+    }
+
+    /// The state of the run in progress (`None` before [`Simulation::run`]).
+    pub fn progress(&self) -> Option<&RunProgress> {
+        self.progress.as_ref()
+    }
+
+    /// The complete evolving state as plain data (see [`crate::checkpoint`]).
+    /// Between steps — at a sample, or after [`Simulation::run`] returned —
+    /// [`Simulation::from_state`] of it continues bit for bit.
+    pub fn state(&self) -> SimulationState {
+        SimulationState {
+            particles: self.particles.clone(),
+            neighbours: self.neighbours.clone(),
+            settled: self.settled,
+            steps: self.steps,
+            coupling: self.coupling.as_ref().map(|c| c.state()),
+            progress: self.progress.clone(),
+        }
+    }
+
+    /// A simulation of `scene` in the given state (from
+    /// [`Simulation::state`] of a simulation of the same scene). Nothing is
+    /// recomputed: the forces, contact springs and neighbour list are those
+    /// of the state, so the next step is the step the original would take.
+    pub fn from_state(scene: Scene, state: SimulationState) -> Result<Simulation, SimError> {
+        let n = state.particles.len();
+        let expected: usize = scene.species.iter().map(|s| s.count).sum();
+        if n != expected {
+            return Err(SimError::Checkpoint(format!(
+                "the state holds {n} particles, the case {expected}"
+            )));
+        }
+        let mut sim = Simulation::assemble(scene, state.particles);
+        sim.neighbours = state.neighbours;
+        sim.settled = state.settled;
+        sim.steps = state.steps;
+        sim.progress = state.progress;
+        if let Some(cs) = state.coupling {
+            let Some(settings) = &sim.scene.coupling else {
+                return Err(SimError::Checkpoint(
+                    "the state has gas but the case has no gas".into(),
+                ));
+            };
+            let mut coupling = Coupling::new(settings, sim.scene.dimension)
+                .map_err(|source| SimError::Gas { source, t: 0.0 })?;
+            coupling
+                .restore(cs)
+                .map_err(|e| SimError::Checkpoint(e.to_string()))?;
+            sim.coupling = Some(coupling);
+        }
+        Ok(sim)
+    }
+}
+
+/// The run loop's own state: what [`Simulation::run`] accumulates between
+/// samples, kept in the simulation so that a checkpoint holds it.
+#[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
+pub struct RunProgress {
+    /// How the bed settled before the run.
+    pub settle: SettleReport,
+    /// The simulation's step counter when the run began.
+    pub steps_before: u64,
+    /// Index of the next sample on the nominal grid k·interval.
+    pub next_sample: u64,
+    /// Bed height series `[t, h]`, s and m.
+    pub bed_height: Vec<[f64; 2]>,
+    /// Lacey index series `[t, M]`, s and −.
+    pub mixing: Vec<[f64; 2]>,
+    /// Bed pressure drop series `[t, Δp]`, s and Pa.
+    pub pressure: Vec<[f64; 2]>,
+    /// The time-average accumulator (`None` without `averaging`).
+    pub averages: Option<crate::averaging::FieldAverages>,
+    /// Wall time spent accumulating averages, s.
+    pub averaging_wall_s: f64,
+    /// Sampling cells counted by the last Lacey index.
+    pub cells_used: usize,
+    /// Wall time of the sessions before this one (settling included), s.
+    pub wall_before_s: f64,
+    /// Wall time of the run so far, all sessions, s.
+    pub wall_s: f64,
+    /// Wall time of the run steps of earlier sessions, s.
+    pub run_wall_before_s: f64,
+    /// Wall time of the run steps so far, all sessions, s.
+    pub run_wall_s: f64,
+}
+
+impl RunProgress {
+    fn placeholder() -> RunProgress {
+        RunProgress {
+            settle: SettleReport::skipped(0.0),
+            steps_before: 0,
+            next_sample: 0,
+            bed_height: Vec::new(),
+            mixing: Vec::new(),
+            pressure: Vec::new(),
+            averages: None,
+            averaging_wall_s: 0.0,
+            cells_used: 0,
+            wall_before_s: 0.0,
+            wall_s: 0.0,
+            run_wall_before_s: 0.0,
+            run_wall_s: 0.0,
+        }
+    }
+
+    /// Records a sample in the series and the averages; `true` once the run
+    /// may stop at equilibrium. `timed`: the instant the sample started, to
+    /// charge the accumulation to `averaging_wall_s` (not for the first).
+    fn record(
+        &mut self,
+        s: &Sample,
+        sim: &Simulation,
+        timed: Option<Instant>,
+        stop_at_equilibrium: bool,
+    ) -> bool {
+        if let Some(acc) = self.averages.as_mut() {
+            acc.add_sample(
+                s.t,
+                &sim.particles,
+                sim.coupling.as_ref().map(|c| c.gas()),
+            );
+            if let Some(t0) = timed {
+                self.averaging_wall_s += t0.elapsed().as_secs_f64();
+            }
+        }
+        self.bed_height.push([s.t, s.bed_height]);
+        if let Some(dp) = s.pressure_drop {
+            self.pressure.push([s.t, dp]);
+        }
+        if let Some(m) = s.mixing_index {
+            self.mixing.push([s.t, m]);
+            self.cells_used = s.mixing_cells_used;
+            return stop_at_equilibrium
+                && mixing::equilibrium_check_due(self.mixing.len())
+                && mixing::equilibrium_reached(&self.mixing);
+        }
+        false
+    }
+}
+
+/// The complete evolving state of a [`Simulation`] as plain data (SI units
+/// as in the parts): particles, neighbour list with the contact springs,
+/// the gas and coupling, the run's progress and the step counter. The
+/// random generator is used only to place the particles, so it has no
+/// state after [`Simulation::new`].
+#[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
+pub struct SimulationState {
+    pub particles: Particles,
+    pub neighbours: NeighbourList,
+    pub settled: bool,
+    pub steps: u64,
+    pub coupling: Option<crate::coupling::state::CouplingState>,
+    pub progress: Option<RunProgress>,
 }

@@ -25,6 +25,7 @@ pub mod drag;
 pub mod fluidization;
 pub mod lift;
 pub mod porosity;
+pub mod state;
 
 use std::time::{Duration, Instant};
 

@@ -23,7 +23,7 @@ const BUILD_GRAIN: usize = 512;
 pub const ROW_BLOCK: usize = 1024;
 
 /// Force and torque collected for one particle, N and N·m.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Accumulator {
     pub force: Vector3<f64>,
     pub torque: Vector3<f64>,
@@ -39,7 +39,7 @@ impl Accumulator {
 
 /// The pair-loop state of one block of rows `r0..r1` (the pairs whose first
 /// member lies in the block).
-#[derive(Debug, Clone, Default)]
+#[derive(Debug, Clone, Default, serde::Serialize, serde::Deserialize)]
 pub struct RowBlock {
     /// First row, the row after the last.
     pub r0: u32,
@@ -61,7 +61,7 @@ pub struct RowBlock {
 }
 
 /// Uniform grid of cells over the bed.
-#[derive(Debug, Clone, Default)]
+#[derive(Debug, Clone, Default, serde::Serialize, serde::Deserialize)]
 struct CellGrid {
     n: [usize; 3],
     inv_size: [f64; 3],
@@ -108,7 +108,7 @@ impl CellGrid {
 }
 
 /// The Verlet half list in compressed-row form, plus per-pair contact state.
-#[derive(Debug, Clone, Default)]
+#[derive(Debug, Clone, Default, serde::Serialize, serde::Deserialize)]
 pub struct NeighbourList {
     /// Skin added to the contact distance, m.
     pub skin: f64,

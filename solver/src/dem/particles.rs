@@ -9,7 +9,7 @@ pub const WALLS: usize = 6;
 
 /// The state of one particle as the contact loops see it during a step,
 /// packed so that visiting a neighbour touches two cache lines, not five.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 #[repr(C, align(32))]
 pub struct ContactBody {
     /// Centre position x(t+dt), m.
@@ -68,7 +68,7 @@ impl ContactBody {
 }
 
 /// Struct-of-arrays particle state. SI units.
-#[derive(Debug, Clone, Default)]
+#[derive(Debug, Clone, Default, serde::Serialize, serde::Deserialize)]
 pub struct Particles {
     /// Stable particle id (the order of creation), −.
     pub id: Vec<u32>,

@@ -21,10 +21,12 @@ pub mod grid;
 mod linsys;
 pub mod momentum;
 pub mod pressure;
+pub mod state;
 pub mod turbulence;
 
 pub use boundary::{Inlet, Top};
 pub use grid::Grid;
+pub use state::GasState;
 pub use turbulence::Turbulence;
 
 use linsys::{LltSolver, LuSolver, Stencil};

@@ -1,0 +1,123 @@
+//! Checkpoints: a run's complete state as bytes, so that a long run can stop
+//! (killed, interrupted, out of session) and continue later **bit for bit**
+//! as if it had never stopped.
+//!
+//! [`Checkpoint`] holds the case (its JSON text, to check that a resume uses
+//! the same case) and [`SimulationState`]: the particles (struct-of-arrays),
+//! the neighbour list with every pair's tangential spring and the touching
+//! lists, the gas fields (velocities, pressure, porosities, k–ε), the
+//! coupling arrays and counters, the time-average accumulators, the
+//! series (bed height, mixing index, pressure drop), the sample clock and
+//! the step counter. The random generator only places the particles, so
+//! there is no generator state to keep. The encoding is postcard (serde,
+//! little-endian, floats as their exact bits) behind an 8-byte magic and a
+//! format version. No I/O here: the caller writes the bytes (atomically:
+//! temporary file + rename).
+
+use serde::{Deserialize, Serialize};
+
+use crate::case::Case;
+use crate::scene::Scene;
+use crate::simulation::{Simulation, SimulationState};
+
+/// First bytes of every checkpoint.
+pub const MAGIC: &[u8; 8] = b"SPOUTCKP";
+/// Version of the layout; a checkpoint of another version is refused.
+pub const FORMAT_VERSION: u32 = 1;
+
+/// Why a checkpoint could not be made or read.
+#[derive(Debug, thiserror::Error)]
+pub enum CheckpointError {
+    #[error("not a Spout checkpoint (bad magic bytes)")]
+    Magic,
+    #[error("checkpoint format {found}, this build reads {expected}")]
+    Version { found: u32, expected: u32 },
+    #[error("checkpoint encoding: {0}")]
+    Encoding(String),
+    #[error("the case differs from the checkpoint's case: {0}")]
+    CaseMismatch(String),
+    #[error(transparent)]
+    State(#[from] crate::SimError),
+}
+
+/// A run's complete state plus the case it belongs to.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct Checkpoint {
+    /// The case as canonical JSON (`serde_json::to_string` of the [`Case`]).
+    pub case_json: String,
+    /// Simulated time of the state, s.
+    pub time: f64,
+    /// The state.
+    pub state: SimulationState,
+}
+
+/// The canonical text of a case for comparison, with `run.duration` left
+/// out (a resumed run may be extended).
+fn comparable(case: &Case) -> Result<String, CheckpointError> {
+    let mut c = case.clone();
+    c.run.duration = 0.0;
+    serde_json::to_string(&c).map_err(|e| CheckpointError::Encoding(e.to_string()))
+}
+
+impl Checkpoint {
+    /// The checkpoint of `sim` now.
+    pub fn of(sim: &Simulation) -> Result<Checkpoint, CheckpointError> {
+        Ok(Checkpoint {
+            case_json: serde_json::to_string(&sim.scene().case)
+                .map_err(|e| CheckpointError::Encoding(e.to_string()))?,
+            time: sim.time(),
+            state: sim.state(),
+        })
+    }
+
+    /// The bytes: magic, version (u32 little-endian), postcard body.
+    pub fn to_bytes(&self) -> Result<Vec<u8>, CheckpointError> {
+        let mut out = Vec::with_capacity(64);
+        out.extend_from_slice(MAGIC);
+        out.extend_from_slice(&FORMAT_VERSION.to_le_bytes());
+        let body =
+            postcard::to_allocvec(self).map_err(|e| CheckpointError::Encoding(e.to_string()))?;
+        out.extend_from_slice(&body);
+        Ok(out)
+    }
+
+    /// Reads [`Checkpoint::to_bytes`] back.
+    pub fn from_bytes(bytes: &[u8]) -> Result<Checkpoint, CheckpointError> {
+        if bytes.len() < 12 || &bytes[..8] != MAGIC {
+            return Err(CheckpointError::Magic);
+        }
+        let mut v = [0u8; 4];
+        v.copy_from_slice(&bytes[8..12]);
+        let found = u32::from_le_bytes(v);
+        if found != FORMAT_VERSION {
+            return Err(CheckpointError::Version {
+                found,
+                expected: FORMAT_VERSION,
+            });
+        }
+        postcard::from_bytes(&bytes[12..]).map_err(|e| CheckpointError::Encoding(e.to_string()))
+    }
+
+    /// Rebuilds the simulation: `scene` must come from the same case as the
+    /// checkpoint (compared as JSON, `run.duration` excepted, so that a
+    /// resumed run can be given a longer duration).
+    pub fn resume(self, scene: Scene) -> Result<Simulation, CheckpointError> {
+        let theirs: Case = serde_json::from_str(&self.case_json)
+            .map_err(|e| CheckpointError::Encoding(e.to_string()))?;
+        let (a, b) = (comparable(&theirs)?, comparable(&scene.case)?);
+        if a != b {
+            let at = a
+                .bytes()
+                .zip(b.bytes())
+                .position(|(x, y)| x != y)
+                .unwrap_or(a.len().min(b.len()));
+            let lo = at.saturating_sub(40);
+            return Err(CheckpointError::CaseMismatch(format!(
+                "checkpoint …{}… vs case …{}…",
+                a.get(lo..(at + 40).min(a.len())).unwrap_or(&a),
+                b.get(lo..(at + 40).min(b.len())).unwrap_or(&b)
+            )));
+        }
+        Ok(Simulation::from_state(scene, self.state)?)
+    }
+}

@@ -1,0 +1,215 @@
+//! Checkpoint and resume (issue 7): a run stopped, written to bytes, read
+//! back and continued must be the run that never stopped, bit for bit.
+//!
+//! The case has everything that carries state from step to step: two
+//! species (Lacey series), coupled gas with k–ε and both lift forces, the
+//! inlet ramp (read from the gas clock), time averaging (accumulator and
+//! its half-window chunks), pair and wall springs and the neighbour list
+//! (the bed is spouting, so contacts open and close and the list is
+//! rebuilt). Positions are compared by particle id, exactly (`==` on f64),
+//! as are the series, the averages and the gas fields.
+
+mod common;
+
+use serde_json::json;
+use spout_solver::checkpoint::{Checkpoint, CheckpointError};
+use spout_solver::simulation::NoObserver;
+use spout_solver::{Control, Observer, RunResult, Sample, Scene, Simulation};
+
+fn case(duration: f64) -> serde_json::Value {
+    json!({
+        "name": "checkpoint",
+        "bed": {"width": 0.03, "height": 0.12, "depth": 0.008,
+                "inlet": {"kind": "jet", "width": 0.006, "ramp": 0.02}},
+        "species": [{"name": "light", "diameter": 0.002, "density": 1500.0, "count": 200},
+                    {"name": "heavy", "diameter": 0.002, "density": 2500.0, "count": 200}],
+        "initial": "segregated",
+        "physics": {"gas": true, "turbulence": "k-epsilon", "saffman": true, "magnus": true},
+        "gas": {"u_over_umf": 1.6},
+        "mixing": {"cells": [2, 2], "min_particles": 5},
+        "averaging": {"start": 0.0, "cells": [6, 12]},
+        "run": {"duration": duration, "sample_interval": 0.005, "seed": 3}
+    })
+}
+
+const DURATION: f64 = 0.06;
+
+/// Takes a checkpoint (as bytes) at the first sample at or after `at`.
+struct TakeAt {
+    at: f64,
+    bytes: Option<Vec<u8>>,
+}
+
+impl Observer for TakeAt {
+    fn sample(&mut self, sim: &Simulation, sample: &Sample) -> Control {
+        if self.bytes.is_none() && sample.t >= self.at {
+            let cp = Checkpoint::of(sim).expect("state");
+            self.bytes = Some(cp.to_bytes().expect("encodes"));
+        }
+        Control::Continue
+    }
+}
+
+/// Cancels the run (as Ctrl-C would) once a sample at or after `at` is seen.
+struct CancelAt {
+    at: f64,
+    raised: bool,
+}
+
+impl Observer for CancelAt {
+    fn sample(&mut self, _sim: &Simulation, sample: &Sample) -> Control {
+        self.raised |= sample.t >= self.at;
+        Control::Continue
+    }
+    fn cancelled(&mut self) -> bool {
+        self.raised
+    }
+}
+
+fn round_trip(sim: &Simulation, scene: &Scene) -> Simulation {
+    let bytes = Checkpoint::of(sim).expect("state").to_bytes().expect("encodes");
+    Checkpoint::from_bytes(&bytes)
+        .expect("decodes")
+        .resume(scene.clone())
+        .expect("resumes")
+}
+
+/// Positions and velocities by particle id.
+fn by_id(sim: &Simulation) -> Vec<[f64; 6]> {
+    let p = sim.particles();
+    let mut out = vec![[0.0; 6]; p.len()];
+    for k in 0..p.len() {
+        let (x, v) = (p.position[k], p.velocity[k]);
+        out[p.id[k] as usize] = [x.x, x.y, x.z, v.x, v.y, v.z];
+    }
+    out
+}
+
+fn assert_same(a: &Simulation, ra: &RunResult, b: &Simulation, rb: &RunResult, what: &str) {
+    assert_eq!(a.steps(), b.steps(), "{what}: steps");
+    let (pa, pb) = (by_id(a), by_id(b));
+    let differ = pa.iter().zip(&pb).filter(|(x, y)| x != y).count();
+    assert_eq!(differ, 0, "{what}: {differ} particles differ");
+    let (ga, gb) = (a.coupling().expect("gas"), b.coupling().expect("gas"));
+    let (sa, sb) = (ga.gas().state(), gb.gas().state());
+    let names = spout_solver::gas::GasState::NAMES;
+    let differing: Vec<String> = names
+        .iter()
+        .zip(sa.fields.iter().zip(&sb.fields))
+        // Bitwise: NaN marks unused cells of `wall_diss`.
+        .filter(|(_, (x, y))| {
+            x.len() != y.len() || x.iter().zip(y.iter()).any(|(a, b)| a.to_bits() != b.to_bits())
+        })
+        .map(|(n, (x, y))| {
+            let d = x.iter().zip(y).map(|(a, b)| (a - b).abs()).fold(0.0, f64::max);
+            format!("{n} (max |diff| {d:.3e})")
+        })
+        .collect();
+    assert!(differing.is_empty(), "{what}: gas fields differ: {differing:?}");
+    assert_eq!(
+        (sa.step, sa.time, sa.particle_speed),
+        (sb.step, sb.time, sb.particle_speed),
+        "{what}: gas counters"
+    );
+    assert_eq!(ra.bed_height, rb.bed_height, "{what}: bed height series");
+    assert_eq!(ra.pressure_drop, rb.pressure_drop, "{what}: pressure series");
+    assert_eq!(
+        ra.mixing.as_ref().map(|m| &m.series),
+        rb.mixing.as_ref().map(|m| &m.series),
+        "{what}: mixing series"
+    );
+    assert_eq!(ra.averages, rb.averages, "{what}: averages");
+    assert_eq!(ra.timing.particle_steps, rb.timing.particle_steps, "{what}");
+    assert_eq!(ra.status, rb.status, "{what}: status");
+}
+
+#[test]
+fn a_resumed_run_is_the_run_that_never_stopped() {
+    let scene = common::scene(case(DURATION));
+    // Settle once; every run below starts from this state (itself a
+    // round trip: a checkpoint taken before any run step).
+    let mut settled = Simulation::new(scene.clone());
+    let report = settled.settle().expect("settles");
+    assert!(report.at_rest, "the test bed settles: {report:?}");
+
+    // Straight through.
+    let mut straight = round_trip(&settled, &scene);
+    let r_straight = straight.run(&mut NoObserver).expect("runs");
+    assert!(r_straight.averages.as_ref().is_some_and(|a| a.samples > 10));
+    assert!(
+        straight.neighbours().builds > 2,
+        "the list was rebuilt during the run"
+    );
+    let moved = by_id(&straight)
+        .iter()
+        .zip(&by_id(&settled))
+        .filter(|(a, b)| (a[1] - b[1]).abs() > 1e-4)
+        .count();
+    assert!(moved > 20, "the bed moved ({moved} particles > 0.1 mm)");
+
+    // A checkpoint taken at a sample halfway, while the run goes on: the run
+    // that took it is not disturbed, and its continuation is the same run.
+    let mut taker = round_trip(&settled, &scene);
+    let mut obs = TakeAt {
+        at: 0.5 * DURATION,
+        bytes: None,
+    };
+    let r_taker = taker.run(&mut obs).expect("runs");
+    assert_same(&straight, &r_straight, &taker, &r_taker, "checkpointing run");
+    let bytes = obs.bytes.expect("a checkpoint was taken");
+    let cp = Checkpoint::from_bytes(&bytes).expect("decodes");
+    assert!((cp.time - 0.5 * DURATION).abs() < 1e-3, "taken at {}", cp.time);
+    let mut resumed = cp.resume(scene.clone()).expect("resumes");
+    let r_resumed = resumed.run(&mut NoObserver).expect("runs on");
+    assert_same(&straight, &r_straight, &resumed, &r_resumed, "resumed at a sample");
+
+    // Cancelled between samples (the Ctrl-C path), checkpointed after
+    // `run` returned, resumed.
+    let mut first = round_trip(&settled, &scene);
+    let r_first = first
+        .run(&mut CancelAt {
+            at: 0.4 * DURATION,
+            raised: false,
+        })
+        .expect("runs");
+    assert_eq!(r_first.status, spout_solver::result::RunStatus::Cancelled);
+    assert!(first.time() < 0.5 * DURATION && first.time() > 0.3 * DURATION);
+    let mut second = round_trip(&first, &scene);
+    let r_second = second.run(&mut NoObserver).expect("runs on");
+    assert_same(&straight, &r_straight, &second, &r_second, "resumed after cancel");
+}
+
+#[test]
+fn a_checkpoint_refuses_another_case_and_foreign_bytes() {
+    let scene = common::scene(case(0.01));
+    let sim = Simulation::new(scene);
+    let bytes = Checkpoint::of(&sim).expect("state").to_bytes().expect("encodes");
+    // A longer duration is allowed (a run may be extended)...
+    let longer = common::scene(case(0.02));
+    assert!(
+        Checkpoint::from_bytes(&bytes)
+            .expect("decodes")
+            .resume(longer)
+            .is_ok()
+    );
+    // ...another case is not.
+    let mut other = case(0.01);
+    other["run"]["seed"] = json!(4);
+    match Checkpoint::from_bytes(&bytes)
+        .expect("decodes")
+        .resume(common::scene(other))
+    {
+        Err(CheckpointError::CaseMismatch(_)) => {}
+        other => panic!("expected a case mismatch, got {:?}", other.err()),
+    }
+    assert!(matches!(
+        Checkpoint::from_bytes(b"not a checkpoint at all"),
+        Err(CheckpointError::Magic)
+    ));
+    let mut truncated = bytes.clone();
+    truncated.truncate(bytes.len() / 2);
+    assert!(matches!(
+        Checkpoint::from_bytes(&truncated),
+        Err(CheckpointError::Encoding(_))
+    ));
+}
