@@ -8,6 +8,7 @@ mod scaling;
 mod stability;
 mod study;
 mod sweep;
+mod yue2020;
 
 use std::path::{Path, PathBuf};
 

@@ -29,6 +29,9 @@ pub enum StudyCommand {
     /// the gas over time step × jet velocity; writes CSV and SVG per grid
     /// (see docs/stability.md).
     Stability(StabilityArgs),
+    /// The rectangular spouted bed of Yue et al. (2020) against its PIV
+    /// particle velocities: runs (resumably) or compares (see docs/validation.md).
+    Yue2020(crate::yue2020::Yue2020Args),
 }
 
 #[derive(Args)]
@@ -44,6 +47,7 @@ pub struct StabilityArgs {
 pub fn run(which: StudyCommand) -> Result<()> {
     match which {
         StudyCommand::Stability(args) => stability(&args),
+        StudyCommand::Yue2020(args) => crate::yue2020::run(&args),
     }
 }
 

@@ -43,8 +43,13 @@ pub enum CheckpointError {
 /// A run's complete state plus the case it belongs to.
 #[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct Checkpoint {
-    /// The case as canonical JSON (`serde_json::to_string` of the [`Case`]).
+    /// The case (defaults resolved) as JSON (`serde_json::to_string` of the
+    /// scene's [`Case`]), for a person to read.
     pub case_json: String,
+    /// The same with `run.duration` set to 0: what a resume compares, as
+    /// text written from the in-memory values on both sides (parsing JSON
+    /// back may move a float's last bit).
+    pub comparable_json: String,
     /// Simulated time of the state, s.
     pub time: f64,
     /// The state.
@@ -65,6 +70,7 @@ impl Checkpoint {
         Ok(Checkpoint {
             case_json: serde_json::to_string(&sim.scene().case)
                 .map_err(|e| CheckpointError::Encoding(e.to_string()))?,
+            comparable_json: comparable(&sim.scene().case)?,
             time: sim.time(),
             state: sim.state(),
         })
@@ -102,9 +108,7 @@ impl Checkpoint {
     /// checkpoint (compared as JSON, `run.duration` excepted, so that a
     /// resumed run can be given a longer duration).
     pub fn resume(self, scene: Scene) -> Result<Simulation, CheckpointError> {
-        let theirs: Case = serde_json::from_str(&self.case_json)
-            .map_err(|e| CheckpointError::Encoding(e.to_string()))?;
-        let (a, b) = (comparable(&theirs)?, comparable(&scene.case)?);
+        let (a, b) = (self.comparable_json.as_str(), comparable(&scene.case)?);
         if a != b {
             let at = a
                 .bytes()
@@ -114,7 +118,7 @@ impl Checkpoint {
             let lo = at.saturating_sub(40);
             return Err(CheckpointError::CaseMismatch(format!(
                 "checkpoint …{}… vs case …{}…",
-                a.get(lo..(at + 40).min(a.len())).unwrap_or(&a),
+                a.get(lo..(at + 40).min(a.len())).unwrap_or(a),
                 b.get(lo..(at + 40).min(b.len())).unwrap_or(&b)
             )));
         }

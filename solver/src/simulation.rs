@@ -1001,11 +1001,7 @@ impl RunProgress {
         stop_at_equilibrium: bool,
     ) -> bool {
         if let Some(acc) = self.averages.as_mut() {
-            acc.add_sample(
-                s.t,
-                &sim.particles,
-                sim.coupling.as_ref().map(|c| c.gas()),
-            );
+            acc.add_sample(s.t, &sim.particles, sim.coupling.as_ref().map(|c| c.gas()));
             if let Some(t0) = timed {
                 self.averaging_wall_s += t0.elapsed().as_secs_f64();
             }

@@ -67,7 +67,10 @@ impl Observer for CancelAt {
 }
 
 fn round_trip(sim: &Simulation, scene: &Scene) -> Simulation {
-    let bytes = Checkpoint::of(sim).expect("state").to_bytes().expect("encodes");
+    let bytes = Checkpoint::of(sim)
+        .expect("state")
+        .to_bytes()
+        .expect("encodes");
     Checkpoint::from_bytes(&bytes)
         .expect("decodes")
         .resume(scene.clone())
@@ -98,21 +101,34 @@ fn assert_same(a: &Simulation, ra: &RunResult, b: &Simulation, rb: &RunResult, w
         .zip(sa.fields.iter().zip(&sb.fields))
         // Bitwise: NaN marks unused cells of `wall_diss`.
         .filter(|(_, (x, y))| {
-            x.len() != y.len() || x.iter().zip(y.iter()).any(|(a, b)| a.to_bits() != b.to_bits())
+            x.len() != y.len()
+                || x.iter()
+                    .zip(y.iter())
+                    .any(|(a, b)| a.to_bits() != b.to_bits())
         })
         .map(|(n, (x, y))| {
-            let d = x.iter().zip(y).map(|(a, b)| (a - b).abs()).fold(0.0, f64::max);
+            let d = x
+                .iter()
+                .zip(y)
+                .map(|(a, b)| (a - b).abs())
+                .fold(0.0, f64::max);
             format!("{n} (max |diff| {d:.3e})")
         })
         .collect();
-    assert!(differing.is_empty(), "{what}: gas fields differ: {differing:?}");
+    assert!(
+        differing.is_empty(),
+        "{what}: gas fields differ: {differing:?}"
+    );
     assert_eq!(
         (sa.step, sa.time, sa.particle_speed),
         (sb.step, sb.time, sb.particle_speed),
         "{what}: gas counters"
     );
     assert_eq!(ra.bed_height, rb.bed_height, "{what}: bed height series");
-    assert_eq!(ra.pressure_drop, rb.pressure_drop, "{what}: pressure series");
+    assert_eq!(
+        ra.pressure_drop, rb.pressure_drop,
+        "{what}: pressure series"
+    );
     assert_eq!(
         ra.mixing.as_ref().map(|m| &m.series),
         rb.mixing.as_ref().map(|m| &m.series),
@@ -155,13 +171,29 @@ fn a_resumed_run_is_the_run_that_never_stopped() {
         bytes: None,
     };
     let r_taker = taker.run(&mut obs).expect("runs");
-    assert_same(&straight, &r_straight, &taker, &r_taker, "checkpointing run");
+    assert_same(
+        &straight,
+        &r_straight,
+        &taker,
+        &r_taker,
+        "checkpointing run",
+    );
     let bytes = obs.bytes.expect("a checkpoint was taken");
     let cp = Checkpoint::from_bytes(&bytes).expect("decodes");
-    assert!((cp.time - 0.5 * DURATION).abs() < 1e-3, "taken at {}", cp.time);
+    assert!(
+        (cp.time - 0.5 * DURATION).abs() < 1e-3,
+        "taken at {}",
+        cp.time
+    );
     let mut resumed = cp.resume(scene.clone()).expect("resumes");
     let r_resumed = resumed.run(&mut NoObserver).expect("runs on");
-    assert_same(&straight, &r_straight, &resumed, &r_resumed, "resumed at a sample");
+    assert_same(
+        &straight,
+        &r_straight,
+        &resumed,
+        &r_resumed,
+        "resumed at a sample",
+    );
 
     // Cancelled between samples (the Ctrl-C path), checkpointed after
     // `run` returned, resumed.
@@ -176,14 +208,23 @@ fn a_resumed_run_is_the_run_that_never_stopped() {
     assert!(first.time() < 0.5 * DURATION && first.time() > 0.3 * DURATION);
     let mut second = round_trip(&first, &scene);
     let r_second = second.run(&mut NoObserver).expect("runs on");
-    assert_same(&straight, &r_straight, &second, &r_second, "resumed after cancel");
+    assert_same(
+        &straight,
+        &r_straight,
+        &second,
+        &r_second,
+        "resumed after cancel",
+    );
 }
 
 #[test]
 fn a_checkpoint_refuses_another_case_and_foreign_bytes() {
     let scene = common::scene(case(0.01));
     let sim = Simulation::new(scene);
-    let bytes = Checkpoint::of(&sim).expect("state").to_bytes().expect("encodes");
+    let bytes = Checkpoint::of(&sim)
+        .expect("state")
+        .to_bytes()
+        .expect("encodes");
     // A longer duration is allowed (a run may be extended)...
     let longer = common::scene(case(0.02));
     assert!(

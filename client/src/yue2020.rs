@@ -1,0 +1,840 @@
+//! `spout study yue2020`: the rectangular spouted bed of Yue et al. (2020)
+//! against its PIV particle velocities (issue 7).
+//!
+//! Two parts:
+//!
+//! 1. **the run** (`examples/yue2020.json`, hours on 2 cores): resumable —
+//!    the complete solver state is written to `RUN_DIR/checkpoint.bin`
+//!    every `--checkpoint-every` wall seconds, after settling, at the end
+//!    and on Ctrl-C / SIGTERM (temporary file + rename, so a kill never
+//!    leaves a torn file); `--resume` continues it bit for bit
+//!    ([`spout_solver::checkpoint`]). The finished run writes
+//!    `RUN_DIR/result.json` (with the time averages) and the usual artifacts.
+//! 2. **the comparison** (`--compare-only` reads an existing result.json):
+//!    the time-averaged particle speed across x at H/H0 = 0.15 … 0.80 against
+//!    the measured profiles — one overlay chart per height, a CSV, and a
+//!    markdown table of peak spout speed, spout half-width at half peak,
+//!    RMS difference, annulus speed (|x| > 40 mm) and the convergence check
+//!    (the two halves of the averaging window).
+//!
+//! Definitions (applied identically to the measured and the simulated
+//! profile; x from the bed's centre line):
+//!
+//! - **peak**: the largest speed within the spout region |x| ≤
+//!   [`SPOUT_REGION_MM`];
+//! - **half-width at half peak**: from the peak's position outwards on
+//!   each side to the first point below half the peak (linear
+//!   interpolation between the bracketing points), half the distance
+//!   between the two crossings, mm;
+//! - **RMS difference**: √(mean over the measured points of (simulated −
+//!   measured)²), the simulated profile interpolated linearly in x to the
+//!   measured positions;
+//! - **annulus speed**: mean speed over the points with |x| > 40 mm;
+//! - **simulated profile at height y**: the averaging grid's particle speed
+//!   interpolated linearly in y between the two rows whose centres bracket
+//!   y (depth-averaged over the slab; PIV sees the front wall).
+
+use std::fmt::Write as _;
+use std::io::Write as _;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::Instant;
+
+use anyhow::{Context, Result, bail};
+use clap::Args;
+use spout_server::artifacts::{self, ChartSeries, chart_svg};
+use spout_solver::averaging::{Averages, Field, HalfAverages};
+use spout_solver::checkpoint::Checkpoint;
+use spout_solver::result::RunStatus;
+use spout_solver::{Case, Control, Observer, Sample, Simulation};
+
+/// Heights of the measured profiles, H/H0.
+pub const HEIGHTS: [f64; 6] = [0.15, 0.30, 0.45, 0.60, 0.75, 0.80];
+/// Static bed height of the experiment, m (README of the reference data).
+pub const H0: f64 = 0.2;
+/// The annulus: |x| beyond this, mm (issue 7).
+pub const ANNULUS_MM: f64 = 40.0;
+/// Where the spout peak is looked for: |x| up to this, mm.
+pub const SPOUT_REGION_MM: f64 = 40.0;
+/// Targets of issue 7: peak speed within 20 % (heights ≥ 0.30), half-width
+/// within 25 %, annulus speed below 0.1 m/s, halves within 10 %.
+pub const PEAK_TOLERANCE: f64 = 0.20;
+pub const HALF_WIDTH_TOLERANCE: f64 = 0.25;
+pub const ANNULUS_LIMIT: f64 = 0.1;
+pub const HALVES_TOLERANCE: f64 = 0.10;
+
+#[derive(Args)]
+pub struct Yue2020Args {
+    /// The case (the experiment's set-up; see docs/validation.md).
+    #[arg(long, default_value = "examples/yue2020.json")]
+    pub case: PathBuf,
+    /// Simulated time after settling, s (overrides `run.duration`; a
+    /// resumed run may be given a longer one).
+    #[arg(long)]
+    pub duration: Option<f64>,
+    /// Start of the averaging window, s (overrides `averaging.start`).
+    #[arg(long)]
+    pub average_from: Option<f64>,
+    /// Solver threads (default: all cores).
+    #[arg(long)]
+    pub threads: Option<usize>,
+    /// Where the comparison goes (CSV, SVG per height, comparison.md).
+    #[arg(long, default_value = "docs/validation/yue2020")]
+    pub out: PathBuf,
+    /// Where the run keeps checkpoint.bin, result.json and its artifacts
+    /// (large: keep it out of the repository).
+    #[arg(long, default_value = "out/yue2020")]
+    pub run_dir: PathBuf,
+    /// Continue from RUN_DIR/checkpoint.bin (starts afresh if there is none).
+    #[arg(long)]
+    pub resume: bool,
+    /// Wall seconds between checkpoints.
+    #[arg(long, default_value_t = 300.0)]
+    pub checkpoint_every: f64,
+    /// Only compare: read RUN_DIR/result.json (or --result) and write the comparison.
+    #[arg(long)]
+    pub compare_only: bool,
+    /// The result to compare (default RUN_DIR/result.json); any JSON object
+    /// with an `averages` member.
+    #[arg(long)]
+    pub result: Option<PathBuf>,
+    /// Folder of the measured profiles (velocity_hNNN.csv).
+    #[arg(long, default_value = "../shared/reference/yue2020_spouted_bed")]
+    pub reference: PathBuf,
+}
+
+pub fn run(args: &Yue2020Args) -> Result<()> {
+    if !args.compare_only {
+        let finished = simulate(args)?;
+        if !finished {
+            return Ok(());
+        }
+    }
+    let result_path = args
+        .result
+        .clone()
+        .unwrap_or_else(|| args.run_dir.join("result.json"));
+    let text = std::fs::read_to_string(&result_path)
+        .with_context(|| format!("reading {}", result_path.display()))?;
+    let value: serde_json::Value = serde_json::from_str(&text)
+        .with_context(|| format!("parsing {}", result_path.display()))?;
+    let averages: Averages = serde_json::from_value(
+        value
+            .get("averages")
+            .cloned()
+            .context("the result has no `averages` (was the case run with `averaging`?)")?,
+    )
+    .context("reading the averages")?;
+    let measured = read_reference(&args.reference)?;
+    let comparison = compare(&averages, &measured);
+    write_comparison(&args.out, &comparison, &value)?;
+    eprintln!("{}", comparison_markdown(&comparison, &value));
+    eprintln!("wrote {}", args.out.display());
+    Ok(())
+}
+
+// ------------------------------------------------------------------ the run
+
+fn pool(threads: Option<usize>) -> Result<rayon::ThreadPool> {
+    let mut builder = rayon::ThreadPoolBuilder::new();
+    if let Some(t) = threads {
+        if t == 0 {
+            bail!("--threads must be at least 1");
+        }
+        builder = builder.num_threads(t);
+    }
+    builder.build().context("starting the solver threads")
+}
+
+/// Writes `bytes` to `path` atomically: a temporary file in the same
+/// folder, flushed to disk, then renamed over the old one.
+pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
+    let tmp = path.with_extension("bin.tmp");
+    {
+        let mut f =
+            std::fs::File::create(&tmp).with_context(|| format!("creating {}", tmp.display()))?;
+        f.write_all(bytes)
+            .with_context(|| format!("writing {}", tmp.display()))?;
+        f.sync_all()
+            .with_context(|| format!("syncing {}", tmp.display()))?;
+    }
+    std::fs::rename(&tmp, path).with_context(|| format!("renaming to {}", path.display()))?;
+    Ok(())
+}
+
+/// Raises the flag on Ctrl-C or SIGTERM (a thread with a small tokio runtime).
+fn stop_flag() -> Arc<AtomicBool> {
+    let flag = Arc::new(AtomicBool::new(false));
+    let raised = flag.clone();
+    std::thread::spawn(move || {
+        let Ok(rt) = tokio::runtime::Builder::new_current_thread()
+            .enable_all()
+            .build()
+        else {
+            return;
+        };
+        rt.block_on(async move {
+            #[cfg(unix)]
+            {
+                use tokio::signal::unix::{SignalKind, signal};
+                let Ok(mut term) = signal(SignalKind::terminate()) else {
+                    return;
+                };
+                tokio::select! {
+                    _ = tokio::signal::ctrl_c() => {}
+                    _ = term.recv() => {}
+                }
+            }
+            #[cfg(not(unix))]
+            {
+                let _ = tokio::signal::ctrl_c().await;
+            }
+            eprintln!("stop requested: finishing the step and writing a checkpoint");
+            raised.store(true, Ordering::SeqCst);
+        });
+    });
+    flag
+}
+
+/// Logs progress lines and writes checkpoints at samples.
+struct RunObserver {
+    checkpoint: PathBuf,
+    every_s: f64,
+    last_checkpoint: Option<Instant>,
+    last_log: Option<Instant>,
+    session: Instant,
+    session_t0: Option<f64>,
+    stop: Arc<AtomicBool>,
+    error: Option<anyhow::Error>,
+}
+
+impl RunObserver {
+    fn write(&mut self, sim: &Simulation) {
+        let started = Instant::now();
+        let written = Checkpoint::of(sim)
+            .map_err(anyhow::Error::from)
+            .and_then(|cp| cp.to_bytes().map_err(anyhow::Error::from))
+            .and_then(|bytes| {
+                write_atomic(&self.checkpoint, &bytes)?;
+                Ok(bytes.len())
+            });
+        match written {
+            Ok(bytes) => eprintln!(
+                "checkpoint at t = {:.4} s ({:.1} MB, {:.1} s) -> {}",
+                sim.time(),
+                bytes as f64 / 1e6,
+                started.elapsed().as_secs_f64(),
+                self.checkpoint.display()
+            ),
+            Err(e) => {
+                eprintln!("checkpoint failed: {e:#}");
+                self.error = Some(e);
+            }
+        }
+        self.last_checkpoint = Some(Instant::now());
+    }
+}
+
+impl Observer for RunObserver {
+    fn settled(&mut self, report: &spout_solver::result::SettleReport) {
+        eprintln!(
+            "settled in {:.3} s of bed time ({} steps, {:.0} s wall): bed height {:.4} m, at rest: {}",
+            report.time, report.steps, report.wall_s, report.bed_height, report.at_rest
+        );
+    }
+
+    fn sample(&mut self, sim: &Simulation, s: &Sample) -> Control {
+        let t0 = *self.session_t0.get_or_insert(s.t);
+        let due = self
+            .last_checkpoint
+            .is_none_or(|at| at.elapsed().as_secs_f64() >= self.every_s);
+        if due {
+            self.write(sim);
+        }
+        if self
+            .last_log
+            .is_none_or(|at| at.elapsed().as_secs_f64() >= 60.0)
+        {
+            let wall = self.session.elapsed().as_secs_f64();
+            let rate = if wall > 0.0 {
+                (s.t - t0) / wall * 3600.0
+            } else {
+                0.0
+            };
+            eprintln!(
+                "t = {:.4} s ({:.1}%), wall {:.0} s this session, {:.4} simulated s per wall hour, \
+                 bed height {:.4} m, max speed {:.2} m/s, dp {}",
+                s.t,
+                100.0 * s.fraction,
+                wall,
+                rate,
+                s.bed_height,
+                s.max_speed,
+                s.pressure_drop
+                    .map_or("-".to_string(), |p| format!("{p:.1} Pa"))
+            );
+            self.last_log = Some(Instant::now());
+        }
+        Control::Continue
+    }
+
+    fn cancelled(&mut self) -> bool {
+        self.stop.load(Ordering::SeqCst)
+    }
+}
+
+/// Runs or resumes the case; `true` once the run is complete and
+/// RUN_DIR/result.json written.
+fn simulate(args: &Yue2020Args) -> Result<bool> {
+    let text = std::fs::read_to_string(&args.case)
+        .with_context(|| format!("reading {}", args.case.display()))?;
+    let mut case =
+        Case::from_json(&text).map_err(|e| anyhow::anyhow!("{}: {e}", args.case.display()))?;
+    if let Some(d) = args.duration {
+        case.run.duration = d;
+    }
+    if let Some(start) = args.average_from {
+        match case.averaging.as_mut() {
+            Some(a) => a.start = start,
+            None => bail!("--average-from needs `averaging` in the case"),
+        }
+    }
+    let scene = case
+        .validate()
+        .map_err(|e| anyhow::anyhow!("{}: {e}", args.case.display()))?;
+    std::fs::create_dir_all(&args.run_dir)
+        .with_context(|| format!("creating {}", args.run_dir.display()))?;
+    let checkpoint = args.run_dir.join("checkpoint.bin");
+    let pool = pool(args.threads)?;
+    let mut sim = if checkpoint.exists() {
+        if !args.resume {
+            bail!(
+                "{} exists: pass --resume to continue that run, or remove it to start afresh",
+                checkpoint.display()
+            );
+        }
+        let bytes = std::fs::read(&checkpoint)
+            .with_context(|| format!("reading {}", checkpoint.display()))?;
+        let cp = Checkpoint::from_bytes(&bytes)
+            .with_context(|| format!("reading {}", checkpoint.display()))?;
+        eprintln!(
+            "resuming {} at t = {:.4} s of {:.4} s",
+            checkpoint.display(),
+            cp.time,
+            scene.duration
+        );
+        cp.resume(scene)?
+    } else {
+        if args.resume {
+            eprintln!("no checkpoint at {}: starting afresh", checkpoint.display());
+        }
+        eprintln!(
+            "placing {} particles; settling, then {:.3} s of bed time",
+            scene.particle_count(),
+            scene.duration
+        );
+        pool.install(|| Simulation::new(scene))
+    };
+    let mut observer = RunObserver {
+        checkpoint: checkpoint.clone(),
+        every_s: args.checkpoint_every.max(1.0),
+        last_checkpoint: None,
+        last_log: None,
+        session: Instant::now(),
+        session_t0: None,
+        stop: stop_flag(),
+        error: None,
+    };
+    // A resumed run's first sample comes a sample interval later: the
+    // checkpoint it came from is fresh, so count from now.
+    if args.resume && sim.progress().is_some() {
+        observer.last_checkpoint = Some(Instant::now());
+    }
+    let result = pool.install(|| sim.run(&mut observer));
+    let result = match result {
+        Ok(r) => r,
+        Err(e) => {
+            // The state after a guard fired is not worth resuming; the last
+            // checkpoint (before it) is kept.
+            return Err(anyhow::Error::from(e).context(format!(
+                "the run stopped; the last checkpoint is {}",
+                checkpoint.display()
+            )));
+        }
+    };
+    observer.write(&sim);
+    if let Some(e) = observer.error.take() {
+        return Err(e.context("writing the checkpoint"));
+    }
+    if result.status == RunStatus::Cancelled {
+        eprintln!(
+            "stopped at t = {:.4} s; continue with --resume (checkpoint {})",
+            sim.time(),
+            checkpoint.display()
+        );
+        return Ok(false);
+    }
+    let json = serde_json::to_string_pretty(&result)?;
+    let state = artifacts::FinalState::capture(&sim);
+    artifacts::write_all(&args.run_dir, &json, &result, &state)
+        .with_context(|| format!("writing results to {}", args.run_dir.display()))?;
+    eprintln!(
+        "done: {:.3} s simulated, {:.0} s wall over all sessions ({:.2e} particle-steps/s); wrote {}",
+        result.simulated_time,
+        result.timing.wall_s,
+        result.timing.particle_steps_per_s,
+        args.run_dir.display()
+    );
+    Ok(true)
+}
+
+// ------------------------------------------------------------ the comparison
+
+/// A measured profile: x (mm from the centre line) and speed (m/s).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Profile {
+    pub points: Vec<[f64; 2]>,
+}
+
+/// Reads `velocity_hNNN.csv` for every height of [`HEIGHTS`].
+pub fn read_reference(dir: &Path) -> Result<Vec<Profile>> {
+    HEIGHTS
+        .iter()
+        .map(|h| {
+            let path = dir.join(format!("velocity_h{:03}.csv", (h * 100.0).round() as u32));
+            let text = std::fs::read_to_string(&path)
+                .with_context(|| format!("reading {}", path.display()))?;
+            parse_profile(&text).with_context(|| format!("parsing {}", path.display()))
+        })
+        .collect()
+}
+
+/// `x_mm,velocity_m_per_s` rows after `#` comments and a header line.
+pub fn parse_profile(text: &str) -> Result<Profile> {
+    let mut points = Vec::new();
+    for line in text.lines() {
+        let line = line.trim();
+        if line.is_empty() || line.starts_with('#') || line.starts_with("x_mm") {
+            continue;
+        }
+        let mut parts = line.split(',');
+        let (Some(x), Some(v)) = (parts.next(), parts.next()) else {
+            bail!("expected `x_mm,velocity`, got {line:?}");
+        };
+        let x: f64 = x.trim().parse().with_context(|| format!("x in {line:?}"))?;
+        let v: f64 = v
+            .trim()
+            .parse()
+            .with_context(|| format!("speed in {line:?}"))?;
+        points.push([x, v]);
+    }
+    points.sort_by(|a, b| a[0].total_cmp(&b[0]));
+    if points.len() < 3 {
+        bail!("a profile needs at least 3 points");
+    }
+    Ok(Profile { points })
+}
+
+/// Linear interpolation of sorted `[x, y]` points at `x` (`None` outside).
+fn interpolate(points: &[[f64; 2]], x: f64) -> Option<f64> {
+    let k = points
+        .windows(2)
+        .position(|w| w[0][0] <= x && x <= w[1][0])?;
+    let (a, b) = (points[k], points[k + 1]);
+    if b[0] == a[0] {
+        return Some(a[1]);
+    }
+    Some(a[1] + (b[1] - a[1]) * (x - a[0]) / (b[0] - a[0]))
+}
+
+/// Peak (x, speed) within |x| ≤ [`SPOUT_REGION_MM`].
+pub fn peak(points: &[[f64; 2]]) -> Option<[f64; 2]> {
+    points
+        .iter()
+        .filter(|p| p[0].abs() <= SPOUT_REGION_MM && p[1].is_finite())
+        .copied()
+        .max_by(|a, b| a[1].total_cmp(&b[1]))
+}
+
+/// Half-width at half peak, mm (see the module doc); `None` if the profile
+/// does not fall below half the peak on both sides.
+pub fn half_width(points: &[[f64; 2]]) -> Option<f64> {
+    let [xp, vp] = peak(points)?;
+    let half = 0.5 * vp;
+    let k = points.iter().position(|p| p[0] == xp && p[1] == vp)?;
+    let crossing = |a: [f64; 2], b: [f64; 2]| a[0] + (half - a[1]) * (b[0] - a[0]) / (b[1] - a[1]);
+    let right = (k + 1..points.len())
+        .find(|&i| points[i][1] < half)
+        .map(|i| crossing(points[i - 1], points[i]))?;
+    let left = (0..k)
+        .rev()
+        .find(|&i| points[i][1] < half)
+        .map(|i| crossing(points[i + 1], points[i]))?;
+    Some(0.5 * (right - left))
+}
+
+/// Mean speed over |x| > [`ANNULUS_MM`].
+pub fn annulus_speed(points: &[[f64; 2]]) -> Option<f64> {
+    let v: Vec<f64> = points
+        .iter()
+        .filter(|p| p[0].abs() > ANNULUS_MM)
+        .map(|p| p[1])
+        .collect();
+    (!v.is_empty()).then(|| v.iter().sum::<f64>() / v.len() as f64)
+}
+
+/// √(mean (sim − meas)²) over the measured points inside the simulated range.
+pub fn rms_difference(simulated: &[[f64; 2]], measured: &[[f64; 2]]) -> Option<f64> {
+    let d: Vec<f64> = measured
+        .iter()
+        .filter_map(|m| interpolate(simulated, m[0]).map(|s| s - m[1]))
+        .collect();
+    (!d.is_empty()).then(|| (d.iter().map(|x| x * x).sum::<f64>() / d.len() as f64).sqrt())
+}
+
+/// The simulated speed across x at height `y` (m): rows bracketing y by
+/// their centres, linear in y; x in mm from the centre line. Cells without
+/// particles are left out.
+pub fn profile_from_cells(
+    nx: usize,
+    ny: usize,
+    width: f64,
+    height: f64,
+    speed: &[Option<f64>],
+    y: f64,
+) -> Vec<[f64; 2]> {
+    let dy = height / ny as f64;
+    let f = (y / dy - 0.5).clamp(0.0, (ny - 1) as f64);
+    let j0 = (f.floor() as usize).min(ny - 1);
+    let j1 = (j0 + 1).min(ny - 1);
+    let t = f - j0 as f64;
+    let dx = width / nx as f64;
+    (0..nx)
+        .filter_map(|i| {
+            let a = speed.get(j0 * nx + i).copied().flatten();
+            let b = speed.get(j1 * nx + i).copied().flatten();
+            let v = match (a, b) {
+                (Some(a), Some(b)) => (1.0 - t) * a + t * b,
+                (Some(a), None) => a,
+                (None, Some(b)) => b,
+                (None, None) => return None,
+            };
+            Some([((i as f64 + 0.5) * dx - 0.5 * width) * 1e3, v])
+        })
+        .collect()
+}
+
+fn half_profile(a: &Averages, half: &HalfAverages, y: f64) -> Vec<[f64; 2]> {
+    profile_from_cells(a.nx, a.ny, a.width, a.height, &half.particle_speed, y)
+}
+
+/// Relative L1 difference of two profiles on the same x points, −.
+fn relative_difference(a: &[[f64; 2]], b: &[[f64; 2]]) -> Option<f64> {
+    let (mut num, mut den) = (0.0, 0.0);
+    for p in a {
+        if let Some(q) = b.iter().find(|q| q[0] == p[0]) {
+            num += (p[1] - q[1]).abs();
+            den += 0.5 * (p[1] + q[1]);
+        }
+    }
+    (den > 0.0).then_some(num / den)
+}
+
+/// One height's comparison.
+#[derive(Debug, Clone, PartialEq)]
+pub struct HeightComparison {
+    /// H/H0, −.
+    pub ratio: f64,
+    /// Height above the distributor, m.
+    pub y: f64,
+    pub measured: Vec<[f64; 2]>,
+    pub simulated: Vec<[f64; 2]>,
+    /// Peak speed, m/s.
+    pub peak_measured: Option<f64>,
+    pub peak_simulated: Option<f64>,
+    /// Half-width at half peak, mm.
+    pub half_width_measured: Option<f64>,
+    pub half_width_simulated: Option<f64>,
+    /// RMS difference, m/s.
+    pub rms: Option<f64>,
+    /// Mean speed over |x| > 40 mm, m/s.
+    pub annulus_measured: Option<f64>,
+    pub annulus_simulated: Option<f64>,
+    /// Halves of the window: relative difference of the peak speeds and
+    /// the relative L1 difference of the profiles, −.
+    pub halves_peak: Option<f64>,
+    pub halves_profile: Option<f64>,
+}
+
+fn relative(a: Option<f64>, b: Option<f64>) -> Option<f64> {
+    match (a, b) {
+        (Some(a), Some(b)) if b != 0.0 => Some((a - b) / b),
+        _ => None,
+    }
+}
+
+impl HeightComparison {
+    /// (simulated − measured) / measured peak speed.
+    pub fn peak_error(&self) -> Option<f64> {
+        relative(self.peak_simulated, self.peak_measured)
+    }
+    /// (simulated − measured) / measured half-width.
+    pub fn half_width_error(&self) -> Option<f64> {
+        relative(self.half_width_simulated, self.half_width_measured)
+    }
+    /// Whether the two halves of the window agree within 10 %.
+    pub fn converged(&self) -> Option<bool> {
+        Some(
+            self.halves_peak?.abs() <= HALVES_TOLERANCE && self.halves_profile? <= HALVES_TOLERANCE,
+        )
+    }
+}
+
+/// Compares the averages with the measured profiles of [`HEIGHTS`].
+pub fn compare(averages: &Averages, measured: &[Profile]) -> Vec<HeightComparison> {
+    let speed = averages.field(Field::ParticleSpeed);
+    HEIGHTS
+        .iter()
+        .zip(measured)
+        .map(|(&ratio, m)| {
+            let y = ratio * H0;
+            let simulated = profile_from_cells(
+                averages.nx,
+                averages.ny,
+                averages.width,
+                averages.height,
+                &speed,
+                y,
+            );
+            let (halves_peak, halves_profile) = match &averages.halves {
+                Some([a, b]) => {
+                    let (pa, pb) = (half_profile(averages, a, y), half_profile(averages, b, y));
+                    let peaks = (peak(&pa).map(|p| p[1]), peak(&pb).map(|p| p[1]));
+                    let hp = match peaks {
+                        (Some(x), Some(z)) if x + z > 0.0 => Some((x - z) / (0.5 * (x + z))),
+                        _ => None,
+                    };
+                    (hp, relative_difference(&pa, &pb))
+                }
+                None => (None, None),
+            };
+            HeightComparison {
+                ratio,
+                y,
+                peak_measured: peak(&m.points).map(|p| p[1]),
+                peak_simulated: peak(&simulated).map(|p| p[1]),
+                half_width_measured: half_width(&m.points),
+                half_width_simulated: half_width(&simulated),
+                rms: rms_difference(&simulated, &m.points),
+                annulus_measured: annulus_speed(&m.points),
+                annulus_simulated: annulus_speed(&simulated),
+                halves_peak,
+                halves_profile,
+                measured: m.points.clone(),
+                simulated,
+            }
+        })
+        .collect()
+}
+
+fn opt(v: Option<f64>, digits: usize) -> String {
+    v.map_or("-".to_string(), |v| format!("{v:.digits$}"))
+}
+
+fn pct(v: Option<f64>) -> String {
+    v.map_or("-".to_string(), |v| format!("{:+.0}%", 100.0 * v))
+}
+
+fn verdict(ok: Option<bool>) -> &'static str {
+    match ok {
+        Some(true) => "yes",
+        Some(false) => "**no**",
+        None => "-",
+    }
+}
+
+/// The table (markdown), with the run's facts from its result JSON.
+pub fn comparison_markdown(rows: &[HeightComparison], result: &serde_json::Value) -> String {
+    let mut s = String::new();
+    let num = |path: &[&str]| {
+        let mut v = result;
+        for p in path {
+            v = v.get(p)?;
+        }
+        v.as_f64()
+    };
+    let _ = writeln!(
+        s,
+        "Simulated {} s (averaging window {} to {} s, {} samples), settled bed height {} m; \
+         H0 = {H0} m (measured static bed).\n",
+        opt(num(&["simulated_time"]), 3),
+        opt(num(&["averages", "first"]), 3),
+        opt(num(&["averages", "end"]), 3),
+        opt(num(&["averages", "samples"]), 0),
+        opt(num(&["settling", "bed_height"]), 4),
+    );
+    let _ = writeln!(
+        s,
+        "| H/H0 | y (m) | peak meas. (m/s) | peak sim. (m/s) | peak error | within 20% | \
+         half-width meas. (mm) | half-width sim. (mm) | error | within 25% | RMS diff. (m/s) | \
+         annulus meas. (m/s) | annulus sim. (m/s) | annulus < 0.1 | halves: peak | halves: profile | \
+         halves within 10% |"
+    );
+    let _ = writeln!(s, "|{}", "---|".repeat(17));
+    for r in rows {
+        let peak_ok = if r.ratio >= 0.30 - 1e-9 {
+            r.peak_error().map(|e| e.abs() <= PEAK_TOLERANCE)
+        } else {
+            None
+        };
+        let _ = writeln!(
+            s,
+            "| {:.2} | {:.3} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} |",
+            r.ratio,
+            r.y,
+            opt(r.peak_measured, 3),
+            opt(r.peak_simulated, 3),
+            pct(r.peak_error()),
+            if r.ratio < 0.30 - 1e-9 {
+                "(not a target)"
+            } else {
+                verdict(peak_ok)
+            },
+            opt(r.half_width_measured, 1),
+            opt(r.half_width_simulated, 1),
+            pct(r.half_width_error()),
+            verdict(
+                r.half_width_error()
+                    .map(|e| e.abs() <= HALF_WIDTH_TOLERANCE)
+            ),
+            opt(r.rms, 3),
+            opt(r.annulus_measured, 3),
+            opt(r.annulus_simulated, 3),
+            verdict(r.annulus_simulated.map(|a| a < ANNULUS_LIMIT)),
+            pct(r.halves_peak),
+            pct(r.halves_profile),
+            verdict(r.converged()),
+        );
+    }
+    s
+}
+
+/// `ratio,y_m,x_mm,kind,speed_m_per_s` rows: every measured and simulated point.
+pub fn comparison_csv(rows: &[HeightComparison]) -> String {
+    let mut s = String::from("h_over_h0,y_m,x_mm,source,speed_m_per_s\n");
+    for r in rows {
+        for (source, points) in [("measured", &r.measured), ("simulated", &r.simulated)] {
+            for p in points.iter() {
+                let _ = writeln!(
+                    s,
+                    "{:.2},{:.4},{:.3},{source},{:.5}",
+                    r.ratio, r.y, p[0], p[1]
+                );
+            }
+        }
+    }
+    s
+}
+
+/// One row per height with every figure of the table (empty = undefined).
+pub fn summary_csv(rows: &[HeightComparison]) -> String {
+    let f = |v: Option<f64>| v.map_or(String::new(), |v| format!("{v:.6}"));
+    let mut s = String::from(
+        "h_over_h0,y_m,peak_measured_m_per_s,peak_simulated_m_per_s,peak_error,\
+         half_width_measured_mm,half_width_simulated_mm,half_width_error,rms_m_per_s,\
+         annulus_measured_m_per_s,annulus_simulated_m_per_s,halves_peak,halves_profile,converged\n",
+    );
+    for r in rows {
+        let _ = writeln!(
+            s,
+            "{:.2},{:.4},{},{},{},{},{},{},{},{},{},{},{},{}",
+            r.ratio,
+            r.y,
+            f(r.peak_measured),
+            f(r.peak_simulated),
+            f(r.peak_error()),
+            f(r.half_width_measured),
+            f(r.half_width_simulated),
+            f(r.half_width_error()),
+            f(r.rms),
+            f(r.annulus_measured),
+            f(r.annulus_simulated),
+            f(r.halves_peak),
+            f(r.halves_profile),
+            r.converged().map_or(String::new(), |c| c.to_string()),
+        );
+    }
+    s
+}
+
+/// Overlay chart of one height: measured points, simulated line.
+pub fn height_svg(r: &HeightComparison) -> String {
+    chart_svg(
+        &format!(
+            "H/H0 = {:.2}: particle speed across the bed (points: Yue et al. 2020 PIV; line: Spout)",
+            r.ratio
+        ),
+        "x from the centre line (mm)",
+        "time-averaged particle speed (m/s)",
+        &[
+            ChartSeries {
+                points: &r.measured,
+                colour: "#d62728",
+                markers: true,
+            },
+            ChartSeries {
+                points: &r.simulated,
+                colour: "#1f77b4",
+                markers: false,
+            },
+        ],
+    )
+}
+
+fn write_comparison(
+    out: &Path,
+    rows: &[HeightComparison],
+    result: &serde_json::Value,
+) -> Result<()> {
+    std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
+    std::fs::write(out.join("comparison.csv"), comparison_csv(rows))?;
+    std::fs::write(out.join("comparison.md"), comparison_markdown(rows, result))?;
+    std::fs::write(out.join("summary.csv"), summary_csv(rows))?;
+    for r in rows {
+        let name = format!("profile_h{:03}.svg", (r.ratio * 100.0).round() as u32);
+        std::fs::write(out.join(name), height_svg(r))?;
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn gaussian(peak: f64, sigma: f64) -> Vec<[f64; 2]> {
+        (-40..=40)
+            .map(|k| {
+                let x = k as f64 * 3.5;
+                [x, peak * (-0.5 * (x / sigma).powi(2)).exp()]
+            })
+            .collect()
+    }
+
+    #[test]
+    fn half_width_of_a_gaussian_is_its_hwhm() {
+        let sigma = 10.0;
+        let hw = half_width(&gaussian(0.8, sigma)).expect("falls below half");
+        let exact = sigma * (2.0 * 2f64.ln()).sqrt();
+        assert!((hw - exact).abs() < 0.05 * exact, "{hw} vs {exact}");
+        assert_eq!(peak(&gaussian(0.8, sigma)), Some([0.0, 0.8]));
+    }
+
+    #[test]
+    fn rms_of_a_shifted_profile_is_the_shift() {
+        let a = gaussian(0.5, 8.0);
+        let b: Vec<[f64; 2]> = a.iter().map(|p| [p[0], p[1] + 0.1]).collect();
+        let rms = rms_difference(&b, &a).expect("overlap");
+        assert!((rms - 0.1).abs() < 1e-12);
+    }
+}

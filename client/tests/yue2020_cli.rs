@@ -1,0 +1,249 @@
+//! `spout study yue2020` through the binary: the comparison on synthetic
+//! averages with a known peak, half-width and convergence, and a tiny run
+//! that is checkpointed, refused without `--resume`, then extended.
+
+use std::collections::HashMap;
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+use serde_json::json;
+
+const HEIGHTS: [f64; 6] = [0.15, 0.30, 0.45, 0.60, 0.75, 0.80];
+
+fn tmp(name: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("spout-yue-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).expect("temp dir");
+    dir
+}
+
+fn spout(args: &[&str]) -> std::process::Output {
+    Command::new(env!("CARGO_BIN_EXE_spout"))
+        .args(args)
+        .output()
+        .expect("spout runs")
+}
+
+fn read_summary(path: &Path) -> Vec<HashMap<String, String>> {
+    let text = std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    let mut lines = text.lines();
+    let header: Vec<String> = lines
+        .next()
+        .expect("header")
+        .split(',')
+        .map(String::from)
+        .collect();
+    lines
+        .map(|l| {
+            header
+                .iter()
+                .cloned()
+                .zip(l.split(',').map(String::from))
+                .collect()
+        })
+        .collect()
+}
+
+fn num(row: &HashMap<String, String>, col: &str) -> f64 {
+    row[col]
+        .parse()
+        .unwrap_or_else(|_| panic!("{col} = {:?} is not a number", row[col]))
+}
+
+fn gauss(x: f64, peak: f64, sigma: f64) -> f64 {
+    peak * (-0.5 * (x / sigma).powi(2)).exp()
+}
+
+/// Measured: Gaussian spouts of peak 0.6 m/s and σ = 10 mm (half-width at
+/// half peak σ√(2 ln 2) = 11.77 mm) on a 0.01 m/s annulus, sampled every
+/// 3.5 mm. Simulated: on a 56 × 40 grid (5 mm cells over 0.28 × 0.4 m), a
+/// spout of peak 0.48 m/s (−20 %) and σ = 13 mm (+30 %), the same at every
+/// height; the second half of the window is 1.2 × the first, so the halves
+/// differ by 2·0.2/2.2 = 18 % and the check must fail.
+#[test]
+fn the_comparison_recovers_a_known_peak_half_width_and_convergence() {
+    let dir = tmp("compare");
+    let reference = dir.join("reference");
+    std::fs::create_dir_all(&reference).expect("dir");
+    for h in HEIGHTS {
+        let mut text = String::from("# synthetic\nx_mm,velocity_m_per_s\n");
+        for k in -39..=39 {
+            let x = k as f64 * 3.5;
+            text += &format!("{x},{}\n", 0.01 + gauss(x, 0.59, 10.0));
+        }
+        let name = format!("velocity_h{:03}.csv", (h * 100.0).round() as u32);
+        std::fs::write(reference.join(name), text).expect("write");
+    }
+    let (nx, ny, width, height) = (56usize, 40usize, 0.28, 0.4);
+    let dx = width / nx as f64;
+    let speed_at = |i: usize| gauss((i as f64 + 0.5) * dx * 1e3 - 140.0, 0.48, 13.0);
+    let field = |scale: f64| -> Vec<Option<f64>> {
+        (0..ny)
+            .flat_map(|_| (0..nx).map(move |i| Some(scale * speed_at(i))))
+            .collect()
+    };
+    let cells = nx * ny;
+    let averages = json!({
+        "dimension": "slab", "nx": nx, "ny": ny, "width": width, "height": height,
+        "depth": 0.04, "dx": dx, "dy": height / ny as f64,
+        "x": (0..nx).map(|i| (i as f64 + 0.5) * dx).collect::<Vec<_>>(),
+        "y": (0..ny).map(|j| (j as f64 + 0.5) * height / ny as f64).collect::<Vec<_>>(),
+        "start": 0.0, "first": 0.0, "end": 1.0, "samples": 100, "gas_samples": 100, "outside": 0,
+        "solids_fraction": vec![0.5; cells],
+        "particle_vx": vec![0.0; cells], "particle_vy": field(1.0), "particle_speed": field(1.0),
+        "gas_vx": null, "gas_vy": null,
+        "halves": [
+            {"samples": 50, "time": [0.0, 0.5], "solids_fraction": vec![0.5; cells], "particle_speed": field(1.0 / 1.1)},
+            {"samples": 50, "time": [0.5, 1.0], "solids_fraction": vec![0.5; cells], "particle_speed": field(1.2 / 1.1)}
+        ]
+    });
+    let result = dir.join("result.json");
+    std::fs::write(
+        &result,
+        json!({"simulated_time": 1.0, "averages": averages}).to_string(),
+    )
+    .expect("write");
+    let out = dir.join("out");
+    let o = spout(&[
+        "study",
+        "yue2020",
+        "--compare-only",
+        "--result",
+        result.to_str().expect("utf-8"),
+        "--reference",
+        reference.to_str().expect("utf-8"),
+        "--out",
+        out.to_str().expect("utf-8"),
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let rows = read_summary(&out.join("summary.csv"));
+    assert_eq!(rows.len(), 6);
+    let peak_sim = (0..nx).map(speed_at).fold(0.0, f64::max);
+    let hwhm = |sigma: f64| sigma * (2.0 * 2f64.ln()).sqrt();
+    for row in &rows {
+        assert!(
+            (num(row, "peak_measured_m_per_s") - 0.60).abs() < 1e-9,
+            "{row:?}"
+        );
+        assert!(
+            (num(row, "peak_simulated_m_per_s") - peak_sim).abs() < 1e-5,
+            "{row:?}"
+        );
+        // Linear interpolation of the half-peak crossings on 3.5 mm and 5 mm
+        // spacings: within 3 % of the exact half-widths.
+        let hw_m = num(row, "half_width_measured_mm");
+        let hw_s = num(row, "half_width_simulated_mm");
+        assert!(
+            (hw_m / hwhm(10.0) - 1.0).abs() < 0.03,
+            "measured half-width {hw_m}"
+        );
+        assert!(
+            (hw_s / hwhm(13.0) - 1.0).abs() < 0.03,
+            "simulated half-width {hw_s}"
+        );
+        assert!((num(row, "annulus_measured_m_per_s") - 0.01).abs() < 2e-3);
+        assert!(num(row, "annulus_simulated_m_per_s") < 2e-3);
+        assert!(
+            (num(row, "halves_peak") + 2.0 * 0.2 / 2.2).abs() < 1e-5,
+            "{row:?}"
+        );
+        assert_eq!(row["converged"], "false");
+        assert!(num(row, "rms_m_per_s") > 0.01);
+    }
+    for h in ["015", "030", "045", "060", "075", "080"] {
+        let svg = std::fs::read_to_string(out.join(format!("profile_h{h}.svg"))).expect("chart");
+        assert!(
+            svg.contains("<svg") && svg.contains("<circle"),
+            "profile_h{h}.svg"
+        );
+    }
+    let table = std::fs::read_to_string(out.join("comparison.md")).expect("table");
+    assert!(table.contains("| 0.30 |") && table.contains("**no**"));
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// A tiny coupled case: checkpoint written, a second start without
+/// `--resume` refused, `--resume --duration` extends the run, and the
+/// comparison runs on its result with the real reference data.
+#[test]
+fn a_tiny_run_checkpoints_refuses_to_clobber_and_resumes() {
+    let dir = tmp("run");
+    let case = json!({
+        "name": "tiny yue",
+        "bed": {"width": 0.03, "height": 0.2, "depth": 0.008,
+                "inlet": {"kind": "jet", "width": 0.006, "ramp": 0.01}},
+        "species": [{"name": "glass", "diameter": 0.002, "density": 2500.0, "count": 150}],
+        "physics": {"gas": true},
+        "gas": {"u_over_umf": 1.5},
+        "averaging": {"start": 0.0, "cells": [6, 20]},
+        "run": {"duration": 0.01, "sample_interval": 0.002, "seed": 2}
+    });
+    let case_path = dir.join("case.json");
+    std::fs::write(&case_path, case.to_string()).expect("write");
+    let run_dir = dir.join("run");
+    let reference =
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("../../shared/reference/yue2020_spouted_bed");
+    let args = |extra: &[&str]| -> Vec<String> {
+        let mut v: Vec<String> = [
+            "study",
+            "yue2020",
+            "--case",
+            case_path.to_str().expect("utf-8"),
+            "--run-dir",
+            run_dir.to_str().expect("utf-8"),
+            "--out",
+            dir.join("out").to_str().expect("utf-8"),
+            "--reference",
+            reference.to_str().expect("utf-8"),
+            "--threads",
+            "1",
+        ]
+        .iter()
+        .map(|s| s.to_string())
+        .collect();
+        v.extend(extra.iter().map(|s| s.to_string()));
+        v
+    };
+    let call = |extra: &[&str]| {
+        let a = args(extra);
+        spout(&a.iter().map(String::as_str).collect::<Vec<_>>())
+    };
+    let o = call(&[]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert!(run_dir.join("checkpoint.bin").exists());
+    assert!(
+        !run_dir.join("checkpoint.bin.tmp").exists(),
+        "no temporary left"
+    );
+    let first: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(run_dir.join("result.json")).expect("result"),
+    )
+    .expect("json");
+    assert!((first["simulated_time"].as_f64().expect("t") - 0.01).abs() < 1e-4);
+
+    let o = call(&[]);
+    assert!(
+        !o.status.success(),
+        "a second start must not overwrite the checkpoint"
+    );
+    assert!(String::from_utf8_lossy(&o.stderr).contains("--resume"));
+
+    let o = call(&["--resume", "--duration", "0.02"]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let second: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(run_dir.join("result.json")).expect("result"),
+    )
+    .expect("json");
+    assert!((second["simulated_time"].as_f64().expect("t") - 0.02).abs() < 1e-4);
+    let samples = |v: &serde_json::Value| v["averages"]["samples"].as_u64().expect("samples");
+    assert!(
+        samples(&second) > samples(&first),
+        "the averages went on accumulating"
+    );
+    assert_eq!(
+        second["bed_height"]["series"][3], first["bed_height"]["series"][3],
+        "the extended run kept its history"
+    );
+    assert!(dir.join("out/summary.csv").exists());
+    let _ = std::fs::remove_dir_all(&dir);
+}
