@@ -862,7 +862,9 @@ impl Simulation {
             averages_convergence: averages.as_ref().and_then(|a| a.convergence()),
             averages,
         };
-        self.progress = Some(pr);
+        // Cancelled while settling: no run has begun, the next `run` settles
+        // on from the current state.
+        self.progress = (!cancelled_while_settling).then_some(pr);
         Ok(result)
     }
 
@@ -921,7 +923,9 @@ impl Simulation {
         sim.neighbours = state.neighbours;
         sim.settled = state.settled;
         sim.steps = state.steps;
-        sim.progress = state.progress;
+        // A state saved while settling has no run in progress (whatever an
+        // older build recorded): the next `run` settles on from it.
+        sim.progress = if state.settled { state.progress } else { None };
         if let Some(cs) = state.coupling {
             let Some(settings) = &sim.scene.coupling else {
                 return Err(SimError::Checkpoint(

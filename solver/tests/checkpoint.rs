@@ -254,3 +254,43 @@ fn a_checkpoint_refuses_another_case_and_foreign_bytes() {
         Err(CheckpointError::Encoding(_))
     ));
 }
+
+/// Cancels after `polls` polls (during settling, for a fresh simulation).
+struct CancelAfter {
+    polls: u32,
+}
+
+impl Observer for CancelAfter {
+    fn sample(&mut self, _sim: &Simulation, _sample: &Sample) -> Control {
+        Control::Continue
+    }
+    fn cancelled(&mut self) -> bool {
+        if self.polls == 0 {
+            return true;
+        }
+        self.polls -= 1;
+        false
+    }
+}
+
+/// A run stopped while the bed is still settling resumes by settling on
+/// (it must not start the run from an unsettled bed). Settling itself is
+/// not resumed bit for bit: its rest check counts steps from its own start.
+#[test]
+fn a_run_stopped_while_settling_settles_on_when_resumed() {
+    let scene = common::scene(case(0.01));
+    let mut sim = Simulation::new(scene.clone());
+    let r = sim.run(&mut CancelAfter { polls: 20 }).expect("runs");
+    assert_eq!(r.status, spout_solver::result::RunStatus::Cancelled);
+    assert!(!sim.is_settled() && sim.progress().is_none());
+    let mut resumed = round_trip(&sim, &scene);
+    assert!(!resumed.is_settled());
+    let r = resumed.run(&mut NoObserver).expect("runs");
+    assert_eq!(r.status, spout_solver::result::RunStatus::Completed);
+    assert!(
+        r.settling.at_rest && r.settling.steps > 0,
+        "{:?}",
+        r.settling
+    );
+    assert!((r.simulated_time - 0.01).abs() < 1e-4);
+}
