@@ -204,7 +204,8 @@ struct RunObserver {
     last_checkpoint: Option<Instant>,
     last_log: Option<Instant>,
     session: Instant,
-    session_t0: Option<f64>,
+    /// Wall instant and simulated time of this session's first sample.
+    first_sample: Option<(Instant, f64)>,
     stop: Arc<AtomicBool>,
     error: Option<anyhow::Error>,
 }
@@ -245,7 +246,7 @@ impl Observer for RunObserver {
     }
 
     fn sample(&mut self, sim: &Simulation, s: &Sample) -> Control {
-        let t0 = *self.session_t0.get_or_insert(s.t);
+        let (at0, t0) = *self.first_sample.get_or_insert((Instant::now(), s.t));
         let due = self
             .last_checkpoint
             .is_none_or(|at| at.elapsed().as_secs_f64() >= self.every_s);
@@ -257,8 +258,10 @@ impl Observer for RunObserver {
             .is_none_or(|at| at.elapsed().as_secs_f64() >= 60.0)
         {
             let wall = self.session.elapsed().as_secs_f64();
-            let rate = if wall > 0.0 {
-                (s.t - t0) / wall * 3600.0
+            // Over the run steps of this session (settling excluded).
+            let stepping = at0.elapsed().as_secs_f64();
+            let rate = if stepping > 0.0 {
+                (s.t - t0) / stepping * 3600.0
             } else {
                 0.0
             };
@@ -342,7 +345,7 @@ fn simulate(args: &Yue2020Args) -> Result<bool> {
         last_checkpoint: None,
         last_log: None,
         session: Instant::now(),
-        session_t0: None,
+        first_sample: None,
         stop: stop_flag(),
         error: None,
     };
