@@ -11,15 +11,19 @@ use anyhow::{Context, Result, bail};
 use serde::Deserialize;
 use serde_json::Value;
 use spout_server::artifacts::{self, ChartSeries, chart_svg};
-use spout_solver::case::{Inlet, InletKind};
+use spout_solver::case::{Dimension, Inlet, InletKind};
 use spout_solver::mixing::MixingFit;
 use spout_solver::simulation::NoObserver;
 use spout_solver::{Case, RunResult, Simulation};
 
 use crate::remote::{Api, str_of};
 
-/// Packing porosity assumed for the static bed when AR sets the solid volume.
+/// Packing porosity assumed for the static bed of spheres (slab mode) when
+/// AR sets the solid volume, −.
 pub const STATIC_POROSITY: f64 = 0.4;
+/// Area porosity assumed for the static bed of disks (disk mode), −: the
+/// settled disk beds of docs/mixing.md's study fill 0.84–0.85 of their area.
+pub const STATIC_POROSITY_DISK: f64 = 0.15;
 
 /// The `seeds` of a sweep: a count (seeds 1..=n) or the list itself.
 #[derive(Debug, Clone, Deserialize)]
@@ -72,6 +76,46 @@ pub struct SweepSpec {
     pub design: Design,
     #[serde(default)]
     pub keep: Keep,
+    /// Which estimate of Me the `me` column (and the summary) holds.
+    #[serde(default)]
+    pub me_from: MeFrom,
+}
+
+/// The estimate of the equilibrium index a sweep reports as `me`.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum MeFrom {
+    /// Me of the first-order fit of M(t) (empty when the fit did not converge).
+    #[default]
+    Fit,
+    /// The mean of M over the last quarter of the run ([`late_mixing`]): also
+    /// defined for curves the first-order form cannot follow (a bed that
+    /// mixes, then segregates again).
+    LateMean,
+}
+
+/// Share of the run (in time, at its end) over which [`late_mixing`] averages, −.
+pub const LATE_FRACTION: f64 = 0.25;
+
+/// Mean and sample standard deviation of M over the samples of the last
+/// [`LATE_FRACTION`] of the series' time span (t ≥ t_first + 0.75·(t_last −
+/// t_first)); `None` with fewer than 2 such samples. The deviation is that of
+/// the samples (the bed's fluctuation), not a standard error: successive
+/// samples are correlated.
+pub fn late_mixing(series: &[[f64; 2]]) -> Option<(f64, f64)> {
+    let (first, last) = (series.first()?[0], series.last()?[0]);
+    let from = first + (1.0 - LATE_FRACTION) * (last - first);
+    let m: Vec<f64> = series
+        .iter()
+        .filter(|p| p[0] >= from)
+        .map(|p| p[1])
+        .collect();
+    if m.len() < 2 {
+        return None;
+    }
+    let mean = m.iter().sum::<f64>() / m.len() as f64;
+    let var = m.iter().map(|x| (x - mean) * (x - mean)).sum::<f64>() / (m.len() - 1) as f64;
+    Some((mean, var.sqrt()))
 }
 
 /// One point of the sweep (before seeds).
@@ -106,19 +150,43 @@ pub struct Base {
     pub jetsam: usize,
     /// The base's own ρ*, d*, u* (if it gives a gas velocity) and AR.
     pub point: Point,
-    /// Solid volume per species, m³.
+    /// Solid amount per species ([`solid_amount`]: m³ in slab mode, m² in
+    /// disk mode).
     pub volumes: Vec<f64>,
 }
 
-/// Volume of a sphere of diameter `d`, m³.
-fn sphere_volume(d: f64) -> f64 {
-    std::f64::consts::PI * d * d * d / 6.0
+/// The solid one particle of diameter `d` (m) brings to the bed of `case`:
+/// its sphere volume πd³/6 (m³) in slab mode, its disk area πd²/4 (m²) in
+/// disk mode (one layer: the bed height follows the area).
+fn solid_amount(case: &Case, d: f64) -> f64 {
+    match case.physics.dimension {
+        Dimension::Slab => std::f64::consts::PI * d * d * d / 6.0,
+        Dimension::Disk => std::f64::consts::PI * d * d / 4.0,
+    }
 }
 
-/// The static bed aspect ratio of a solid volume `v` in the bed of `case`.
-fn aspect_ratio(case: &Case, v: f64) -> f64 {
+/// The solid amount of a static bed of aspect ratio `ar` in `case`:
+/// AR·W·W·D·(1 − 0.4) m³ (slab), AR·W·W·(1 − 0.15) m² (disk).
+fn static_amount(case: &Case, ar: f64) -> f64 {
     let w = case.bed.width;
-    v / (w * w * case.bed.depth * (1.0 - STATIC_POROSITY))
+    match case.physics.dimension {
+        Dimension::Slab => ar * w * w * case.bed.depth * (1.0 - STATIC_POROSITY),
+        Dimension::Disk => ar * w * w * (1.0 - STATIC_POROSITY_DISK),
+    }
+}
+
+/// The static bed aspect ratio of a solid amount `v` ([`solid_amount`]) in
+/// the bed of `case`.
+fn aspect_ratio(case: &Case, v: f64) -> f64 {
+    v / static_amount(case, 1.0)
+}
+
+/// The total solid amount of the particles of `case`.
+fn total_amount(case: &Case) -> f64 {
+    case.species
+        .iter()
+        .map(|s| s.count as f64 * solid_amount(case, s.diameter))
+        .sum()
 }
 
 impl Base {
@@ -142,7 +210,7 @@ impl Base {
         let volumes: Vec<f64> = case
             .species
             .iter()
-            .map(|s| s.count as f64 * sphere_volume(s.diameter))
+            .map(|s| s.count as f64 * solid_amount(&case, s.diameter))
             .collect();
         let u_star = match (case.gas.u_over_umf, case.gas.superficial_velocity) {
             (Some(r), _) => Some(r),
@@ -176,11 +244,7 @@ impl Base {
         // The solid volume each species should hold: AR's, split in the base
         // shares, or the base's own (keep: volume); keep: count keeps counts.
         let volumes: Option<Vec<f64>> = if ar_given {
-            let total = point.ar
-                * case.bed.width
-                * case.bed.width
-                * case.bed.depth
-                * (1.0 - STATIC_POROSITY);
+            let total = static_amount(&case, point.ar);
             Some(
                 self.volumes
                     .iter()
@@ -193,8 +257,9 @@ impl Base {
             None
         };
         if let Some(volumes) = volumes {
-            for (s, v) in case.species.iter_mut().zip(volumes) {
-                s.count = (v / sphere_volume(s.diameter)).round() as usize;
+            for (k, v) in volumes.into_iter().enumerate() {
+                let per = solid_amount(&case, case.species[k].diameter);
+                case.species[k].count = (v / per).round() as usize;
             }
         }
         if let Some(u) = point.u_star {
@@ -327,13 +392,8 @@ pub fn plan(spec: &SweepSpec, base: &Base) -> Result<Vec<PlannedCase>> {
             // solids asked for.
             let mut point = *point;
             if spec.ar.is_none() {
-                let v: f64 = case
-                    .species
-                    .iter()
-                    .map(|s| s.count as f64 * sphere_volume(s.diameter))
-                    .sum();
                 point.ar = if spec.keep == Keep::Count {
-                    aspect_ratio(&case, v)
+                    aspect_ratio(&case, total_amount(&case))
                 } else {
                     base.point.ar
                 };
@@ -400,6 +460,19 @@ impl RunRecord {
 
     fn me(&self) -> Option<f64> {
         self.fit()?.equilibrium()
+    }
+
+    /// [`late_mixing`] of the run's M(t).
+    fn late(&self) -> Option<(f64, f64)> {
+        late_mixing(&self.result.as_ref()?.mixing.as_ref()?.series)
+    }
+
+    /// The Me estimate `from` asks for.
+    fn me_as(&self, from: MeFrom) -> Option<f64> {
+        match from {
+            MeFrom::Fit => self.me(),
+            MeFrom::LateMean => self.late().map(|(m, _)| m),
+        }
     }
 
     fn decay_rate(&self) -> Option<f64> {
@@ -512,11 +585,11 @@ fn cell(v: Option<f64>, digits: usize) -> String {
 }
 
 /// The header of sweep.csv (readable by `spout correlate`).
-pub const SWEEP_CSV_HEADER: &str =
-    "case,rho_star,d_star,u_star,ar,seed,status,me,me_std_err,decay_rate,r2,pressure_drop,wall_s";
+pub const SWEEP_CSV_HEADER: &str = "case,rho_star,d_star,u_star,ar,seed,status,me,me_std_err,\
+     decay_rate,r2,pressure_drop,wall_s,me_fit,m_late,m_late_std";
 
-/// sweep.csv: one row per run.
-pub fn sweep_csv(cases: &[PlannedCase], records: &[RunRecord]) -> String {
+/// sweep.csv: one row per run; `me` is the estimate `from` asks for.
+pub fn sweep_csv(cases: &[PlannedCase], records: &[RunRecord], from: MeFrom) -> String {
     let mut out = format!("{SWEEP_CSV_HEADER}\n");
     for (p, r) in cases.iter().zip(records) {
         let (me_err, r2) = match r.fit() {
@@ -527,9 +600,11 @@ pub fn sweep_csv(cases: &[PlannedCase], records: &[RunRecord]) -> String {
             }) => (Some(*equilibrium_std_err), Some(*r2)),
             _ => (None, None),
         };
+        let late = r.late();
+        let me_err = if from == MeFrom::Fit { me_err } else { None };
         let _ = writeln!(
             out,
-            "{:03},{},{},{},{},{},{},{},{},{},{},{},{:.3}",
+            "{:03},{},{},{},{},{},{},{},{},{},{},{},{:.3},{},{},{}",
             p.index,
             p.point.rho_star,
             p.point.d_star,
@@ -537,12 +612,15 @@ pub fn sweep_csv(cases: &[PlannedCase], records: &[RunRecord]) -> String {
             fmt_ar(p.point.ar),
             p.seed,
             r.status,
-            cell(r.me(), 6),
+            cell(r.me_as(from), 6),
             cell(me_err, 6),
             cell(r.decay_rate(), 6),
             cell(r2, 6),
             cell(r.pressure_drop(), 3),
-            r.wall_s
+            r.wall_s,
+            cell(r.me(), 6),
+            cell(late.map(|l| l.0), 6),
+            cell(late.map(|l| l.1), 6),
         );
     }
     out
@@ -576,7 +654,7 @@ fn mean(v: &[f64]) -> Option<f64> {
 }
 
 /// One row per point over its seeds.
-pub fn summarize(cases: &[PlannedCase], records: &[RunRecord]) -> Vec<SummaryRow> {
+pub fn summarize(cases: &[PlannedCase], records: &[RunRecord], from: MeFrom) -> Vec<SummaryRow> {
     let points = cases
         .iter()
         .map(|c| c.point_index)
@@ -592,7 +670,7 @@ pub fn summarize(cases: &[PlannedCase], records: &[RunRecord]) -> Vec<SummaryRow
         let Some((first, _)) = group.first() else {
             continue;
         };
-        let me: Vec<f64> = group.iter().filter_map(|(_, r)| r.me()).collect();
+        let me: Vec<f64> = group.iter().filter_map(|(_, r)| r.me_as(from)).collect();
         let rates: Vec<f64> = group.iter().filter_map(|(_, r)| r.decay_rate()).collect();
         let dp: Vec<f64> = group
             .iter()
@@ -644,48 +722,54 @@ pub fn summary_csv(rows: &[SummaryRow]) -> String {
     out
 }
 
-/// The parameter that varies over the summary rows, if exactly one does:
-/// its axis label and each row's value.
-fn varied(rows: &[SummaryRow]) -> Option<(&'static str, Vec<f64>)> {
-    type Getter = fn(&Point) -> f64;
-    let params: [(&str, Getter); 4] = [
-        ("density ratio rho* (-)", |p| p.rho_star),
-        ("diameter ratio d* (-)", |p| p.d_star),
-        ("u/u_mf (-)", |p| p.u_star.unwrap_or(f64::NAN)),
-        ("aspect ratio AR (-)", |p| p.ar),
-    ];
-    let varying: Vec<(&str, Getter)> = params
-        .into_iter()
-        .filter(|(_, get)| {
-            let first = get(&rows[0].point);
-            rows.iter().any(|r| {
-                let v = get(&r.point);
-                !(v == first || v.is_nan() && first.is_nan())
-            })
-        })
-        .collect();
-    match varying.as_slice() {
-        [(label, get)] => Some((label, rows.iter().map(|r| get(&r.point)).collect())),
-        _ => None,
-    }
+type Getter = fn(&Point) -> f64;
+
+fn get_rho(p: &Point) -> f64 {
+    p.rho_star
+}
+fn get_d(p: &Point) -> f64 {
+    p.d_star
+}
+fn get_u(p: &Point) -> f64 {
+    p.u_star.unwrap_or(f64::NAN)
+}
+fn get_ar(p: &Point) -> f64 {
+    p.ar
 }
 
-/// sweep.svg: mean Me against the one varied parameter, with min–max bars;
-/// `None` unless exactly one parameter varies.
-pub fn sweep_svg(rows: &[SummaryRow]) -> Option<String> {
-    if rows.is_empty() {
-        return None;
-    }
-    let (label, xs) = varied(rows)?;
+/// The swept parameters: column name, axis label, value.
+const PARAMS: [(&str, &str, Getter); 4] = [
+    ("rho_star", "density ratio rho* (-)", get_rho),
+    ("d_star", "diameter ratio d* (-)", get_d),
+    ("u_star", "u/u_mf (-)", get_u),
+    ("ar", "aspect ratio AR (-)", get_ar),
+];
+
+fn same(a: f64, b: f64) -> bool {
+    a == b || a.is_nan() && b.is_nan()
+}
+
+/// Indices (into [`PARAMS`]) of the parameters that vary over `rows`.
+fn varying(rows: &[SummaryRow]) -> Vec<usize> {
+    (0..PARAMS.len())
+        .filter(|&k| {
+            let get = PARAMS[k].2;
+            rows.iter()
+                .any(|r| !same(get(&r.point), get(&rows[0].point)))
+        })
+        .collect()
+}
+
+/// Mean Me (markers) with min–max bars of `rows` against parameter `k`.
+fn me_chart(rows: &[SummaryRow], k: usize, title: &str) -> String {
+    let (_, label, get) = PARAMS[k];
     let means: Vec<[f64; 2]> = rows
         .iter()
-        .zip(&xs)
-        .filter_map(|(r, &x)| r.me_mean.map(|m| [x, m]))
+        .filter_map(|r| r.me_mean.map(|m| [get(&r.point), m]))
         .collect();
     let bars: Vec<[[f64; 2]; 2]> = rows
         .iter()
-        .zip(&xs)
-        .filter_map(|(r, &x)| Some([[x, r.me_min?], [x, r.me_max?]]))
+        .filter_map(|r| Some([[get(&r.point), r.me_min?], [get(&r.point), r.me_max?]]))
         .collect();
     let mut series = vec![ChartSeries {
         points: &means,
@@ -699,12 +783,66 @@ pub fn sweep_svg(rows: &[SummaryRow]) -> Option<String> {
             markers: false,
         });
     }
-    Some(chart_svg(
-        "Equilibrium mixing index over seeds (mean, min-max)",
-        label,
-        "Me (-)",
-        &series,
-    ))
+    chart_svg(title, label, "Me (-)", &series)
+}
+
+/// sweep.svg: mean Me against the one varied parameter, with min–max bars;
+/// `None` unless exactly one parameter varies.
+pub fn sweep_svg(rows: &[SummaryRow]) -> Option<String> {
+    if rows.is_empty() {
+        return None;
+    }
+    match varying(rows).as_slice() {
+        [k] => Some(me_chart(
+            rows,
+            *k,
+            "Equilibrium mixing index over seeds (mean, min-max)",
+        )),
+        _ => None,
+    }
+}
+
+/// With two or more varied parameters, one chart per parameter:
+/// `sweep_<param>.svg` (param = rho_star, d_star, u_star, ar) over the
+/// summary rows where every other parameter has the first point's value —
+/// a one-at-a-time design's lines through its first point, or a grid's
+/// slices through its first point. A parameter with fewer than 2 such rows
+/// gets no chart. Returns (file name, SVG).
+pub fn line_svgs(rows: &[SummaryRow]) -> Vec<(String, String)> {
+    let Some(first) = rows.first() else {
+        return Vec::new();
+    };
+    let varied = varying(rows);
+    if varied.len() < 2 {
+        return Vec::new();
+    }
+    let mut out = Vec::new();
+    for &k in &varied {
+        let line: Vec<SummaryRow> = rows
+            .iter()
+            .filter(|r| {
+                varied
+                    .iter()
+                    .filter(|&&o| o != k)
+                    .all(|&o| same(PARAMS[o].2(&r.point), PARAMS[o].2(&first.point)))
+            })
+            .cloned()
+            .collect();
+        if line.len() < 2 {
+            continue;
+        }
+        let others: Vec<String> = varied
+            .iter()
+            .filter(|&&o| o != k)
+            .map(|&o| format!("{}={}", PARAMS[o].0, fmt_ar(PARAMS[o].2(&first.point))))
+            .collect();
+        let title = format!("Me over seeds (mean, min-max); {}", others.join(", "));
+        out.push((
+            format!("sweep_{}.svg", PARAMS[k].0),
+            me_chart(&line, k, &title),
+        ));
+    }
+    out
 }
 
 /// `spout sweep SWEEP.json --out DIR [--server URL] [--threads N]`.
@@ -774,13 +912,16 @@ pub fn sweep(path: &Path, out: &Path, server: Option<&str>, threads: Option<usiz
         std::fs::write(&file, text).with_context(|| format!("writing {}", file.display()))?;
         Ok(file)
     };
-    write("sweep.csv", sweep_csv(&cases, &records))?;
-    let summary = summarize(&cases, &records);
+    write("sweep.csv", sweep_csv(&cases, &records, spec.me_from))?;
+    let summary = summarize(&cases, &records, spec.me_from);
     write("sweep_summary.csv", summary_csv(&summary))?;
-    let chart = match sweep_svg(&summary) {
+    let mut chart = match sweep_svg(&summary) {
         Some(svg) => format!(", {}", write("sweep.svg", svg)?.display()),
         None => String::new(),
     };
+    for (name, svg) in line_svgs(&summary) {
+        let _ = write!(chart, ", {}", write(&name, svg)?.display());
+    }
     let failed = records.iter().filter(|r| r.error.is_some()).count();
     let fitted = records.iter().filter(|r| r.me().is_some()).count();
     eprintln!(
@@ -1091,7 +1232,7 @@ mod tests {
             .into_iter()
             .map(record)
             .collect();
-        let rows = summarize(&cases, &records);
+        let rows = summarize(&cases, &records, MeFrom::Fit);
         assert_eq!(rows.len(), 2);
         assert_eq!((rows[0].runs, rows[0].n), (3, 3));
         assert!((rows[0].me_mean.expect("mean") - 0.6).abs() < 1e-12);
@@ -1100,10 +1241,91 @@ mod tests {
         assert_eq!(rows[1].me_max, Some(0.8));
         let svg = sweep_svg(&rows).expect("one parameter varies");
         assert!(svg.contains("rho*"));
-        let csv = sweep_csv(&cases, &records);
+        let csv = sweep_csv(&cases, &records, MeFrom::Fit);
         assert_eq!(csv.lines().count(), 7);
         let (read, skipped) = crate::study::read_sweep_csv(&csv).expect("correlate reads it");
         assert_eq!((read.len(), skipped), (4, 2));
+    }
+
+    #[test]
+    fn disk_mode_counts_keep_the_disk_area() {
+        let mut case = base_case();
+        case.physics.dimension = Dimension::Disk;
+        case.bed.depth = 0.002;
+        let base = Base::new(case).expect("base");
+        // 200 disks of 2 mm: 200 * pi * 4e-6 / 4 = 6.28319e-4 m2;
+        // / (0.04 * 0.04 * 0.85 = 1.36e-3 m2) = 0.461999.
+        assert!((base.point.ar - 0.461999).abs() < 1e-6, "{}", base.point.ar);
+        let p = Point {
+            d_star: 1.5,
+            ..base.point
+        };
+        // Area kept: 100 / 1.5^2 = 44.4 -> 44 jetsam (by volume it would be 30).
+        let c = base.derive(&p, 1, Keep::Volume, false);
+        assert_eq!((c.species[0].count, c.species[1].count), (44, 100));
+        // AR 1: 1.36e-3 m2, half each: 6.8e-4 / (pi * 4e-6 / 4) = 216.4 -> 216.
+        let p = Point {
+            ar: 1.0,
+            ..base.point
+        };
+        let c = base.derive(&p, 1, Keep::Volume, true);
+        assert_eq!((c.species[0].count, c.species[1].count), (216, 216));
+    }
+
+    #[test]
+    fn the_late_mean_is_over_the_last_quarter_of_the_run() {
+        // t = 0..=1 s by 0.01 (101 samples); M = 0 before t = 0.75, then 0.6
+        // and 0.8 alternating: 26 late samples, mean 0.7 (13 of each).
+        let series: Vec<[f64; 2]> = (0..=100)
+            .map(|k| {
+                let t = k as f64 * 0.01;
+                let m = if k < 75 {
+                    0.0
+                } else if k % 2 == 0 {
+                    0.6
+                } else {
+                    0.8
+                };
+                [t, m]
+            })
+            .collect();
+        let (mean, std) = late_mixing(&series).expect("late samples");
+        assert!((mean - 0.7).abs() < 1e-12, "{mean}");
+        // 26 samples at +-0.1: variance 26 * 0.01 / 25.
+        assert!((std - (0.26f64 / 25.0).sqrt()).abs() < 1e-12, "{std}");
+        assert_eq!(late_mixing(&series[..1]), None);
+    }
+
+    #[test]
+    fn one_at_a_time_sweeps_get_one_chart_per_parameter() {
+        let row = |rho_star: f64, ar: f64, me: f64| SummaryRow {
+            point: Point {
+                rho_star,
+                d_star: 1.0,
+                u_star: Some(2.0),
+                ar,
+            },
+            runs: 3,
+            n: 3,
+            me_mean: Some(me),
+            me_spread: Some(0.01),
+            me_min: Some(me - 0.02),
+            me_max: Some(me + 0.02),
+            decay_rate_mean: None,
+            pressure_drop_mean: None,
+        };
+        let rows = [
+            row(2.0, 0.7, 0.6),
+            row(1.0, 0.7, 0.9),
+            row(3.0, 0.7, 0.4),
+            row(2.0, 0.4, 0.7),
+        ];
+        assert!(sweep_svg(&rows).is_none(), "two parameters vary");
+        let charts = line_svgs(&rows);
+        let names: Vec<&str> = charts.iter().map(|(n, _)| n.as_str()).collect();
+        assert_eq!(names, ["sweep_rho_star.svg", "sweep_ar.svg"]);
+        assert!(charts[0].1.contains("rho*") && charts[0].1.contains("ar=0.7"));
+        assert!(line_svgs(&rows[..3]).is_empty(), "one parameter: sweep.svg");
     }
 
     /// A real (tiny, DEM-only) run's result to dress up.
@@ -1136,5 +1358,28 @@ mod example {
         assert!(cases.iter().all(|c| c.case.physics.gas));
         assert_eq!(cases[4].case.run.seed, 2);
         assert_eq!(cases[11].case.species[1].density, 3000.0);
+    }
+
+    #[test]
+    fn the_mixing_study_example_plans_33_valid_disk_cases() {
+        let path = Path::new(concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/../examples/mixing-study.json"
+        ));
+        let (spec, base) = read_spec(path).expect("the example parses");
+        assert_eq!(spec.me_from, MeFrom::LateMean);
+        let cases = plan(&spec, &base).expect("every derived case is valid");
+        // One at a time: 1 + 3 + 2 + 3 + 2 points, 3 seeds each.
+        assert_eq!(cases.len(), 33);
+        assert!(
+            cases
+                .iter()
+                .all(|c| c.case.physics.dimension == Dimension::Disk)
+        );
+        // The first point is the base bed: AR 0.7 of 3 mm disks in 0.06 m,
+        // 0.7 * 0.06^2 * 0.85 / (pi * 0.003^2 / 4) = 303.03 disks, half
+        // each: 151.5 -> 152 + 152.
+        let first = &cases[0].case;
+        assert_eq!((first.species[0].count, first.species[1].count), (152, 152));
     }
 }

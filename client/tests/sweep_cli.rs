@@ -81,7 +81,8 @@ fn a_tiny_density_sweep_writes_cases_runs_and_tables() {
     let lines: Vec<&str> = csv.lines().collect();
     assert_eq!(
         lines[0],
-        "case,rho_star,d_star,u_star,ar,seed,status,me,me_std_err,decay_rate,r2,pressure_drop,wall_s"
+        "case,rho_star,d_star,u_star,ar,seed,status,me,me_std_err,decay_rate,r2,pressure_drop,wall_s,\
+         me_fit,m_late,m_late_std"
     );
     assert_eq!(lines.len(), 5, "{csv}");
     let rows: Vec<Vec<&str>> = lines[1..].iter().map(|l| l.split(',').collect()).collect();
