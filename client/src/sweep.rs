@@ -484,6 +484,14 @@ impl RunRecord {
     }
 
     fn summary(&self) -> String {
+        let fit = self.fit_summary();
+        match self.late() {
+            Some((m, sd)) => format!("{fit}, late M = {m:.4} (sd {sd:.4})"),
+            None => fit,
+        }
+    }
+
+    fn fit_summary(&self) -> String {
         match (&self.result, &self.error) {
             (_, Some(e)) => format!("{}: {e}", self.status),
             (Some(_), None) => match self.fit() {
