@@ -67,6 +67,9 @@ enum Command {
         /// Output folder (created if missing).
         #[arg(long, default_value = ".")]
         out: PathBuf,
+        /// Correlation form (see docs/mixing.md).
+        #[arg(long, value_enum, default_value_t)]
+        form: study::CorrelationForm,
     },
     /// Run a parameter sweep of a binary base case over rho*, d*, u*, AR and
     /// seeds; writes DIR/cases, DIR/runs, DIR/sweep.csv, DIR/sweep_summary.csv
@@ -127,7 +130,7 @@ fn main() {
         } => run(&case, &out, threads, quiet),
         Command::Validate { case } => validate(&case),
         Command::Bench { which } => bench::run(which),
-        Command::Correlate { table, out } => study::correlate(&table, &out),
+        Command::Correlate { table, out, form } => study::correlate(&table, &out, form),
         Command::Design(args) => study::design(&args),
         Command::Study { which } => stability::run(which),
         Command::Sweep {

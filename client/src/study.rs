@@ -4,8 +4,139 @@
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result, bail};
+use nalgebra::{DMatrix, DVector};
+use serde::Serialize;
 use spout_server::artifacts::{ChartSeries, chart_svg};
 use spout_solver::mixing::{Correlation, SweepRow, fit_correlation};
+
+/// The correlation form `spout correlate` fits.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, clap::ValueEnum)]
+pub enum CorrelationForm {
+    /// Me = a·ρ*^b·d*^c·AR^e·(1 − exp(−g·(u* − 1))) by Levenberg–Marquardt
+    /// (`correlation.json`, `parity.svg`; what `spout design` reads).
+    #[default]
+    Saturating,
+    /// Me = a·ρ*^b·d*^c·AR^e·(u* − 1)^f by linear least squares in logs
+    /// (`correlation_power.json`, `parity_power.svg`): the limit of the
+    /// saturating form for small g·(u* − 1) generalised to any power, for
+    /// data whose Me does not level off with u*.
+    Power,
+}
+
+/// [`CorrelationForm::Power`] as written to `correlation_power.json`.
+pub const POWER_FORM: &str = "Me = a * rho_star^b * d_star^c * ar^e * (u_star - 1)^f";
+
+/// Parameters of [`POWER_FORM`] (all −).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct PowerParams {
+    pub a: f64,
+    pub b: f64,
+    pub c: f64,
+    pub e: f64,
+    pub f: f64,
+}
+
+impl PowerParams {
+    /// Me predicted for (ρ*, d*, u*, AR), −.
+    pub fn predict(&self, rho_star: f64, d_star: f64, u_star: f64, ar: f64) -> f64 {
+        self.a
+            * rho_star.powf(self.b)
+            * d_star.powf(self.c)
+            * ar.powf(self.e)
+            * (u_star - 1.0).powf(self.f)
+    }
+}
+
+/// A fitted [`POWER_FORM`] (`correlation_power.json`).
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct PowerCorrelation {
+    pub form: String,
+    pub parameters: PowerParams,
+    /// Standard errors: of b, c, e, f from s²(XᵀX)⁻¹ of the log fit; of a
+    /// by the delta method, a·se(ln a).
+    pub std_err: PowerParams,
+    /// R² of Me itself, 1 − Σ(Me − Me_pred)²/Σ(Me − mean)², −.
+    pub r2: f64,
+    /// R² of the fitted ln Me, −.
+    pub r2_log: f64,
+    /// Residual standard deviation of ln Me (≈ relative error of Me), −.
+    pub residual_std_log: f64,
+    pub rows: usize,
+}
+
+/// Fits [`POWER_FORM`] by ordinary least squares of ln Me on
+/// [1, ln ρ*, ln d*, ln AR, ln(u* − 1)] (the usual way to fit a power-law
+/// correlation: it weights relative errors). Needs rows with ρ*, d*, AR,
+/// Me > 0 and u* > 1, more than 5 of them, and each group varying.
+pub fn fit_power(rows: &[SweepRow]) -> Result<PowerCorrelation> {
+    for (i, r) in rows.iter().enumerate() {
+        let ok = [r.rho_star, r.d_star, r.ar, r.me, r.u_star - 1.0]
+            .iter()
+            .all(|v| v.is_finite() && *v > 0.0);
+        if !ok {
+            bail!(
+                "row {}: need rho_star, d_star, ar, me > 0 and u_star > 1, got {r:?}",
+                i + 1
+            );
+        }
+    }
+    let n = rows.len();
+    if n <= 5 {
+        bail!("{n} rows cannot determine 5 parameters (need at least 6)");
+    }
+    let x = DMatrix::from_fn(n, 5, |i, k| {
+        let r = &rows[i];
+        match k {
+            0 => 1.0,
+            1 => r.rho_star.ln(),
+            2 => r.d_star.ln(),
+            3 => r.ar.ln(),
+            _ => (r.u_star - 1.0).ln(),
+        }
+    });
+    let y = DVector::from_fn(n, |i, _| rows[i].me.ln());
+    let xtx = x.transpose() * &x;
+    let inv = xtx.try_inverse().context(
+        "the groups are not independent over the rows (a constant or collinear column): \
+         vary each of rho_star, d_star, u_star, ar",
+    )?;
+    let beta = &inv * (x.transpose() * &y);
+    let fitted = &x * &beta;
+    let ssr_log: f64 = (&y - &fitted).iter().map(|v| v * v).sum();
+    let mean_log = y.mean();
+    let sst_log: f64 = y.iter().map(|v| (v - mean_log).powi(2)).sum();
+    let s2 = ssr_log / (n - 5) as f64;
+    let se: Vec<f64> = (0..5).map(|k| (s2 * inv[(k, k)]).sqrt()).collect();
+    let a = beta[0].exp();
+    let parameters = PowerParams {
+        a,
+        b: beta[1],
+        c: beta[2],
+        e: beta[3],
+        f: beta[4],
+    };
+    let me_mean = rows.iter().map(|r| r.me).sum::<f64>() / n as f64;
+    let (mut ssr, mut sst) = (0.0, 0.0);
+    for r in rows {
+        ssr += (parameters.predict(r.rho_star, r.d_star, r.u_star, r.ar) - r.me).powi(2);
+        sst += (r.me - me_mean).powi(2);
+    }
+    Ok(PowerCorrelation {
+        form: POWER_FORM.to_string(),
+        parameters,
+        std_err: PowerParams {
+            a: a * se[0],
+            b: se[1],
+            c: se[2],
+            e: se[3],
+            f: se[4],
+        },
+        r2: 1.0 - ssr / sst,
+        r2_log: 1.0 - ssr_log / sst_log,
+        residual_std_log: s2.sqrt(),
+        rows: n,
+    })
+}
 
 /// The columns `spout correlate` reads (any order; other columns are ignored).
 const COLUMNS: [&str; 5] = ["rho_star", "d_star", "u_star", "ar", "me"];
@@ -72,6 +203,11 @@ pub fn parity_svg(correlation: &Correlation, rows: &[SweepRow]) -> String {
             ]
         })
         .collect();
+    parity_chart(&points, correlation.r2)
+}
+
+/// Parity chart of (observed, predicted) Me points, with the line y = x.
+fn parity_chart(points: &[[f64; 2]], r2: f64) -> String {
     let lo = points
         .iter()
         .flatten()
@@ -84,7 +220,7 @@ pub fn parity_svg(correlation: &Correlation, rows: &[SweepRow]) -> String {
         .fold(f64::NEG_INFINITY, f64::max);
     let diagonal = [[lo, lo], [hi, hi]];
     chart_svg(
-        &format!("Mixing correlation: parity (R² = {:.4})", correlation.r2),
+        &format!("Mixing correlation: parity (R² = {r2:.4})"),
         "Me observed (-)",
         "Me predicted (-)",
         &[
@@ -94,7 +230,7 @@ pub fn parity_svg(correlation: &Correlation, rows: &[SweepRow]) -> String {
                 markers: false,
             },
             ChartSeries {
-                points: &points,
+                points,
                 colour: "#1f77b4",
                 markers: true,
             },
@@ -102,14 +238,17 @@ pub fn parity_svg(correlation: &Correlation, rows: &[SweepRow]) -> String {
     )
 }
 
-/// `spout correlate SWEEP.csv --out DIR`.
-pub fn correlate(table: &Path, out: &Path) -> Result<()> {
+/// `spout correlate SWEEP.csv --out DIR [--form saturating|power]`.
+pub fn correlate(table: &Path, out: &Path, form: CorrelationForm) -> Result<()> {
     let text =
         std::fs::read_to_string(table).with_context(|| format!("reading {}", table.display()))?;
     let (rows, skipped) =
         read_sweep_csv(&text).with_context(|| format!("reading {}", table.display()))?;
     if skipped > 0 {
         eprintln!("skipped {skipped} rows without an Me (fit not converged or run failed)");
+    }
+    if form == CorrelationForm::Power {
+        return correlate_power(&rows, out);
     }
     let fit = fit_correlation(&rows).context("fitting the correlation")?;
     let (p, se) = (fit.parameters, fit.std_err);
@@ -133,6 +272,38 @@ pub fn correlate(table: &Path, out: &Path) -> Result<()> {
         .with_context(|| format!("writing {}", json_path.display()))?;
     let svg_path = out.join("parity.svg");
     std::fs::write(&svg_path, parity_svg(&fit, &rows))
+        .with_context(|| format!("writing {}", svg_path.display()))?;
+    eprintln!("wrote {} and {}", json_path.display(), svg_path.display());
+    Ok(())
+}
+
+fn correlate_power(rows: &[SweepRow], out: &Path) -> Result<()> {
+    let fit = fit_power(rows).context("fitting the power-law correlation")?;
+    let (p, se) = (fit.parameters, fit.std_err);
+    println!("{}", fit.form);
+    for (name, v, e) in [
+        ("a", p.a, se.a),
+        ("b", p.b, se.b),
+        ("c", p.c, se.c),
+        ("e", p.e, se.e),
+        ("f", p.f, se.f),
+    ] {
+        println!("  {name} = {v:.5} ± {e:.5}");
+    }
+    println!(
+        "  R² = {:.5} (of ln Me: {:.5}), residual std of ln Me = {:.5}, {} rows",
+        fit.r2, fit.r2_log, fit.residual_std_log, fit.rows
+    );
+    std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
+    let json_path = out.join("correlation_power.json");
+    std::fs::write(&json_path, serde_json::to_string_pretty(&fit)? + "\n")
+        .with_context(|| format!("writing {}", json_path.display()))?;
+    let points: Vec<[f64; 2]> = rows
+        .iter()
+        .map(|r| [r.me, p.predict(r.rho_star, r.d_star, r.u_star, r.ar)])
+        .collect();
+    let svg_path = out.join("parity_power.svg");
+    std::fs::write(&svg_path, parity_chart(&points, fit.r2))
         .with_context(|| format!("writing {}", svg_path.display()))?;
     eprintln!("wrote {} and {}", json_path.display(), svg_path.display());
     Ok(())
@@ -247,5 +418,55 @@ mod tests {
         assert!(read_sweep_csv("rho_star,d_star,u_star,ar\n1,1,2,1\n").is_err());
         let err = read_sweep_csv("rho_star,d_star,u_star,ar,me\n1,1,x,1,0.5\n").expect_err("bad");
         assert!(format!("{err:#}").contains("u_star"), "{err:#}");
+    }
+
+    #[test]
+    fn the_power_law_fit_recovers_known_parameters() {
+        let truth = PowerParams {
+            a: 0.6,
+            b: -0.7,
+            c: -1.2,
+            e: 0.4,
+            f: 0.8,
+        };
+        // A 3 x 3 x 3 x 3 grid with a deterministic +-1% ripple (relative).
+        let mut rows = Vec::new();
+        let mut k = 0;
+        for rho_star in [1.0, 1.5, 3.0] {
+            for d_star in [0.8, 1.0, 1.5] {
+                for u_star in [1.5, 2.0, 3.0] {
+                    for ar in [0.4, 0.7, 1.0] {
+                        let ripple = 1.0 + 0.01 * (k as f64 * 2.4).sin();
+                        k += 1;
+                        let me = truth.predict(rho_star, d_star, u_star, ar) * ripple;
+                        rows.push(SweepRow {
+                            rho_star,
+                            d_star,
+                            u_star,
+                            ar,
+                            me,
+                        });
+                    }
+                }
+            }
+        }
+        let fit = fit_power(&rows).expect("fits");
+        let p = fit.parameters;
+        for (got, want) in [
+            (p.a, truth.a),
+            (p.b, truth.b),
+            (p.c, truth.c),
+            (p.e, truth.e),
+            (p.f, truth.f),
+        ] {
+            assert!((got - want).abs() < 0.02 * want.abs(), "{got} vs {want}");
+        }
+        assert!(fit.r2 > 0.99 && fit.r2_log > 0.99, "{fit:?}");
+        // The ripple's std (about 0.7%) is what the log residual shows.
+        assert!(fit.residual_std_log > 0.003 && fit.residual_std_log < 0.012);
+        assert!(fit.std_err.b > 0.0 && fit.std_err.b < 0.02);
+        // A constant column is refused.
+        let flat: Vec<SweepRow> = rows.iter().map(|r| SweepRow { ar: 1.0, ..*r }).collect();
+        assert!(fit_power(&flat).is_err());
     }
 }

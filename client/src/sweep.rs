@@ -22,7 +22,8 @@ use crate::remote::{Api, str_of};
 /// AR sets the solid volume, −.
 pub const STATIC_POROSITY: f64 = 0.4;
 /// Area porosity assumed for the static bed of disks (disk mode), −: the
-/// settled disk beds of docs/mixing.md's study fill 0.84–0.85 of their area.
+/// settled disk beds of docs/mixing.md's study fill 0.82–0.85 of the area
+/// under their top particle.
 pub const STATIC_POROSITY_DISK: f64 = 0.15;
 
 /// The `seeds` of a sweep: a count (seeds 1..=n) or the list itself.
