@@ -14,13 +14,13 @@ use spout_solver::{Case, Simulation};
 
 use crate::stability::{MapChart, MapPoint, Outcome, map_svg};
 
-/// Spheres of 2 mm glass in a 0.03 × 0.015 m slab, 0.3 m tall (the bed of
-/// the fluidized-bed coupling test).
+/// Spheres of 2 mm glass in a 0.03 × 0.015 m slab (the bed of the
+/// fluidized-bed coupling test), 0.45 m tall so that slugs at 2.5 u_mf stay in.
 const DIAMETER: f64 = 0.002;
 const DENSITY: f64 = 2500.0;
 const WIDTH: f64 = 0.03;
 const DEPTH: f64 = 0.015;
-const HEIGHT: f64 = 0.3;
+const HEIGHT: f64 = 0.45;
 const GAS_DENSITY: f64 = 1.205;
 /// Largest |Δp / buoyant weight − 1| of a stable point, −. The coupling
 /// test of a bed like this one meets 5% at the default cells
@@ -44,7 +44,7 @@ impl PorosityGrid {
     pub fn full() -> PorosityGrid {
         PorosityGrid {
             cell_over_diameter: vec![1.0, 1.25, 1.5, 2.0, 3.0, 5.0],
-            u_over_umf: vec![1.5, 3.0],
+            u_over_umf: vec![1.5, 2.5],
             particles: 1500,
             duration: 0.6,
         }
@@ -155,7 +155,7 @@ pub fn porosity_point(grid: &PorosityGrid, u_star: f64, ratio: f64) -> Result<Po
                 (Outcome::Silent, "NaN in the state".into())
             } else if lost > 0 || p.len() != grid.particles {
                 (Outcome::Silent, format!("{lost} particles lost"))
-            } else if !(off <= WEIGHT_TOLERANCE) {
+            } else if off.is_nan() || off > WEIGHT_TOLERANCE {
                 (
                     Outcome::Silent,
                     format!("dp is {:.3} of the bed weight", point.weight_ratio),

@@ -42,6 +42,10 @@ pub struct StabilityArgs {
     /// A small, fast sample of each map with shorter runs (what the tests run).
     #[arg(long)]
     pub quick: bool,
+    /// Which maps to run (comma-separated: dem, gas, porosity); the others'
+    /// files are left as they are.
+    #[arg(long, value_delimiter = ',', default_value = "dem,gas,porosity")]
+    pub maps: Vec<String>,
 }
 
 pub fn run(which: StudyCommand) -> Result<()> {
@@ -851,82 +855,94 @@ fn stability(args: &StabilityArgs) -> Result<()> {
         (DemGrid::full(), GasGrid::full())
     };
 
-    let mut dem_points = Vec::new();
-    for &k in &dem.stiffness {
-        for &f in &dem.fractions {
-            let p = pool.install(|| dem_point(&dem, k, f))?;
-            eprintln!(
-                "dem  k = {k:>7.0e} N/m  dt/t_c = {:>5}  {:<7}  validation {}  |dE|/E_ref = {:.2e}  {}",
-                fraction_label(f),
-                p.outcome.label(),
-                if p.accepted { "accepts" } else { "rejects" },
-                p.energy_error,
-                p.reason
-            );
-            dem_points.push(p);
+    for m in &args.maps {
+        if !["dem", "gas", "porosity"].contains(&m.as_str()) {
+            anyhow::bail!("--maps: unknown map {m:?}; choose from dem, gas, porosity");
         }
     }
-    write(&args.out.join("dem.csv"), &dem_csv(&dem_points))?;
-    write(&args.out.join("dem.svg"), &dem_svg(&dem, &dem_points))?;
-
-    for model in [GasModel::KEpsilon, GasModel::Laminar] {
-        let mut points = Vec::new();
-        for &u in &gas.velocities {
-            for &dt in &gas.steps_s {
-                let p = pool.install(|| gas_point(&gas, model, dt, u));
+    let want = |m: &str| args.maps.iter().any(|x| x == m);
+    if want("dem") {
+        let mut dem_points = Vec::new();
+        for &k in &dem.stiffness {
+            for &f in &dem.fractions {
+                let p = pool.install(|| dem_point(&dem, k, f))?;
                 eprintln!(
-                    "gas  {:<9}  u = {u:>4} m/s  dt = {dt:.0e} s  Co = {:>8.3}  {:<7}  \
-                     max speed {:.2} m/s  {}",
-                    model.name(),
-                    p.courant_nominal,
+                    "dem  k = {k:>7.0e} N/m  dt/t_c = {:>5}  {:<7}  validation {}  |dE|/E_ref = {:.2e}  {}",
+                    fraction_label(f),
                     p.outcome.label(),
-                    p.max_speed,
+                    if p.accepted { "accepts" } else { "rejects" },
+                    p.energy_error,
                     p.reason
                 );
-                points.push(p);
+                dem_points.push(p);
             }
         }
-        let name = format!("gas_{}", model.name());
-        write(
-            &args.out.join(format!("{name}.csv")),
-            &gas_csv(&points, &gas),
-        )?;
-        write(
-            &args.out.join(format!("{name}.svg")),
-            &gas_svg(&gas, model, &points),
-        )?;
+        write(&args.out.join("dem.csv"), &dem_csv(&dem_points))?;
+        write(&args.out.join("dem.svg"), &dem_svg(&dem, &dem_points))?;
     }
-    let porosity = if args.quick {
-        crate::porosity_map::PorosityGrid::quick()
-    } else {
-        crate::porosity_map::PorosityGrid::full()
-    };
-    let mut porosity_points = Vec::new();
-    for &u in &porosity.u_over_umf {
-        for &r in &porosity.cell_over_diameter {
-            let p = pool.install(|| crate::porosity_map::porosity_point(&porosity, u, r))?;
-            eprintln!(
-                "porosity  cell/d = {:>5.2}  u/u_mf = {u:>3}  {:<7}  validation {}  dp/W = {:.3}  \
-                 min eps {:.3}  clamped {}  {}",
-                p.cell_over_diameter,
-                p.outcome.label(),
-                if p.accepted { "accepts" } else { "rejects" },
-                p.weight_ratio,
-                p.min_porosity,
-                p.clamped_cell_steps,
-                p.reason
-            );
-            porosity_points.push(p);
+
+    if want("gas") {
+        for model in [GasModel::KEpsilon, GasModel::Laminar] {
+            let mut points = Vec::new();
+            for &u in &gas.velocities {
+                for &dt in &gas.steps_s {
+                    let p = pool.install(|| gas_point(&gas, model, dt, u));
+                    eprintln!(
+                        "gas  {:<9}  u = {u:>4} m/s  dt = {dt:.0e} s  Co = {:>8.3}  {:<7}  \
+                         max speed {:.2} m/s  {}",
+                        model.name(),
+                        p.courant_nominal,
+                        p.outcome.label(),
+                        p.max_speed,
+                        p.reason
+                    );
+                    points.push(p);
+                }
+            }
+            let name = format!("gas_{}", model.name());
+            write(
+                &args.out.join(format!("{name}.csv")),
+                &gas_csv(&points, &gas),
+            )?;
+            write(
+                &args.out.join(format!("{name}.svg")),
+                &gas_svg(&gas, model, &points),
+            )?;
         }
     }
-    write(
-        &args.out.join("porosity.csv"),
-        &crate::porosity_map::csv(&porosity, &porosity_points),
-    )?;
-    write(
-        &args.out.join("porosity.svg"),
-        &crate::porosity_map::svg(&porosity, &porosity_points),
-    )?;
+    if want("porosity") {
+        let porosity = if args.quick {
+            crate::porosity_map::PorosityGrid::quick()
+        } else {
+            crate::porosity_map::PorosityGrid::full()
+        };
+        let mut porosity_points = Vec::new();
+        for &u in &porosity.u_over_umf {
+            for &r in &porosity.cell_over_diameter {
+                let p = pool.install(|| crate::porosity_map::porosity_point(&porosity, u, r))?;
+                eprintln!(
+                    "porosity  cell/d = {:>5.2}  u/u_mf = {u:>3}  {:<7}  validation {}  dp/W = {:.3}  \
+                     min eps {:.3}  clamped {}  {}",
+                    p.cell_over_diameter,
+                    p.outcome.label(),
+                    if p.accepted { "accepts" } else { "rejects" },
+                    p.weight_ratio,
+                    p.min_porosity,
+                    p.clamped_cell_steps,
+                    p.reason
+                );
+                porosity_points.push(p);
+            }
+        }
+        write(
+            &args.out.join("porosity.csv"),
+            &crate::porosity_map::csv(&porosity, &porosity_points),
+        )?;
+        write(
+            &args.out.join("porosity.svg"),
+            &crate::porosity_map::svg(&porosity, &porosity_points),
+        )?;
+    }
     eprintln!("wrote the maps to {}", args.out.display());
     Ok(())
 }
