@@ -4,6 +4,7 @@ mod alloc;
 mod bench;
 mod bench_coupled;
 mod porosity_map;
+mod fidelity;
 mod remote;
 mod scaling;
 mod stability;
@@ -51,10 +52,16 @@ enum Command {
         #[arg(long)]
         quiet: bool,
     },
-    /// Print the validated case with every default filled in, or the errors.
+    /// Print the validated case with every default filled in (stdout), or the
+    /// errors; then which physics terms are on and the cost share of each,
+    /// from a short probe run (stderr).
     Validate {
         /// Case file (JSON, case format v1).
         case: PathBuf,
+        /// DEM steps of the cost probe, from the initial (unsettled) packing
+        /// on one thread (0: no probe).
+        #[arg(long, default_value_t = 200)]
+        probe_steps: u64,
     },
     /// Benchmarks (see docs/performance.md).
     Bench {
@@ -130,7 +137,7 @@ fn main() {
             threads,
             quiet,
         } => run(&case, &out, threads, quiet),
-        Command::Validate { case } => validate(&case),
+        Command::Validate { case, probe_steps } => validate(&case, probe_steps),
         Command::Bench { which } => bench::run(which),
         Command::Correlate { table, out, form } => study::correlate(&table, &out, form),
         Command::Design(args) => study::design(&args),
@@ -170,7 +177,7 @@ fn case_error(path: &Path, err: CaseError) -> anyhow::Error {
     anyhow::anyhow!(lines.join("\n"))
 }
 
-fn validate(path: &Path) -> Result<()> {
+fn validate(path: &Path, probe_steps: u64) -> Result<()> {
     let case = read_case(path)?;
     let scene = case.validate().map_err(|e| case_error(path, e))?;
     println!("{}", serde_json::to_string_pretty(&scene.case)?);
@@ -182,7 +189,185 @@ fn validate(path: &Path) -> Result<()> {
         scene.contact_time / scene.dt,
         (scene.duration / scene.dt).round()
     );
+    eprint!("{}", physics_terms(&scene));
+    if probe_steps > 0 {
+        eprint!("{}", cost_probe(scene, probe_steps)?);
+    }
     Ok(())
+}
+
+/// Which physics terms a scene switches on, one line each.
+fn physics_terms(scene: &spout_solver::Scene) -> String {
+    use spout_solver::case::{Dimension, Turbulence};
+    let c = &scene.case;
+    let on = |b: bool| if b { "on" } else { "off" };
+    let mut lines = vec!["physics terms:".to_string()];
+    let mut term = |name: &str, state: &str, detail: String| {
+        lines.push(format!("  {name:<22} {state:<10} {detail}"));
+    };
+    term(
+        "DEM contacts",
+        "on",
+        format!(
+            "linear spring-dashpot, k_n = {} N/m, e = {}, mu = {}; {}",
+            c.contact.stiffness,
+            c.contact.restitution,
+            c.contact.friction,
+            match scene.dimension {
+                Dimension::Slab => "slab (spheres between front and back walls)",
+                Dimension::Disk => "disk (one layer of disks)",
+            }
+        ),
+    );
+    term(
+        "frozen particles",
+        on(c.physics.frozen_particles),
+        String::new(),
+    );
+    match &scene.coupling {
+        Some(cs) => {
+            term(
+                "gas phase",
+                "on",
+                format!(
+                    "{} x {} cells, dt_gas = {:.3e} s ({} DEM steps per gas step)",
+                    cs.gas.nx, cs.gas.ny, cs.gas.dt, cs.substeps
+                ),
+            );
+            term(
+                "turbulence model",
+                match c.physics.turbulence {
+                    Turbulence::KEpsilon => "k-epsilon",
+                    Turbulence::Laminar => "laminar",
+                },
+                String::new(),
+            );
+            term("drag law", &cs.drag, String::new());
+            term("Saffman lift", on(cs.saffman), String::new());
+            term("Magnus lift", on(cs.magnus), String::new());
+            term(
+                "two-way coupling",
+                on(cs.two_way),
+                if cs.two_way {
+                    String::new()
+                } else {
+                    "one-way: the gas ignores the particles' drag".into()
+                },
+            );
+        }
+        None => {
+            term("gas phase", "off", "DEM only".into());
+            for name in [
+                "turbulence model",
+                "drag law",
+                "Saffman lift",
+                "Magnus lift",
+                "two-way coupling",
+            ] {
+                term(name, "off", "(no gas)".into());
+            }
+        }
+    }
+    term(
+        "mixing index",
+        on(scene.jetsam.is_some()),
+        if scene.jetsam.is_some() {
+            format!("Lacey, {} x {} cells", c.mixing.cells[0], c.mixing.cells[1])
+        } else {
+            "(not a binary mixture)".into()
+        },
+    );
+    term(
+        "time averaging",
+        on(scene.averaging.is_some()),
+        scene.averaging.map_or(String::new(), |a| {
+            format!(
+                "from t = {} s on {} x {} cells",
+                a.start, a.cells[0], a.cells[1]
+            )
+        }),
+    );
+    term(
+        "stop at equilibrium",
+        on(c.run.stop_at_equilibrium),
+        String::new(),
+    );
+    lines.push(String::new());
+    lines.join("\n")
+}
+
+/// Share of each stage in a short probe of the case, measured with the run's
+/// own stage timers: `steps` DEM steps from the initial packing (no settling)
+/// on one thread.
+fn cost_probe(scene: spout_solver::Scene, steps: u64) -> Result<String> {
+    let pool = pool(Some(1))?;
+    let gas_on = scene.coupling.is_some();
+    let probe = pool.install(|| -> Result<_, spout_solver::SimError> {
+        let placed = Simulation::new(scene.clone());
+        let mut sim = Simulation::with_particles(scene, placed.particles().clone());
+        let started = std::time::Instant::now();
+        let mut done = 0;
+        let mut stopped = None;
+        while done < steps {
+            if let Err(e) = sim.step() {
+                stopped = Some(e);
+                break;
+            }
+            done += 1;
+        }
+        let wall = started.elapsed().as_secs_f64();
+        let gas = sim.coupling().map(|c| (c.gas().timers(), c.exchanges()));
+        Ok((
+            sim.timers(),
+            sim.coupling_timers(),
+            gas,
+            done,
+            wall,
+            stopped,
+        ))
+    })?;
+    let (dem, cpl, gas, done, wall, stopped) = probe;
+    let secs = |d: std::time::Duration| d.as_secs_f64();
+    let (gt, exchanges) = gas.unwrap_or_default();
+    let gas_other =
+        (secs(cpl.gas) - secs(gt.momentum) - secs(gt.pressure) - secs(gt.turbulence)).max(0.0);
+    let stages = [
+        ("DEM neighbour search", secs(dem.neighbours)),
+        ("DEM contacts", secs(dem.contacts)),
+        ("DEM integration", secs(dem.integration)),
+        ("porosity", secs(cpl.porosity)),
+        ("fluid forces", secs(cpl.forces)),
+        ("gas momentum", secs(gt.momentum)),
+        ("gas pressure", secs(gt.pressure)),
+        ("gas turbulence (k-e)", secs(gt.turbulence)),
+        ("gas other (guards)", gas_other),
+    ];
+    let total = stages
+        .iter()
+        .map(|s| s.1)
+        .sum::<f64>()
+        .max(f64::MIN_POSITIVE);
+    let mut out = format!(
+        "cost shares from a probe: {done} DEM steps ({exchanges} gas steps) from the initial \
+         packing, before settling, on 1 thread, {wall:.2} s wall; a real run's shares differ \
+         once the bed is settled and spouting:\n"
+    );
+    for (name, t) in stages {
+        if !gas_on && t == 0.0 && !name.starts_with("DEM") {
+            continue;
+        }
+        out.push_str(&format!("  {name:<22} {:>5.1}%\n", 100.0 * t / total));
+    }
+    if gas_on {
+        out.push_str(
+            "  (drag, pressure-gradient force and the Saffman and Magnus lifts are all in \
+             \"fluid forces\")\n",
+        );
+    }
+    if let Some(e) = stopped {
+        out.push_str(&format!("probe stopped early: {e}\n"));
+    }
+    Ok(out)
 }
 
 /// Progress bar on stderr, driven by the run's samples.

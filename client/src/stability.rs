@@ -32,6 +32,10 @@ pub enum StudyCommand {
     /// The rectangular spouted bed of Yue et al. (2020) against its PIV
     /// particle velocities: runs (resumably) or compares (see docs/validation.md).
     Yue2020(crate::yue2020::Yue2020Args),
+    /// Cost against accuracy of the model and numerics choices, one knob at
+    /// a time from the finest; writes fidelity.csv and fidelity.svg (see
+    /// docs/fidelity.md).
+    Fidelity(crate::fidelity::FidelityArgs),
 }
 
 #[derive(Args)]
@@ -48,6 +52,7 @@ pub fn run(which: StudyCommand) -> Result<()> {
     match which {
         StudyCommand::Stability(args) => stability(&args),
         StudyCommand::Yue2020(args) => crate::yue2020::run(&args),
+        StudyCommand::Fidelity(args) => crate::fidelity::fidelity(&args),
     }
 }
 

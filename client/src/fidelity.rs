@@ -1,0 +1,798 @@
+//! `spout study fidelity`: what each modelling and numerical choice costs in
+//! CPU time and buys in accuracy (issue 6). A reference scene
+//! (`examples/fidelity-base.json`, the finest setting) is rerun with one knob
+//! coarsened at a time, plus a few combined "fast" presets, for several seeds.
+//! For every setting the study records the cost (process-thread CPU time and
+//! wall time of the run after settling, particle-steps per second) and the
+//! relative error against the finest setting in the equilibrium mixing index
+//! Me, the mixing rate λ and the mean bed pressure drop Δp, next to the
+//! seed-to-seed noise of the finest setting (see docs/fidelity.md).
+//!
+//! The noise band of a quantity q is 2·s·√(2/n)/|q̄_ref|, with s the sample
+//! standard deviation of q over the n seeds of the finest setting: the 95%
+//! range of the difference between two n-seed means drawn from that noise
+//! (normal approximation). An error inside it is "no measurable effect".
+
+use std::fmt::Write as _;
+use std::path::{Path, PathBuf};
+use std::sync::Mutex;
+use std::sync::atomic::{AtomicUsize, Ordering};
+
+use anyhow::{Context, Result, bail};
+use clap::Args;
+use spout_server::artifacts::{escape, svg_open};
+use spout_solver::case::{Dimension, Turbulence};
+use spout_solver::simulation::NoObserver;
+use spout_solver::{Case, Simulation};
+
+/// Arguments of `spout study fidelity`.
+#[derive(Args)]
+pub struct FidelityArgs {
+    /// Output folder (created if missing).
+    #[arg(long, default_value = "docs/fidelity")]
+    pub out: PathBuf,
+    /// Reference case, the finest setting (default
+    /// examples/fidelity-base.json, or examples/fidelity-quick.json with --quick).
+    #[arg(long)]
+    pub case: Option<PathBuf>,
+    /// Seeds per setting (the case's seed, seed + 1, ...; default 3, 1 with --quick).
+    #[arg(long)]
+    pub seeds: Option<u64>,
+    /// A tiny bed, few settings, one seed: the whole command in seconds (what the tests run).
+    #[arg(long)]
+    pub quick: bool,
+    /// Runs at the same time, each on one solver thread (default 1).
+    #[arg(long, default_value_t = 1)]
+    pub jobs: usize,
+}
+
+/// Cells per largest particle diameter of the coarser gas grids.
+const GRID_DIAMETERS: [f64; 2] = [3.0, 5.0];
+/// Settling ends once every particle is slower than this, m/s (the solver's
+/// own default is 1e-3; the study settles less strictly to spend its time on
+/// the runs, the same for every setting).
+const SETTLE_SPEED: f64 = 1e-2;
+
+/// One setting of the ladder: a name, the knob it turns and the case it runs.
+pub struct Setting {
+    pub name: String,
+    /// The knob group: `reference`, `stiffness`, `dt_dem`, `grid`, `dimension`,
+    /// `turbulence`, `lift`, `dt_gas`, `defaults` or `preset`.
+    pub knob: &'static str,
+    pub case: Case,
+}
+
+/// Gas cells of `c` largest diameters for the case's bed.
+fn grid_of(case: &Case, c: f64) -> [usize; 2] {
+    let d = case.species.iter().map(|s| s.diameter).fold(0.0, f64::max);
+    [
+        ((case.bed.width / (c * d)).floor() as usize).max(2),
+        ((case.bed.height / (c * d)).floor() as usize).max(2),
+    ]
+}
+
+/// The ladder: the reference (the case as given, the finest setting), each
+/// knob coarsened alone, the current defaults, and combined fast presets.
+/// `dt_dem` fractions are of the reference contact time t_c.
+pub fn ladder(base: &Case, quick: bool) -> Result<Vec<Setting>> {
+    let scene = base
+        .validate()
+        .map_err(|e| anyhow::anyhow!("the reference case is not valid: {e}"))?;
+    let t_c = scene.contact_time;
+    let k = base.contact.stiffness;
+    let mut out = Vec::new();
+    let mut add = |name: String, knob: &'static str, f: &dyn Fn(&mut Case)| {
+        let mut case = base.clone();
+        f(&mut case);
+        case.name = format!("fidelity {name}");
+        out.push(Setting { name, knob, case });
+    };
+    add("reference".into(), "reference", &|_| {});
+    // Softer springs keep dt = t_c/50 of the softer contact (null dt_dem).
+    let stiffness: &[f64] = if quick { &[10.0] } else { &[10.0, 100.0] };
+    for &div in stiffness {
+        add(format!("k/{div}"), "stiffness", &|c| {
+            c.contact.stiffness = k / div;
+            c.numerics.dt_dem = None;
+        });
+    }
+    let fractions: &[f64] = if quick {
+        &[10.0]
+    } else {
+        &[30.0, 20.0, 10.0, 5.0]
+    };
+    for &f in fractions {
+        add(format!("dt=t_c/{f}"), "dt_dem", &|c| {
+            c.numerics.dt_dem = Some(t_c / f)
+        });
+    }
+    let grids: &[f64] = if quick {
+        &GRID_DIAMETERS[1..]
+    } else {
+        &GRID_DIAMETERS
+    };
+    for &g in grids {
+        let cells = grid_of(base, g);
+        add(
+            format!("grid {}x{} ({g}d)", cells[0], cells[1]),
+            "grid",
+            &|c| c.numerics.cells = Some(cells),
+        );
+    }
+    if !quick {
+        add("disk".into(), "dimension", &|c| {
+            c.physics.dimension = Dimension::Disk
+        });
+    }
+    add("laminar".into(), "turbulence", &|c| {
+        c.physics.turbulence = Turbulence::Laminar
+    });
+    if !quick {
+        add("no lift".into(), "lift", &|c| {
+            c.physics.saffman = false;
+            c.physics.magnus = false;
+        });
+        for dt_gas in [5e-5, 1e-4, 2e-4] {
+            add(format!("dt_gas={dt_gas:e}"), "dt_gas", &|c| {
+                c.numerics.dt_gas = Some(dt_gas)
+            });
+        }
+        add("defaults".into(), "defaults", &|c| {
+            c.numerics = Default::default();
+        });
+        add("fast: k/10, t_c/20".into(), "preset", &|c| {
+            c.contact.stiffness = k / 10.0;
+            c.numerics.dt_dem = Some(scaled_tc(t_c, 10.0) / 20.0);
+        });
+        let coarse = grid_of(base, GRID_DIAMETERS[1]);
+        add(
+            "fast: k/100, 5d grid, dt_gas=2e-4, no lift".into(),
+            "preset",
+            &|c| {
+                c.contact.stiffness = k / 100.0;
+                c.numerics.dt_dem = None;
+                c.numerics.cells = Some(coarse);
+                c.numerics.dt_gas = Some(2e-4);
+                c.physics.saffman = false;
+                c.physics.magnus = false;
+            },
+        );
+        add("fast: disk, k/10, laminar".into(), "preset", &|c| {
+            c.physics.dimension = Dimension::Disk;
+            c.contact.stiffness = k / 10.0;
+            c.numerics.dt_dem = None;
+            c.physics.turbulence = Turbulence::Laminar;
+        });
+    }
+    Ok(out)
+}
+
+/// The contact time of springs `div` times softer, s: t_c ∝ 1/√k at fixed
+/// mass and restitution (linear spring–dashpot, t_c = π/√(k/m* − γ²)).
+fn scaled_tc(t_c: f64, div: f64) -> f64 {
+    t_c * div.sqrt()
+}
+
+/// What one run of one setting measured.
+#[derive(Debug, Clone, Default)]
+pub struct RunOutcome {
+    pub seed: u64,
+    /// `ok`, or the typed error's code (`invalid` when validation refused the case).
+    pub status: String,
+    pub message: String,
+    /// CPU time of the solver thread after settling, s.
+    pub cpu_s: f64,
+    /// Wall time after settling, s.
+    pub wall_s: f64,
+    /// CPU time of settling, s.
+    pub settle_cpu_s: f64,
+    pub particle_steps: u64,
+    pub simulated_s: f64,
+    /// DEM and gas steps.
+    pub dt_dem: f64,
+    pub dt_gas: f64,
+    pub substeps: u32,
+    pub cells: [usize; 2],
+    /// Fitted Me (−) and λ (1/s), if the fit converged.
+    pub me: Option<f64>,
+    pub lambda: Option<f64>,
+    /// Mean bed pressure drop over the second half, Pa.
+    pub dp: Option<f64>,
+}
+
+/// CPU time of the calling thread, s (Linux /proc; 0 elsewhere).
+fn thread_cpu_seconds() -> f64 {
+    let Ok(stat) = std::fs::read_to_string("/proc/thread-self/stat") else {
+        return 0.0;
+    };
+    let Some(rest) = stat.rsplit(')').next() else {
+        return 0.0;
+    };
+    let fields: Vec<&str> = rest.split_whitespace().collect();
+    // utime and stime are fields 14 and 15, i.e. 11 and 12 after the name.
+    let ticks = |i: usize| {
+        fields
+            .get(i)
+            .and_then(|f| f.parse::<f64>().ok())
+            .unwrap_or(0.0)
+    };
+    (ticks(11) + ticks(12)) / 100.0
+}
+
+/// Runs one setting with one seed on a one-thread pool, timing the settling
+/// and the run separately.
+pub fn run_one(case: &Case, seed: u64) -> RunOutcome {
+    let mut case = case.clone();
+    case.run.seed = seed;
+    let mut out = RunOutcome {
+        seed,
+        ..Default::default()
+    };
+    let mut scene = match case.validate() {
+        Ok(s) => s,
+        Err(e) => {
+            out.status = "invalid".into();
+            out.message = e.to_string();
+            return out;
+        }
+    };
+    scene.settle_speed = SETTLE_SPEED;
+    out.dt_dem = scene.dt;
+    if let Some(c) = &scene.coupling {
+        out.dt_gas = c.gas.dt;
+        out.substeps = c.substeps;
+        out.cells = [c.gas.nx, c.gas.ny];
+    }
+    let pool = match rayon::ThreadPoolBuilder::new().num_threads(1).build() {
+        Ok(p) => p,
+        Err(e) => {
+            out.status = "no_thread".into();
+            out.message = e.to_string();
+            return out;
+        }
+    };
+    pool.install(|| {
+        let mut sim = Simulation::new(scene);
+        let c0 = thread_cpu_seconds();
+        if let Err(e) = sim.settle() {
+            out.status = e.code().into();
+            out.message = e.to_string();
+            return;
+        }
+        let c1 = thread_cpu_seconds();
+        out.settle_cpu_s = c1 - c0;
+        match sim.run(&mut NoObserver) {
+            Ok(r) => {
+                out.cpu_s = thread_cpu_seconds() - c1;
+                out.status = "ok".into();
+                out.wall_s = r.timing.run_wall_s;
+                out.particle_steps = r.timing.particle_steps;
+                out.simulated_s = r.simulated_time;
+                out.me = r.mixing.as_ref().and_then(|m| m.fit.equilibrium());
+                out.lambda = r.mixing.as_ref().and_then(|m| m.fit.decay_rate());
+                out.dp = r.pressure_drop.as_ref().map(|p| p.mean);
+            }
+            Err(e) => {
+                out.cpu_s = thread_cpu_seconds() - c1;
+                out.status = e.code().into();
+                out.message = e.to_string();
+            }
+        }
+    });
+    out
+}
+
+/// Mean and sample standard deviation of the values present (NaN if none;
+/// s = 0 for one value).
+fn mean_std(values: impl Iterator<Item = Option<f64>>) -> (f64, f64, usize) {
+    let v: Vec<f64> = values.flatten().filter(|x| x.is_finite()).collect();
+    let n = v.len();
+    if n == 0 {
+        return (f64::NAN, f64::NAN, 0);
+    }
+    let m = v.iter().sum::<f64>() / n as f64;
+    let s = if n > 1 {
+        (v.iter().map(|x| (x - m).powi(2)).sum::<f64>() / (n - 1) as f64).sqrt()
+    } else {
+        0.0
+    };
+    (m, s, n)
+}
+
+/// A setting's aggregate over its seeds.
+#[derive(Debug, Clone)]
+pub struct SettingSummary {
+    pub name: String,
+    pub knob: String,
+    pub stiffness: f64,
+    pub dt_over_tc: f64,
+    pub dt_dem: f64,
+    pub dt_gas: f64,
+    pub substeps: u32,
+    pub cells: [usize; 2],
+    pub dimension: &'static str,
+    pub turbulence: &'static str,
+    pub lift: bool,
+    pub seeds: usize,
+    pub seeds_ok: usize,
+    /// Mean over the successful seeds, s.
+    pub cpu_s: f64,
+    pub wall_s: f64,
+    pub settle_cpu_s: f64,
+    pub particle_steps_per_cpu_s: f64,
+    pub particle_steps_per_wall_s: f64,
+    /// Mean and standard deviation over seeds of Me, λ, Δp.
+    pub mean: [f64; 3],
+    pub std: [f64; 3],
+    /// |mean − reference mean| / |reference mean|, −.
+    pub error: [f64; 3],
+    /// The noise band of the reference, relative, −.
+    pub noise: [f64; 3],
+    /// Whether this setting is on the Pareto front of (CPU time, error).
+    pub pareto: [bool; 3],
+    /// `ok`, or the failures (`code xN`).
+    pub status: String,
+}
+
+impl SettingSummary {
+    fn values(&self, q: usize) -> Option<(f64, f64)> {
+        (self.seeds_ok > 0 && self.cpu_s.is_finite() && self.error[q].is_finite())
+            .then_some((self.cpu_s, self.error[q]))
+    }
+}
+
+/// Aggregates the runs of every setting against the first (the reference),
+/// and marks each quantity's Pareto front.
+pub fn summarise(
+    settings: &[Setting],
+    runs: &[Vec<RunOutcome>],
+    ref_tc: f64,
+) -> Vec<SettingSummary> {
+    let mut out: Vec<SettingSummary> = settings
+        .iter()
+        .zip(runs)
+        .map(|(s, r)| {
+            let ok: Vec<&RunOutcome> = r.iter().filter(|o| o.status == "ok").collect();
+            let avg = |f: &dyn Fn(&RunOutcome) -> f64| {
+                if ok.is_empty() {
+                    f64::NAN
+                } else {
+                    ok.iter().map(|o| f(o)).sum::<f64>() / ok.len() as f64
+                }
+            };
+            let get = |q: usize, o: &RunOutcome| match q {
+                0 => o.me,
+                1 => o.lambda,
+                _ => o.dp,
+            };
+            let mut mean = [f64::NAN; 3];
+            let mut std = [f64::NAN; 3];
+            for q in 0..3 {
+                let (m, sd, _) = mean_std(ok.iter().map(|o| get(q, o)));
+                mean[q] = m;
+                std[q] = sd;
+            }
+            let mut failures: Vec<String> = Vec::new();
+            for o in r.iter().filter(|o| o.status != "ok") {
+                failures.push(format!("seed {}: {}", o.seed, o.status));
+            }
+            let first = r.first();
+            let cpu = avg(&|o| o.cpu_s);
+            let wall = avg(&|o| o.wall_s);
+            let ps = avg(&|o| o.particle_steps as f64);
+            SettingSummary {
+                name: s.name.clone(),
+                knob: s.knob.to_string(),
+                stiffness: s.case.contact.stiffness,
+                dt_over_tc: first.map_or(f64::NAN, |o| o.dt_dem / ref_tc),
+                dt_dem: first.map_or(f64::NAN, |o| o.dt_dem),
+                dt_gas: first.map_or(f64::NAN, |o| o.dt_gas),
+                substeps: first.map_or(0, |o| o.substeps),
+                cells: first.map_or([0, 0], |o| o.cells),
+                dimension: match s.case.physics.dimension {
+                    Dimension::Slab => "slab",
+                    Dimension::Disk => "disk",
+                },
+                turbulence: match s.case.physics.turbulence {
+                    Turbulence::KEpsilon => "k-epsilon",
+                    Turbulence::Laminar => "laminar",
+                },
+                lift: s.case.physics.saffman || s.case.physics.magnus,
+                seeds: r.len(),
+                seeds_ok: ok.len(),
+                cpu_s: cpu,
+                wall_s: wall,
+                settle_cpu_s: avg(&|o| o.settle_cpu_s),
+                particle_steps_per_cpu_s: ps / cpu,
+                particle_steps_per_wall_s: ps / wall,
+                mean,
+                std,
+                error: [f64::NAN; 3],
+                noise: [f64::NAN; 3],
+                pareto: [false; 3],
+                status: if failures.is_empty() {
+                    "ok".into()
+                } else {
+                    failures.join("; ")
+                },
+            }
+        })
+        .collect();
+    let Some(reference) = out.first().cloned() else {
+        return out;
+    };
+    let n = reference.seeds_ok as f64;
+    for s in &mut out {
+        for q in 0..3 {
+            let r = reference.mean[q];
+            s.error[q] = (s.mean[q] - r).abs() / r.abs();
+            s.noise[q] = 2.0 * reference.std[q] * (2.0 / n).sqrt() / r.abs();
+        }
+    }
+    for q in 0..3 {
+        let pts: Vec<Option<(f64, f64)>> = out.iter().map(|s| s.values(q)).collect();
+        for (i, p) in pts.iter().enumerate() {
+            if let Some(a) = p {
+                out[i].pareto[q] = !pts.iter().flatten().any(|b| dominates(*b, *a));
+            }
+        }
+    }
+    out
+}
+
+/// Whether `b` dominates `a` in (cost, error): no worse in both, better in one.
+pub fn dominates(b: (f64, f64), a: (f64, f64)) -> bool {
+    b.0 <= a.0 && b.1 <= a.1 && (b.0 < a.0 || b.1 < a.1)
+}
+
+/// Columns of fidelity.csv (one row per setting).
+pub const CSV_HEADER: &str = "setting,knob,stiffness_n_per_m,dt_over_tc_ref,dt_dem_s,dt_gas_s,\
+substeps,cells_nx,cells_ny,dimension,turbulence,lift,seeds,seeds_ok,cpu_s,wall_s,settle_cpu_s,\
+particle_steps_per_cpu_s,particle_steps_per_wall_s,me,me_std,lambda_per_s,lambda_std,dp_pa,dp_std,\
+err_me,err_lambda,err_dp,noise_me,noise_lambda,noise_dp,within_noise_me,within_noise_lambda,\
+within_noise_dp,pareto_me,pareto_lambda,pareto_dp,status";
+
+fn csv_cell(text: &str) -> String {
+    text.replace([',', '\n'], ";")
+}
+
+pub fn summary_csv(rows: &[SettingSummary]) -> String {
+    let mut out = String::from(CSV_HEADER);
+    out.push('\n');
+    for s in rows {
+        let _ = write!(
+            out,
+            "{},{},{},{:.5},{:.4e},{:.4e},{},{},{},{},{},{},{},{},{:.3},{:.3},{:.3},{:.4e},{:.4e}",
+            csv_cell(&s.name),
+            s.knob,
+            s.stiffness,
+            s.dt_over_tc,
+            s.dt_dem,
+            s.dt_gas,
+            s.substeps,
+            s.cells[0],
+            s.cells[1],
+            s.dimension,
+            s.turbulence,
+            s.lift,
+            s.seeds,
+            s.seeds_ok,
+            s.cpu_s,
+            s.wall_s,
+            s.settle_cpu_s,
+            s.particle_steps_per_cpu_s,
+            s.particle_steps_per_wall_s,
+        );
+        for q in 0..3 {
+            let _ = write!(out, ",{:.5},{:.5}", s.mean[q], s.std[q]);
+        }
+        for q in 0..3 {
+            let _ = write!(out, ",{:.5}", s.error[q]);
+        }
+        for q in 0..3 {
+            let _ = write!(out, ",{:.5}", s.noise[q]);
+        }
+        for q in 0..3 {
+            let within = s.error[q].is_finite() && s.error[q] <= s.noise[q];
+            let _ = write!(out, ",{within}");
+        }
+        for q in 0..3 {
+            let _ = write!(out, ",{}", s.pareto[q]);
+        }
+        let _ = writeln!(out, ",{}", csv_cell(&s.status));
+    }
+    out
+}
+
+/// Columns of fidelity_runs.csv (one row per run).
+pub const RUNS_HEADER: &str = "setting,seed,status,cpu_s,wall_s,settle_cpu_s,simulated_s,\
+particle_steps,dt_dem_s,dt_gas_s,substeps,me,lambda_per_s,dp_pa,message";
+
+pub fn runs_csv(settings: &[Setting], runs: &[Vec<RunOutcome>]) -> String {
+    let opt = |x: Option<f64>| x.map_or(String::new(), |v| format!("{v:.5}"));
+    let mut out = String::from(RUNS_HEADER);
+    out.push('\n');
+    for (s, r) in settings.iter().zip(runs) {
+        for o in r {
+            let _ = writeln!(
+                out,
+                "{},{},{},{:.3},{:.3},{:.3},{:.4},{},{:.4e},{:.4e},{},{},{},{},{}",
+                csv_cell(&s.name),
+                o.seed,
+                o.status,
+                o.cpu_s,
+                o.wall_s,
+                o.settle_cpu_s,
+                o.simulated_s,
+                o.particle_steps,
+                o.dt_dem,
+                o.dt_gas,
+                o.substeps,
+                opt(o.me),
+                opt(o.lambda),
+                opt(o.dp),
+                csv_cell(&o.message)
+            );
+        }
+    }
+    out
+}
+
+// ---------------------------------------------------------------- chart
+
+const PANEL_W: f64 = 440.0;
+const PANEL_H: f64 = 400.0;
+const LEFT: f64 = 60.0;
+const RIGHT: f64 = 14.0;
+const TOP: f64 = 56.0;
+const BOTTOM: f64 = 50.0;
+
+/// fidelity.svg: one panel per quantity (Me, λ, Δp); CPU time after settling
+/// on a log x axis, relative error on y, one labelled point per setting, the
+/// Pareto front as a line and the reference's noise band shaded.
+pub fn fidelity_svg(rows: &[SettingSummary], title: &str) -> String {
+    let width = 3.0 * PANEL_W;
+    let failed: Vec<&SettingSummary> = rows.iter().filter(|s| s.seeds_ok == 0).collect();
+    let height = PANEL_H + 30.0 + 14.0 * failed.len() as f64;
+    let mut svg = svg_open(width, height, width / 2.0, title);
+    let labels = [
+        "Me (equilibrium mixing index)",
+        "λ (mixing rate)",
+        "Δp (mean bed pressure drop)",
+    ];
+    for q in 0..3 {
+        panel(&mut svg, rows, q, q as f64 * PANEL_W, labels[q]);
+    }
+    let mut y = PANEL_H + 16.0;
+    let _ = writeln!(
+        svg,
+        r##"<text x="{LEFT}" y="{y}" font-size="11" fill="#555">x: CPU time of the run after settling (mean over seeds, one solver thread); shaded: the reference's seed-noise band; line: Pareto front; hollow: error outside the band.</text>"##
+    );
+    for s in failed {
+        y += 14.0;
+        let _ = writeln!(
+            svg,
+            r##"<text x="{LEFT}" y="{y}" font-size="11" fill="#d62728">failed: {} ({})</text>"##,
+            escape(&s.name),
+            escape(&s.status)
+        );
+    }
+    svg.push_str("</svg>\n");
+    svg
+}
+
+fn panel(svg: &mut String, rows: &[SettingSummary], q: usize, x_off: f64, label: &str) {
+    let pts: Vec<(usize, f64, f64)> = rows
+        .iter()
+        .enumerate()
+        .filter_map(|(i, s)| s.values(q).map(|(c, e)| (i, c, e)))
+        .collect();
+    let (x0, x1) = if pts.is_empty() {
+        (0.0, 1.0)
+    } else {
+        let lo = pts
+            .iter()
+            .map(|p| p.1.max(1e-3).log10())
+            .fold(f64::INFINITY, f64::min);
+        let hi = pts
+            .iter()
+            .map(|p| p.1.max(1e-3).log10())
+            .fold(f64::NEG_INFINITY, f64::max);
+        let pad = ((hi - lo) * 0.08).max(0.1);
+        ((lo - pad).floor(), (hi + pad).ceil())
+    };
+    let noise = rows.first().map_or(0.0, |r| r.noise[q]);
+    let noise = if noise.is_finite() { noise } else { 0.0 };
+    let y_max = pts.iter().map(|p| p.2).fold(noise, f64::max).max(0.01) * 1.15;
+    let (l, r) = (x_off + LEFT, x_off + PANEL_W - RIGHT);
+    let (t, b) = (TOP, PANEL_H - BOTTOM);
+    let sx = |c: f64| l + (c.max(1e-3).log10() - x0) / (x1 - x0) * (r - l);
+    let sy = |e: f64| b - e / y_max * (b - t);
+    let _ = writeln!(
+        svg,
+        r##"<text x="{:.1}" y="{:.1}" text-anchor="middle" font-weight="bold">{}</text>"##,
+        (l + r) / 2.0,
+        t - 10.0,
+        escape(label)
+    );
+    // The noise band.
+    let _ = writeln!(
+        svg,
+        r##"<rect class="noise-band" x="{l:.1}" y="{:.1}" width="{:.1}" height="{:.1}" fill="#9ecae1" fill-opacity="0.45"/>"##,
+        sy(noise),
+        r - l,
+        b - sy(noise)
+    );
+    // Decade ticks on x, five ticks on y.
+    let mut d = x0;
+    while d <= x1 + 1e-9 {
+        let px = sx(10f64.powf(d));
+        let _ = writeln!(
+            svg,
+            r##"<line x1="{px:.1}" y1="{t}" x2="{px:.1}" y2="{b}" stroke="#e5e5e5"/><text x="{px:.1}" y="{:.1}" text-anchor="middle">{}</text>"##,
+            b + 16.0,
+            escape(&format!("{}", 10f64.powf(d)))
+        );
+        d += 1.0;
+    }
+    for k in 0..=5 {
+        let e = y_max * k as f64 / 5.0;
+        let py = sy(e);
+        let _ = writeln!(
+            svg,
+            r##"<line x1="{l:.1}" y1="{py:.1}" x2="{r:.1}" y2="{py:.1}" stroke="#e5e5e5"/><text x="{:.1}" y="{:.1}" text-anchor="end">{:.0}%</text>"##,
+            l - 4.0,
+            py + 4.0,
+            100.0 * e
+        );
+    }
+    let _ = writeln!(
+        svg,
+        r#"<rect x="{l:.1}" y="{t}" width="{:.1}" height="{:.1}" fill="none" stroke="black"/>"#,
+        r - l,
+        b - t
+    );
+    // The Pareto front, in order of cost.
+    let mut front: Vec<&(usize, f64, f64)> = pts.iter().filter(|p| rows[p.0].pareto[q]).collect();
+    front.sort_by(|a, b| a.1.total_cmp(&b.1));
+    if front.len() > 1 {
+        let path: Vec<String> = front
+            .iter()
+            .map(|p| format!("{:.1},{:.1}", sx(p.1), sy(p.2)))
+            .collect();
+        let _ = writeln!(
+            svg,
+            r##"<polyline class="pareto" points="{}" fill="none" stroke="#d62728" stroke-width="1.5"/>"##,
+            path.join(" ")
+        );
+    }
+    for (i, c, e) in &pts {
+        let s = &rows[*i];
+        let (px, py) = (sx(*c), sy(*e));
+        let inside = *e <= noise;
+        let colour = if s.pareto[q] { "#d62728" } else { "#1f77b4" };
+        let fill = if inside { colour } else { "white" };
+        let _ = writeln!(
+            svg,
+            r##"<circle cx="{px:.1}" cy="{py:.1}" r="4" fill="{fill}" stroke="{colour}" stroke-width="1.5"><title>{}: {:.2} s CPU, error {:.1}%</title></circle><text x="{:.1}" y="{:.1}" font-size="9">{}</text>"##,
+            escape(&s.name),
+            c,
+            100.0 * e,
+            px + 5.0,
+            py - 4.0,
+            escape(&s.name)
+        );
+    }
+    let _ = writeln!(
+        svg,
+        r#"<text x="{:.1}" y="{:.1}" text-anchor="middle">CPU time after settling, s (log)</text>"#,
+        (l + r) / 2.0,
+        PANEL_H - 14.0
+    );
+    let _ = writeln!(
+        svg,
+        r#"<text transform="translate({:.1},{:.1}) rotate(-90)" text-anchor="middle">error against the reference</text>"#,
+        x_off + 14.0,
+        (t + b) / 2.0
+    );
+}
+
+// ---------------------------------------------------------------- command
+
+fn write(path: &Path, text: &str) -> Result<()> {
+    std::fs::write(path, text).with_context(|| format!("writing {}", path.display()))
+}
+
+pub fn fidelity(args: &FidelityArgs) -> Result<()> {
+    let path = args.case.clone().unwrap_or_else(|| {
+        PathBuf::from(if args.quick {
+            "examples/fidelity-quick.json"
+        } else {
+            "examples/fidelity-base.json"
+        })
+    });
+    let seeds = args.seeds.unwrap_or(if args.quick { 1 } else { 3 });
+    if seeds == 0 {
+        bail!("--seeds must be at least 1");
+    }
+    if args.jobs == 0 {
+        bail!("--jobs must be at least 1");
+    }
+    let text =
+        std::fs::read_to_string(&path).with_context(|| format!("reading {}", path.display()))?;
+    let base = Case::from_json(&text).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
+    if !base.physics.gas {
+        bail!(
+            "{}: the fidelity study needs physics.gas: true",
+            path.display()
+        );
+    }
+    let ref_tc = base
+        .validate()
+        .map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?
+        .contact_time;
+    let settings = ladder(&base, args.quick)?;
+    std::fs::create_dir_all(&args.out)
+        .with_context(|| format!("creating {}", args.out.display()))?;
+    let jobs: Vec<(usize, u64)> = (0..settings.len())
+        .flat_map(|i| (0..seeds).map(move |k| (i, base.run.seed + k)))
+        .collect();
+    eprintln!(
+        "fidelity study: {} settings x {seeds} seeds = {} runs, {} at a time",
+        settings.len(),
+        jobs.len(),
+        args.jobs
+    );
+    let results: Mutex<Vec<Vec<RunOutcome>>> = Mutex::new(vec![Vec::new(); settings.len()]);
+    let next = AtomicUsize::new(0);
+    let started = std::time::Instant::now();
+    std::thread::scope(|scope| {
+        for _ in 0..args.jobs.min(jobs.len()) {
+            scope.spawn(|| {
+                loop {
+                    let j = next.fetch_add(1, Ordering::SeqCst);
+                    let Some(&(i, seed)) = jobs.get(j) else { break };
+                    let o = run_one(&settings[i].case, seed);
+                    eprintln!(
+                        "[{:>4.0} s] {} seed {seed}: {} ({:.1} s CPU, {:.1} s wall){}",
+                        started.elapsed().as_secs_f64(),
+                        settings[i].name,
+                        o.status,
+                        o.cpu_s,
+                        o.wall_s,
+                        o.me.map_or(String::new(), |m| format!(", Me = {m:.3}"))
+                    );
+                    if let Ok(mut r) = results.lock() {
+                        r[i].push(o);
+                    }
+                }
+            });
+        }
+    });
+    let mut runs = results
+        .into_inner()
+        .map_err(|_| anyhow::anyhow!("a study worker panicked"))?;
+    for r in &mut runs {
+        r.sort_by_key(|o| o.seed);
+    }
+    let rows = summarise(&settings, &runs, ref_tc);
+    write(&args.out.join("fidelity.csv"), &summary_csv(&rows))?;
+    write(
+        &args.out.join("fidelity_runs.csv"),
+        &runs_csv(&settings, &runs),
+    )?;
+    let title = format!(
+        "Fidelity: {} ({} particles, {} s, {seeds} seed(s))",
+        base.name,
+        base.species.iter().map(|s| s.count).sum::<usize>(),
+        base.run.duration
+    );
+    write(&args.out.join("fidelity.svg"), &fidelity_svg(&rows, &title))?;
+    eprintln!(
+        "wrote {} ({} settings) in {:.0} s wall",
+        args.out.join("fidelity.csv").display(),
+        rows.len(),
+        started.elapsed().as_secs_f64()
+    );
+    Ok(())
+}
