@@ -144,23 +144,34 @@ pub fn ladder(base: &Case, quick: bool) -> Result<Vec<Setting>> {
             c.contact.stiffness = k / 10.0;
             c.numerics.dt_dem = Some(scaled_tc(t_c, 10.0) / 20.0);
         });
-        let coarse = grid_of(base, GRID_DIAMETERS[1]);
+        let default_grid = grid_of(base, GRID_DIAMETERS[0]);
         add(
-            "fast: k/100, 5d grid, dt_gas=2e-4, no lift".into(),
+            "fast: t_c/20, 3d grid, dt_gas=1e-4, no lift".into(),
             "preset",
             &|c| {
-                c.contact.stiffness = k / 100.0;
-                c.numerics.dt_dem = None;
-                c.numerics.cells = Some(coarse);
-                c.numerics.dt_gas = Some(2e-4);
+                c.numerics.dt_dem = Some(t_c / 20.0);
+                c.numerics.cells = Some(default_grid);
+                c.numerics.dt_gas = Some(1e-4);
                 c.physics.saffman = false;
                 c.physics.magnus = false;
             },
         );
-        add("fast: disk, k/10, laminar".into(), "preset", &|c| {
+        let coarse = grid_of(base, GRID_DIAMETERS[1]);
+        add(
+            "fast: t_c/10, 5d grid, dt_gas=2e-4, laminar, no lift".into(),
+            "preset",
+            &|c| {
+                c.numerics.dt_dem = Some(t_c / 10.0);
+                c.numerics.cells = Some(coarse);
+                c.numerics.dt_gas = Some(2e-4);
+                c.physics.turbulence = Turbulence::Laminar;
+                c.physics.saffman = false;
+                c.physics.magnus = false;
+            },
+        );
+        add("fast: disk, t_c/20, laminar".into(), "preset", &|c| {
             c.physics.dimension = Dimension::Disk;
-            c.contact.stiffness = k / 10.0;
-            c.numerics.dt_dem = None;
+            c.numerics.dt_dem = Some(t_c / 20.0);
             c.physics.turbulence = Turbulence::Laminar;
         });
     }
@@ -261,6 +272,7 @@ pub fn run_one(case: &Case, seed: u64) -> RunOutcome {
         }
         let c1 = thread_cpu_seconds();
         out.settle_cpu_s = c1 - c0;
+        let started = std::time::Instant::now();
         match sim.run(&mut NoObserver) {
             Ok(r) => {
                 out.cpu_s = thread_cpu_seconds() - c1;
@@ -274,6 +286,7 @@ pub fn run_one(case: &Case, seed: u64) -> RunOutcome {
             }
             Err(e) => {
                 out.cpu_s = thread_cpu_seconds() - c1;
+                out.wall_s = started.elapsed().as_secs_f64();
                 out.status = e.code().into();
                 out.message = e.to_string();
             }
@@ -560,8 +573,8 @@ pub fn fidelity_svg(rows: &[SettingSummary], title: &str) -> String {
         "λ (mixing rate)",
         "Δp (mean bed pressure drop)",
     ];
-    for q in 0..3 {
-        panel(&mut svg, rows, q, q as f64 * PANEL_W, labels[q]);
+    for (q, label) in labels.iter().enumerate() {
+        panel(&mut svg, rows, q, q as f64 * PANEL_W, label);
     }
     let mut y = PANEL_H + 16.0;
     let _ = writeln!(

@@ -203,7 +203,11 @@ fn physics_terms(scene: &spout_solver::Scene) -> String {
     let on = |b: bool| if b { "on" } else { "off" };
     let mut lines = vec!["physics terms:".to_string()];
     let mut term = |name: &str, state: &str, detail: String| {
-        lines.push(format!("  {name:<22} {state:<10} {detail}"));
+        lines.push(
+            format!("  {name:<22} {state:<10} {detail}")
+                .trim_end()
+                .to_string(),
+        );
     };
     term(
         "DEM contacts",

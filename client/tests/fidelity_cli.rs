@@ -1,0 +1,141 @@
+//! `spout study fidelity --quick` end to end through the binary: the tiny
+//! bed of examples/fidelity-quick.json, one seed, a few settings; checks the
+//! CSV columns, one row per setting, the Pareto flags and the chart.
+
+use std::collections::HashMap;
+use std::path::Path;
+use std::process::Command;
+
+fn read_csv(path: &Path) -> (Vec<String>, Vec<HashMap<String, String>>) {
+    let text = std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    let mut lines = text.lines();
+    let header: Vec<String> = lines
+        .next()
+        .expect("header")
+        .split(',')
+        .map(String::from)
+        .collect();
+    let rows = lines
+        .map(|l| {
+            let cells: Vec<&str> = l.split(',').collect();
+            assert_eq!(cells.len(), header.len(), "{l}");
+            header
+                .iter()
+                .cloned()
+                .zip(cells.iter().map(|c| c.to_string()))
+                .collect()
+        })
+        .collect();
+    (header, rows)
+}
+
+fn num(row: &HashMap<String, String>, col: &str) -> f64 {
+    row[col]
+        .parse()
+        .unwrap_or_else(|_| panic!("{col} = {:?} is not a number", row[col]))
+}
+
+#[test]
+fn the_quick_fidelity_study_writes_one_row_per_setting_and_a_true_pareto_front() {
+    let dir = std::env::temp_dir().join(format!("spout-fidelity-{}", std::process::id()));
+    let case = Path::new(env!("CARGO_MANIFEST_DIR")).join("../examples/fidelity-quick.json");
+    let out = Command::new(env!("CARGO_BIN_EXE_spout"))
+        .args(["study", "fidelity", "--quick", "--case"])
+        .arg(&case)
+        .arg("--out")
+        .arg(&dir)
+        .output()
+        .expect("runs");
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{stderr}");
+
+    let (header, rows) = read_csv(&dir.join("fidelity.csv"));
+    for col in [
+        "setting",
+        "knob",
+        "cpu_s",
+        "wall_s",
+        "particle_steps_per_cpu_s",
+        "particle_steps_per_wall_s",
+        "err_me",
+        "err_lambda",
+        "err_dp",
+        "noise_me",
+        "noise_lambda",
+        "noise_dp",
+        "pareto_me",
+        "pareto_lambda",
+        "pareto_dp",
+        "status",
+    ] {
+        assert!(header.iter().any(|h| h == col), "column {col} missing");
+    }
+    // The quick ladder: reference, k/10, dt = t_c/10, the 5d grid, laminar.
+    let names: Vec<&str> = rows.iter().map(|r| r["setting"].as_str()).collect();
+    assert_eq!(names.len(), 5, "{names:?}");
+    assert_eq!(names[0], "reference");
+    let mut unique = names.clone();
+    unique.sort_unstable();
+    unique.dedup();
+    assert_eq!(unique.len(), names.len(), "one row per setting: {names:?}");
+    assert!(stderr.contains("5 settings x 1 seeds"), "{stderr}");
+
+    // The reference is its own zero error; the coarsened knobs cost less
+    // (the softer springs and the longer DEM step take fewer steps).
+    let reference = &rows[0];
+    assert_eq!(num(reference, "err_dp"), 0.0);
+    assert!(num(reference, "dp_pa") > 0.0, "{reference:?}");
+    let by_name: HashMap<&str, &HashMap<String, String>> =
+        rows.iter().map(|r| (r["setting"].as_str(), r)).collect();
+    for cheap in ["k/10", "dt=t_c/10"] {
+        let r = by_name[cheap];
+        assert_eq!(r["status"], "ok", "{r:?}");
+        assert!(
+            num(r, "dt_dem_s") > 2.0 * num(reference, "dt_dem_s"),
+            "{cheap}: {r:?}"
+        );
+    }
+
+    // Every Pareto flag is true exactly when no other setting is at most as
+    // costly and at most as wrong (and better in one).
+    let mut fronts = 0;
+    for q in ["me", "lambda", "dp"] {
+        let pts: Vec<(usize, f64, f64)> = rows
+            .iter()
+            .enumerate()
+            .filter(|(_, r)| r["seeds_ok"] != "0")
+            .map(|(i, r)| (i, num(r, "cpu_s"), num(r, &format!("err_{q}"))))
+            .filter(|p| p.1.is_finite() && p.2.is_finite())
+            .collect();
+        for (i, r) in rows.iter().enumerate() {
+            let flag: bool = r[&format!("pareto_{q}")].parse().expect("bool");
+            let Some(&(_, c, e)) = pts.iter().find(|p| p.0 == i) else {
+                assert!(!flag, "{q}: a setting without a value is on the front");
+                continue;
+            };
+            let dominated = pts
+                .iter()
+                .any(|&(_, c2, e2)| c2 <= c && e2 <= e && (c2 < c || e2 < e));
+            assert_eq!(flag, !dominated, "{q}: {}", r["setting"]);
+            fronts += usize::from(flag);
+        }
+    }
+    assert!(fronts > 0, "no Pareto point at all");
+
+    let svg = std::fs::read_to_string(dir.join("fidelity.svg")).expect("svg");
+    assert!(svg.starts_with("<svg") && svg.trim_end().ends_with("</svg>"));
+    assert_eq!(
+        svg.matches("class=\"noise-band\"").count(),
+        3,
+        "one band per panel"
+    );
+    for name in &names {
+        assert!(
+            svg.contains(&format!(">{name}</text>")),
+            "label {name} missing"
+        );
+    }
+    let runs = std::fs::read_to_string(dir.join("fidelity_runs.csv")).expect("runs csv");
+    assert_eq!(runs.lines().count(), 1 + names.len(), "{runs}");
+    let _ = std::fs::remove_dir_all(&dir);
+}
