@@ -44,6 +44,10 @@ pub struct FidelityArgs {
     /// Runs at the same time, each on one solver thread (default 1).
     #[arg(long, default_value_t = 1)]
     pub jobs: usize,
+    /// Run nothing: rebuild fidelity.csv and fidelity.svg from the runs in
+    /// OUT/fidelity_runs.csv (same case and ladder).
+    #[arg(long)]
+    pub replot: bool,
 }
 
 /// Cells per largest particle diameter of the coarser gas grids.
@@ -638,25 +642,40 @@ fn panel(svg: &mut String, rows: &[SettingSummary], q: usize, x_off: f64, label:
     );
     // Decade ticks on x, five ticks on y.
     let mut d = x0;
-    while d <= x1 + 1e-9 {
-        let px = sx(10f64.powf(d));
-        let _ = writeln!(
-            svg,
-            r##"<line x1="{px:.1}" y1="{t}" x2="{px:.1}" y2="{b}" stroke="#e5e5e5"/><text x="{px:.1}" y="{:.1}" text-anchor="middle">{}</text>"##,
-            b + 16.0,
-            escape(&format!("{}", 10f64.powf(d)))
-        );
+    while d < x1 + 1e-9 {
+        for m in [1.0, 2.0, 5.0] {
+            let c = m * 10f64.powf(d);
+            if c.log10() > x1 + 1e-9 {
+                break;
+            }
+            let px = sx(c);
+            let _ = writeln!(
+                svg,
+                r##"<line x1="{px:.1}" y1="{t}" x2="{px:.1}" y2="{b}" stroke="#e5e5e5"/><text x="{px:.1}" y="{:.1}" text-anchor="middle">{}</text>"##,
+                b + 16.0,
+                escape(&format!("{}", (c * 1e3).round() / 1e3))
+            );
+        }
         d += 1.0;
     }
+    let digits = if y_max < 0.1 { 1 } else { 0 };
     for k in 0..=5 {
         let e = y_max * k as f64 / 5.0;
         let py = sy(e);
         let _ = writeln!(
             svg,
-            r##"<line x1="{l:.1}" y1="{py:.1}" x2="{r:.1}" y2="{py:.1}" stroke="#e5e5e5"/><text x="{:.1}" y="{:.1}" text-anchor="end">{:.0}%</text>"##,
+            r##"<line x1="{l:.1}" y1="{py:.1}" x2="{r:.1}" y2="{py:.1}" stroke="#e5e5e5"/><text x="{:.1}" y="{:.1}" text-anchor="end">{:.digits$}%</text>"##,
             l - 4.0,
             py + 4.0,
             100.0 * e
+        );
+    }
+    if pts.is_empty() {
+        let _ = writeln!(
+            svg,
+            r##"<text x="{:.1}" y="{:.1}" text-anchor="middle" fill="#555">no setting has a value (no converged fit)</text>"##,
+            (l + r) / 2.0,
+            (t + b) / 2.0
         );
     }
     let _ = writeln!(
@@ -712,6 +731,56 @@ fn panel(svg: &mut String, rows: &[SettingSummary], q: usize, x_off: f64, label:
 
 // ---------------------------------------------------------------- command
 
+/// Reads the runs of `fidelity_runs.csv` back, in the ladder's order.
+fn read_runs(path: &Path, settings: &[Setting]) -> Result<Vec<Vec<RunOutcome>>> {
+    let text =
+        std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+    let mut runs = vec![Vec::new(); settings.len()];
+    let width = RUNS_HEADER.split(',').count();
+    for (n, line) in text.lines().enumerate().skip(1) {
+        let f: Vec<&str> = line.splitn(width, ',').collect();
+        if f.len() != width {
+            bail!("{}:{}: expected {width} columns", path.display(), n + 1);
+        }
+        let Some(i) = settings.iter().position(|s| csv_cell(&s.name) == f[0]) else {
+            bail!(
+                "{}:{}: no setting {:?} in the ladder",
+                path.display(),
+                n + 1,
+                f[0]
+            );
+        };
+        let num = |k: usize| -> Result<f64> {
+            f[k].parse()
+                .with_context(|| format!("{}:{}: column {k}", path.display(), n + 1))
+        };
+        let opt = |k: usize| f[k].parse::<f64>().ok();
+        let scene = settings[i].case.validate().ok();
+        let cells = scene
+            .as_ref()
+            .and_then(|s| s.coupling.as_ref())
+            .map_or([0, 0], |c| [c.gas.nx, c.gas.ny]);
+        runs[i].push(RunOutcome {
+            seed: num(1)? as u64,
+            status: f[2].to_string(),
+            cpu_s: num(3)?,
+            wall_s: num(4)?,
+            settle_cpu_s: num(5)?,
+            simulated_s: num(6)?,
+            particle_steps: num(7)? as u64,
+            dt_dem: num(8)?,
+            dt_gas: num(9)?,
+            substeps: num(10)? as u32,
+            cells,
+            me: opt(11),
+            lambda: opt(12),
+            dp: opt(13),
+            message: f[14].to_string(),
+        });
+    }
+    Ok(runs)
+}
+
 fn write(path: &Path, text: &str) -> Result<()> {
     std::fs::write(path, text).with_context(|| format!("writing {}", path.display()))
 }
@@ -747,6 +816,20 @@ pub fn fidelity(args: &FidelityArgs) -> Result<()> {
     let settings = ladder(&base, args.quick)?;
     std::fs::create_dir_all(&args.out)
         .with_context(|| format!("creating {}", args.out.display()))?;
+    let title = format!(
+        "Fidelity: {} ({} particles, {} s, {seeds} seed(s))",
+        base.name,
+        base.species.iter().map(|s| s.count).sum::<usize>(),
+        base.run.duration
+    );
+    if args.replot {
+        let runs = read_runs(&args.out.join("fidelity_runs.csv"), &settings)?;
+        let rows = summarise(&settings, &runs, ref_tc);
+        write(&args.out.join("fidelity.csv"), &summary_csv(&rows))?;
+        write(&args.out.join("fidelity.svg"), &fidelity_svg(&rows, &title))?;
+        eprintln!("replotted {} settings", rows.len());
+        return Ok(());
+    }
     let jobs: Vec<(usize, u64)> = (0..settings.len())
         .flat_map(|i| (0..seeds).map(move |k| (i, base.run.seed + k)))
         .collect();
@@ -794,12 +877,6 @@ pub fn fidelity(args: &FidelityArgs) -> Result<()> {
         &args.out.join("fidelity_runs.csv"),
         &runs_csv(&settings, &runs),
     )?;
-    let title = format!(
-        "Fidelity: {} ({} particles, {} s, {seeds} seed(s))",
-        base.name,
-        base.species.iter().map(|s| s.count).sum::<usize>(),
-        base.run.duration
-    );
     write(&args.out.join("fidelity.svg"), &fidelity_svg(&rows, &title))?;
     eprintln!(
         "wrote {} ({} settings) in {:.0} s wall",
