@@ -22,6 +22,7 @@ use anyhow::{Context, Result, bail};
 use clap::Args;
 use spout_server::artifacts::{escape, svg_open};
 use spout_solver::case::{Dimension, Turbulence};
+use spout_solver::mixing::MixingFit;
 use spout_solver::simulation::NoObserver;
 use spout_solver::{Case, Simulation};
 
@@ -94,11 +95,17 @@ pub fn ladder(base: &Case, quick: bool) -> Result<Vec<Setting>> {
     add("reference".into(), "reference", &|_| {});
     // Softer springs keep dt = t_c/50 of the softer contact (null dt_dem).
     let stiffness: &[f64] = if quick { &[10.0] } else { &[10.0, 100.0] };
+    // The gas step stays, unless it would be shorter than the longer DEM
+    // step: then one DEM step per gas step.
+    let dt_gas = base.numerics.dt_gas;
+    let soften = move |c: &mut Case, div: f64| {
+        c.contact.stiffness = k / div;
+        c.numerics.dt_dem = None;
+        let dt = scaled_tc(t_c, div) / 50.0;
+        c.numerics.dt_gas = dt_gas.map(|g| g.max(dt));
+    };
     for &div in stiffness {
-        add(format!("k/{div}"), "stiffness", &|c| {
-            c.contact.stiffness = k / div;
-            c.numerics.dt_dem = None;
-        });
+        add(format!("k/{div}"), "stiffness", &|c| soften(c, div));
     }
     let fractions: &[f64] = if quick {
         &[10.0]
@@ -145,8 +152,9 @@ pub fn ladder(base: &Case, quick: bool) -> Result<Vec<Setting>> {
             c.numerics = Default::default();
         });
         add("fast: k/10, t_c/20".into(), "preset", &|c| {
-            c.contact.stiffness = k / 10.0;
+            soften(c, 10.0);
             c.numerics.dt_dem = Some(scaled_tc(t_c, 10.0) / 20.0);
+            c.numerics.dt_gas = dt_gas.map(|g| g.max(scaled_tc(t_c, 10.0) / 20.0));
         });
         let default_grid = grid_of(base, GRID_DIAMETERS[0]);
         add(
@@ -208,9 +216,15 @@ pub struct RunOutcome {
     pub dt_gas: f64,
     pub substeps: u32,
     pub cells: [usize; 2],
-    /// Fitted Me (−) and λ (1/s), if the fit converged.
+    /// Me of the study: the mean Lacey index over the second half of the
+    /// run (t ≥ T/2), −; defined whether or not the fit converged.
     pub me: Option<f64>,
+    /// λ of the fit M(t) = Me − (Me − M0)·exp(−λt), 1/s, if it converged.
     pub lambda: Option<f64>,
+    /// Me of that fit, −, if it converged.
+    pub me_fit: Option<f64>,
+    /// `converged`, or why the fit did not converge.
+    pub fit: String,
     /// Mean bed pressure drop over the second half, Pa.
     pub dp: Option<f64>,
 }
@@ -284,8 +298,22 @@ pub fn run_one(case: &Case, seed: u64) -> RunOutcome {
                 out.wall_s = r.timing.run_wall_s;
                 out.particle_steps = r.timing.particle_steps;
                 out.simulated_s = r.simulated_time;
-                out.me = r.mixing.as_ref().and_then(|m| m.fit.equilibrium());
-                out.lambda = r.mixing.as_ref().and_then(|m| m.fit.decay_rate());
+                if let Some(m) = &r.mixing {
+                    let half: Vec<f64> = m
+                        .series
+                        .iter()
+                        .filter(|p| p[0] >= 0.5 * r.simulated_time)
+                        .map(|p| p[1])
+                        .collect();
+                    out.me =
+                        (!half.is_empty()).then(|| half.iter().sum::<f64>() / half.len() as f64);
+                    out.me_fit = m.fit.equilibrium();
+                    out.lambda = m.fit.decay_rate();
+                    out.fit = match &m.fit {
+                        MixingFit::Converged { .. } => "converged".into(),
+                        MixingFit::NotConverged { reason } => reason.clone(),
+                    };
+                }
                 out.dp = r.pressure_drop.as_ref().map(|p| p.mean);
             }
             Err(e) => {
@@ -523,7 +551,7 @@ pub fn summary_csv(rows: &[SettingSummary]) -> String {
 
 /// Columns of fidelity_runs.csv (one row per run).
 pub const RUNS_HEADER: &str = "setting,seed,status,cpu_s,wall_s,settle_cpu_s,simulated_s,\
-particle_steps,dt_dem_s,dt_gas_s,substeps,me,lambda_per_s,dp_pa,message";
+particle_steps,dt_dem_s,dt_gas_s,substeps,me,lambda_per_s,dp_pa,me_fit,fit,message";
 
 pub fn runs_csv(settings: &[Setting], runs: &[Vec<RunOutcome>]) -> String {
     let opt = |x: Option<f64>| x.map_or(String::new(), |v| format!("{v:.5}"));
@@ -533,7 +561,7 @@ pub fn runs_csv(settings: &[Setting], runs: &[Vec<RunOutcome>]) -> String {
         for o in r {
             let _ = writeln!(
                 out,
-                "{},{},{},{:.3},{:.3},{:.3},{:.4},{},{:.4e},{:.4e},{},{},{},{},{}",
+                "{},{},{},{:.3},{:.3},{:.3},{:.4},{},{:.4e},{:.4e},{},{},{},{},{},{},{}",
                 csv_cell(&s.name),
                 o.seed,
                 o.status,
@@ -548,6 +576,8 @@ pub fn runs_csv(settings: &[Setting], runs: &[Vec<RunOutcome>]) -> String {
                 opt(o.me),
                 opt(o.lambda),
                 opt(o.dp),
+                opt(o.me_fit),
+                csv_cell(&o.fit),
                 csv_cell(&o.message)
             );
         }
@@ -775,7 +805,9 @@ fn read_runs(path: &Path, settings: &[Setting]) -> Result<Vec<Vec<RunOutcome>>> 
             me: opt(11),
             lambda: opt(12),
             dp: opt(13),
-            message: f[14].to_string(),
+            me_fit: opt(14),
+            fit: f[15].to_string(),
+            message: f[16].to_string(),
         });
     }
     Ok(runs)
@@ -856,7 +888,7 @@ pub fn fidelity(args: &FidelityArgs) -> Result<()> {
                         o.status,
                         o.cpu_s,
                         o.wall_s,
-                        o.me.map_or(String::new(), |m| format!(", Me = {m:.3}"))
+                        o.me.map_or(String::new(), |m| format!(", Me = {m:.3}, fit: {}", o.fit))
                     );
                     if let Ok(mut r) = results.lock() {
                         r[i].push(o);
