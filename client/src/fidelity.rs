@@ -4,8 +4,8 @@
 //! coarsened at a time, plus a few combined "fast" presets, for several seeds.
 //! For every setting the study records the cost (process-thread CPU time and
 //! wall time of the run after settling, particle-steps per second) and the
-//! relative error against the finest setting in the equilibrium mixing index
-//! Me, the mixing rate λ and the mean bed pressure drop Δp, next to the
+//! relative error against the finest setting in the mixing index Me (the
+//! mean Lacey index over the second half of the run), the fitted mixing rate λ and the mean bed pressure drop Δp, next to the
 //! seed-to-seed noise of the finest setting (see docs/fidelity.md).
 //!
 //! The noise band of a quantity q is 2·s·√(2/n)/|q̄_ref|, with s the sample
@@ -603,8 +603,8 @@ pub fn fidelity_svg(rows: &[SettingSummary], title: &str) -> String {
     let height = PANEL_H + 30.0 + 14.0 * failed.len() as f64;
     let mut svg = svg_open(width, height, width / 2.0, title);
     let labels = [
-        "Me (equilibrium mixing index)",
-        "λ (mixing rate)",
+        "Me (mean Lacey index, second half)",
+        "λ (mixing rate, fitted)",
         "Δp (mean bed pressure drop)",
     ];
     for (q, label) in labels.iter().enumerate() {
@@ -700,10 +700,16 @@ fn panel(svg: &mut String, rows: &[SettingSummary], q: usize, x_off: f64, label:
             100.0 * e
         );
     }
+    let reference_missing = rows.first().is_none_or(|r| !r.mean[q].is_finite());
     if pts.is_empty() {
+        let note = if reference_missing {
+            "no error: the reference fit did not converge"
+        } else {
+            "no setting has a value"
+        };
         let _ = writeln!(
             svg,
-            r##"<text x="{:.1}" y="{:.1}" text-anchor="middle" fill="#555">no setting has a value (no converged fit)</text>"##,
+            r##"<text x="{:.1}" y="{:.1}" text-anchor="middle" fill="#555">{note}</text>"##,
             (l + r) / 2.0,
             (t + b) / 2.0
         );
