@@ -3,8 +3,8 @@
 mod alloc;
 mod bench;
 mod bench_coupled;
-mod porosity_map;
 mod fidelity;
+mod porosity_map;
 mod remote;
 mod scaling;
 mod stability;
