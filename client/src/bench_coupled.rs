@@ -61,6 +61,13 @@ struct CoupledBench {
     share_gas_pressure: f64,
     share_gas_turbulence: f64,
     settle_wall_s: f64,
+    /// Gas steps timed, and wall ms per gas step (gas stage only).
+    gas_steps: u64,
+    ms_per_gas_step: f64,
+    /// Mean BiCGSTAB iterations per transport solve (u, v, k, ε) and the
+    /// solves that fell back to sparse LU, over the timed steps.
+    transport_iterations_per_solve: f64,
+    transport_direct_fallbacks: u64,
 }
 
 pub fn run(args: CoupledArgs) -> Result<()> {
@@ -94,6 +101,11 @@ pub fn run(args: CoupledArgs) -> Result<()> {
         }
         let (dem0, cpl0) = (sim.timers(), sim.coupling_timers());
         let gas0 = sim.coupling().map(|c| c.gas().timers()).unwrap_or_default();
+        let solves0 = sim
+            .coupling()
+            .map(|c| c.gas().transport_solves())
+            .unwrap_or_default();
+        let gas_steps0 = sim.coupling().map_or(0, |c| c.gas().steps());
         let cpu0 = crate::bench::process_cpu_seconds();
         let started = Instant::now();
         for _ in 0..steps {
@@ -103,6 +115,12 @@ pub fn run(args: CoupledArgs) -> Result<()> {
         let cpu = crate::bench::process_cpu_seconds() - cpu0;
         let (dem1, cpl1) = (sim.timers(), sim.coupling_timers());
         let gas1 = sim.coupling().map(|c| c.gas().timers()).unwrap_or_default();
+        let solves1 = sim
+            .coupling()
+            .map(|c| c.gas().transport_solves())
+            .unwrap_or_default();
+        let gas_steps = sim.coupling().map_or(0, |c| c.gas().steps()) - gas_steps0;
+        let transport_solves = (solves1.solves - solves0.solves).max(1);
 
         // The same particles, DEM only, holding the last fluid forces.
         let mut dem_scene = scene.clone();
@@ -150,6 +168,11 @@ pub fn run(args: CoupledArgs) -> Result<()> {
             share_gas_pressure: s(gas1.pressure - gas0.pressure),
             share_gas_turbulence: s(gas1.turbulence - gas0.turbulence),
             settle_wall_s: settle.wall_s,
+            gas_steps,
+            ms_per_gas_step: (cpl1.gas - cpl0.gas).as_secs_f64() * 1e3 / gas_steps.max(1) as f64,
+            transport_iterations_per_solve: (solves1.iterations - solves0.iterations) as f64
+                / transport_solves as f64,
+            transport_direct_fallbacks: solves1.direct_fallbacks - solves0.direct_fallbacks,
         })
     })?;
     if args.json {
@@ -181,6 +204,13 @@ pub fn run(args: CoupledArgs) -> Result<()> {
             100.0 * report.share_coupling,
             100.0 * report.share_porosity,
             100.0 * report.share_fluid_forces,
+        );
+        println!(
+            "  {} gas steps, {:.2} ms each; {:.1} BiCGSTAB iterations per transport solve, {} LU fallbacks",
+            report.gas_steps,
+            report.ms_per_gas_step,
+            report.transport_iterations_per_solve,
+            report.transport_direct_fallbacks
         );
     }
     Ok(())

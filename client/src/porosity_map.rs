@@ -44,9 +44,9 @@ impl PorosityGrid {
     pub fn full() -> PorosityGrid {
         PorosityGrid {
             cell_over_diameter: vec![1.0, 1.25, 1.5, 2.0, 3.0, 5.0],
-            u_over_umf: vec![1.5, 2.5],
+            u_over_umf: vec![1.5, 2.0],
             particles: 1500,
-            duration: 0.6,
+            duration: 0.8,
         }
     }
 

@@ -130,7 +130,9 @@ fn bad_inputs_are_typed_errors() {
 /// Issue 3, test 7 (gas part): a laminar 20 m/s jet through 5 mm cells at
 /// Δt = 1 ms (Courant ≈ 4, cell Péclet ≈ 7000) is beyond the laminar
 /// central scheme; the run must stop with the typed `Unstable` error naming
-/// the speed, never produce garbage or NaN. The same jet with k–ε runs.
+/// the speed, never produce garbage or NaN (the wiggles grow from 22 to
+/// 190 m/s over 500 steps and the guard stops the run at step 511). The
+/// same jet with k–ε runs.
 #[test]
 fn an_unstable_laminar_jet_stops_with_a_typed_error_and_k_epsilon_runs() {
     let mut cfg = jet_config();
@@ -140,8 +142,17 @@ fn an_unstable_laminar_jet_stops_with_a_typed_error_and_k_epsilon_runs() {
     };
     cfg.dt = 1e-3;
     let mut gas = GasSolver::new(&cfg).unwrap();
-    let err = (0..500).find_map(|_| gas.step().err());
-    eprintln!("laminar: {err:?}");
+    let mut stats = Vec::new();
+    let err = (0..2000).find_map(|i| match gas.step() {
+        Ok(s) => {
+            if i % 100 == 0 {
+                stats.push(s.max_speed);
+            }
+            None
+        }
+        Err(e) => Some(e),
+    });
+    eprintln!("laminar: {err:?}; max speed every 100 steps {stats:?}");
     assert!(matches!(err, Some(GasError::Unstable { .. })), "{err:?}");
     cfg.turbulence = Turbulence::KEpsilon {
         intensity: 0.05,

@@ -1,15 +1,19 @@
 //! Five-point sparse systems on a rectangular block of unknowns, and the
-//! faer direct solvers (sparse LU, sparse Cholesky) behind them. The sparsity
-//! pattern, its symbolic factorisation and the scratch memory are built once;
-//! each step only rewrites the values and refactors numerically.
+//! faer solvers behind them: Jacobi-preconditioned BiCGSTAB (van der Vorst
+//! 1992) warm-started from the last time step for the transport equations,
+//! with sparse LU as the fallback, and sparse Cholesky for the pressure. The
+//! sparsity pattern, its symbolic factorisations and the scratch memory are
+//! built once; each step only rewrites the values.
 
 use faer::dyn_stack::{MemBuffer, MemStack};
+use faer::matrix_free::bicgstab::{BicgParams, bicgstab, bicgstab_scratch};
+use faer::matrix_free::{IdentityPrecond, InitialGuessStatus};
 use faer::sparse::linalg::cholesky::{
     LltRef, SymbolicCholesky, SymmetricOrdering, factorize_symbolic_cholesky,
 };
 use faer::sparse::linalg::lu::{NumericLu, SymbolicLu, factorize_symbolic_lu};
 use faer::sparse::{SparseColMat, Triplet};
-use faer::{Conj, MatMut, Par, Side};
+use faer::{Conj, MatMut, MatRef, Par, Side};
 
 /// Slot of a neighbour in [`Stencil::pos`].
 pub(crate) const P: usize = 0;
@@ -100,14 +104,41 @@ impl Stencil {
             }
         }
     }
+
+    /// The diagonal entry of row `k`.
+    #[inline]
+    pub fn diagonal(&self, k: usize) -> f64 {
+        self.mat.val()[self.pos[k][P]]
+    }
 }
 
-/// Sparse LU (faer, supernodal/simplicial with COLAMD ordering) with the
-/// symbolic factorisation reused for every numeric refactorisation.
+/// Relative residual ‖b − A x‖ / ‖b‖ at which BiCGSTAB stops, −. Far below
+/// the discretisation error, and far below the 1e-3 … 1e-4 relative changes
+/// a time step makes in a field.
+pub(crate) const TRANSPORT_TOLERANCE: f64 = 1e-10;
+/// BiCGSTAB iterations before the direct solver takes over.
+const TRANSPORT_MAX_ITERS: usize = 200;
+
+/// A transport equation's (momentum, k, ε) linear solver: BiCGSTAB with a
+/// Jacobi preconditioner, started from the caller's guess (the field of the
+/// last step). The implicit transport matrices are diagonally dominant, so it
+/// converges in a few iterations where a numeric LU refactorisation of the
+/// banded matrix was ~90% of a gas step. If it does not converge within
+/// [`TRANSPORT_MAX_ITERS`], sparse LU (faer, COLAMD ordering, the symbolic
+/// factorisation built once) solves the system directly.
 pub(crate) struct LuSolver {
     symbolic: SymbolicLu<usize>,
     numeric: NumericLu<usize, f64>,
     buf: MemBuffer,
+    /// 1/diagonal of the current matrix (the preconditioner).
+    inv_diag: Vec<f64>,
+    /// The iterate.
+    x: Vec<f64>,
+    krylov: MemBuffer,
+    /// Iterative solves, their iterations in all, and LU fallbacks.
+    pub solves: u64,
+    pub iterations: u64,
+    pub fallbacks: u64,
 }
 
 impl LuSolver {
@@ -117,11 +148,71 @@ impl LuSolver {
         let req = symbolic
             .factorize_numeric_lu_scratch::<f64>(Par::Seq, Default::default())
             .or(symbolic.solve_in_place_scratch::<f64>(1, Par::Seq));
+        let n = st.mat.nrows();
+        let inv_diag = vec![1.0; n];
+        let krylov = MemBuffer::new(bicgstab_scratch(
+            faer::col::ColRef::from_slice(&inv_diag).as_diagonal(),
+            IdentityPrecond { dim: n },
+            st.mat.as_ref(),
+            1,
+            Par::Seq,
+        ));
         Ok(LuSolver {
             symbolic,
             numeric: NumericLu::new(),
             buf: MemBuffer::new(req),
+            inv_diag,
+            x: vec![0.0; n],
+            krylov,
+            solves: 0,
+            iterations: 0,
+            fallbacks: 0,
         })
+    }
+
+    /// The initial guess of the next [`LuSolver::solve`], to be filled by the
+    /// caller (the field of the last step).
+    pub fn guess_mut(&mut self) -> &mut [f64] {
+        &mut self.x
+    }
+
+    /// Solves `st.mat · x = rhs` from the guess in [`LuSolver::guess_mut`]
+    /// and overwrites `rhs` with the solution (BiCGSTAB; LU if that fails).
+    pub fn solve(&mut self, st: &Stencil, rhs: &mut [f64]) -> Result<(), String> {
+        let n = rhs.len();
+        for (k, d) in self.inv_diag.iter_mut().enumerate() {
+            *d = 1.0 / st.diagonal(k);
+        }
+        let params = BicgParams {
+            initial_guess: InitialGuessStatus::MaybeNonZero,
+            abs_tolerance: 0.0,
+            rel_tolerance: TRANSPORT_TOLERANCE,
+            max_iters: TRANSPORT_MAX_ITERS,
+            ..Default::default()
+        };
+        let outcome = bicgstab(
+            MatMut::from_column_major_slice_mut(&mut self.x, n, 1),
+            faer::col::ColRef::from_slice(&self.inv_diag).as_diagonal(),
+            IdentityPrecond { dim: n },
+            st.mat.as_ref(),
+            MatRef::from_column_major_slice(rhs, n, 1),
+            params,
+            |_| {},
+            Par::Seq,
+            MemStack::new(&mut self.krylov),
+        );
+        self.solves += 1;
+        match outcome {
+            Ok(info) if self.x.iter().all(|v| v.is_finite()) => {
+                self.iterations += info.iter_count as u64;
+                rhs.copy_from_slice(&self.x);
+                Ok(())
+            }
+            _ => {
+                self.fallbacks += 1;
+                self.factor_solve(st, rhs)
+            }
+        }
     }
 
     /// Factors `st.mat` and overwrites `rhs` with the solution.

@@ -143,6 +143,17 @@ pub struct GasTimers {
     pub turbulence: std::time::Duration,
 }
 
+/// Counts of the transport solves (see `linsys::LuSolver`).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct TransportSolves {
+    /// Linear solves of u, v, k and ε.
+    pub solves: u64,
+    /// BiCGSTAB iterations over all converged solves.
+    pub iterations: u64,
+    /// Solves that fell back to the sparse LU (no convergence).
+    pub direct_fallbacks: u64,
+}
+
 /// The gas state on the MAC grid and the solver machinery.
 pub struct GasSolver {
     timers: GasTimers,
@@ -438,6 +449,17 @@ impl GasSolver {
     /// Wall time per stage of [`GasSolver::step`] so far.
     pub fn timers(&self) -> GasTimers {
         self.timers
+    }
+
+    /// How the transport equations (u, v, k, ε) were solved so far.
+    pub fn transport_solves(&self) -> TransportSolves {
+        let mut t = TransportSolves::default();
+        for s in [&self.lu_u, &self.lu_v, &self.lu_c] {
+            t.solves += s.solves;
+            t.iterations += s.iterations;
+            t.direct_fallbacks += s.fallbacks;
+        }
+        t
     }
 
     /// The grid.

@@ -229,11 +229,12 @@ impl GasSolver {
                 self.rhs_c[c] = b;
             }
         }
-        self.lu_c.factor_solve(&self.st_c, &mut self.rhs_c)?;
         let target = match field {
             Field::K => &mut self.k,
             Field::Dissipation => &mut self.diss,
         };
+        self.lu_c.guess_mut().copy_from_slice(target);
+        self.lu_c.solve(&self.st_c, &mut self.rhs_c)?;
         for (t, x) in target.iter_mut().zip(&self.rhs_c) {
             *t = (*t + RELAX * (x - *t)).max(FLOOR);
         }
