@@ -5,9 +5,11 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result, bail};
 use nalgebra::{DMatrix, DVector};
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 use spout_server::artifacts::{ChartSeries, chart_svg};
-use spout_solver::mixing::{Correlation, SweepRow, fit_correlation};
+use spout_solver::mixing::{
+    Correlation, DataRanges, SeparableForm, SweepRow, design_separable, fit_correlation,
+};
 
 /// The correlation form `spout correlate` fits.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, clap::ValueEnum)]
@@ -27,7 +29,7 @@ pub enum CorrelationForm {
 pub const POWER_FORM: &str = "Me = a * rho_star^b * d_star^c * ar^e * (u_star - 1)^f";
 
 /// Parameters of [`POWER_FORM`] (all −).
-#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct PowerParams {
     pub a: f64,
     pub b: f64,
@@ -48,7 +50,7 @@ impl PowerParams {
 }
 
 /// A fitted [`POWER_FORM`] (`correlation_power.json`).
-#[derive(Debug, Clone, PartialEq, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct PowerCorrelation {
     pub form: String,
     pub parameters: PowerParams,
@@ -62,6 +64,17 @@ pub struct PowerCorrelation {
     /// Residual standard deviation of ln Me (≈ relative error of Me), −.
     pub residual_std_log: f64,
     pub rows: usize,
+    /// The fitted rows' ranges (for `spout design`'s extrapolation warning;
+    /// absent in files written before it was added).
+    #[serde(default)]
+    pub ranges: Option<DataRanges>,
+}
+
+/// [min, max] of the values.
+fn span(values: impl Iterator<Item = f64>) -> [f64; 2] {
+    values.fold([f64::INFINITY, f64::NEG_INFINITY], |[lo, hi], v| {
+        [lo.min(v), hi.max(v)]
+    })
 }
 
 /// Fits [`POWER_FORM`] by ordinary least squares of ln Me on
@@ -133,6 +146,13 @@ pub fn fit_power(rows: &[SweepRow]) -> Result<PowerCorrelation> {
         },
         r2: 1.0 - ssr / sst,
         r2_log: 1.0 - ssr_log / sst_log,
+        ranges: Some(DataRanges {
+            rho_star: span(rows.iter().map(|r| r.rho_star)),
+            d_star: span(rows.iter().map(|r| r.d_star)),
+            u_star: span(rows.iter().map(|r| r.u_star)),
+            ar: span(rows.iter().map(|r| r.ar)),
+            me: span(rows.iter().map(|r| r.me)),
+        }),
         residual_std_log: s2.sqrt(),
         rows: n,
     })
@@ -315,7 +335,7 @@ pub struct DesignArgs {
     /// Target equilibrium Lacey index, in (0, 1].
     #[arg(long)]
     pub target_me: f64,
-    /// correlation.json written by `spout correlate`.
+    /// correlation.json or correlation_power.json written by `spout correlate`.
     #[arg(long)]
     pub correlation: PathBuf,
     /// Diameter ratio d_jetsam/d_flotsam.
@@ -335,22 +355,54 @@ pub struct DesignArgs {
     pub json: bool,
 }
 
+/// The inverse design of a power-law correlation (separable in ρ* and AR
+/// like the saturating form, so the same closed-form roots apply).
+pub fn power_design(
+    power: &PowerCorrelation,
+    args: &DesignArgs,
+) -> Result<spout_solver::mixing::Design, spout_solver::mixing::MixingError> {
+    let p = power.parameters;
+    design_separable(
+        &SeparableForm {
+            predict: &|r, d, u, a| p.predict(r, d, u, a),
+            rho_exponent: p.b,
+            ar_exponent: p.e,
+            ranges: power.ranges.as_ref(),
+        },
+        args.target_me,
+        args.d_star,
+        args.u_star,
+        args.ar,
+        args.rho_star,
+    )
+}
+
 /// `spout design --target-me … --correlation FILE --d-star … --u-star … --ar …`.
 pub fn design(args: &DesignArgs) -> Result<()> {
     let path = &args.correlation;
     let text =
         std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
-    let correlation: Correlation = serde_json::from_str(&text)
-        .with_context(|| format!("{} is not a correlation.json", path.display()))?;
-    let d = correlation
-        .design(
+    // Either form: correlation.json (saturating) or correlation_power.json.
+    let d = match serde_json::from_str::<Correlation>(&text) {
+        Ok(correlation) => correlation.design(
             args.target_me,
             args.d_star,
             args.u_star,
             args.ar,
             args.rho_star,
-        )
-        .context("inverse design")?;
+        ),
+        Err(saturating) => {
+            let power: PowerCorrelation = serde_json::from_str(&text).with_context(|| {
+                format!(
+                    "{} is neither a correlation.json ({saturating}) nor a \
+                     correlation_power.json",
+                    path.display()
+                )
+            })?;
+            power_design(&power, args)
+        }
+    }
+    .context("inverse design")?;
     if args.json {
         println!("{}", serde_json::to_string_pretty(&d)?);
         return Ok(());
@@ -468,5 +520,28 @@ mod tests {
         // A constant column is refused.
         let flat: Vec<SweepRow> = rows.iter().map(|r| SweepRow { ar: 1.0, ..*r }).collect();
         assert!(fit_power(&flat).is_err());
+
+        // The inverse design on the fitted power law (issue 4, test 3's
+        // criterion): the largest rho* predicts the target within 0.005,
+        // and the AR bound does too; the file round-trips through JSON.
+        let text = serde_json::to_string(&fit).expect("serializes");
+        let back: PowerCorrelation = serde_json::from_str(&text).expect("reads back");
+        let args = DesignArgs {
+            target_me: 0.5,
+            correlation: PathBuf::new(),
+            d_star: 1.0,
+            u_star: 2.0,
+            ar: 0.7,
+            rho_star: None,
+            json: true,
+        };
+        let d = power_design(&back, &args).expect("designs");
+        let rho = d.rho_star.max.expect("b < 0: a largest rho*");
+        let me = back.parameters.predict(rho, 1.0, 2.0, 0.7);
+        assert!((me - 0.5).abs() < 0.005, "Me at rho* {rho} = {me}");
+        let ar_min = d.ar.min.expect("e > 0: a smallest AR");
+        let me = back.parameters.predict(d.ar_at_rho_star, 1.0, 2.0, ar_min);
+        assert!((me - 0.5).abs() < 0.005, "Me at AR {ar_min} = {me}");
+        assert!(d.within_data, "{d:?}");
     }
 }

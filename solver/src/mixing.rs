@@ -863,74 +863,114 @@ impl Correlation {
         ar: f64,
         rho_star: Option<f64>,
     ) -> Result<Design, MixingError> {
-        if !(target_me.is_finite() && target_me > 0.0 && target_me <= 1.0) {
-            return Err(MixingError::Data(format!(
-                "the target Me must lie in (0, 1], got {target_me}"
-            )));
-        }
-        for (name, v) in [("d_star", d_star), ("ar", ar)] {
-            if !(v.is_finite() && v > 0.0) {
-                return Err(MixingError::Data(format!("{name} must be > 0, got {v}")));
-            }
-        }
-        if !(u_star.is_finite() && u_star > 1.0) {
-            return Err(MixingError::Data(format!(
-                "u_star must be > 1 (a fluidized bed), got {u_star}"
-            )));
-        }
-        if let Some(r) = rho_star
-            && !(r.is_finite() && r > 0.0)
-        {
-            return Err(MixingError::Data(format!("rho_star must be > 0, got {r}")));
-        }
         let p = &self.parameters;
-        let reach = |base: f64, exponent: f64| -> Reach {
-            // Me(x) = base·x^exponent ≥ target.
-            if !(base.is_finite() && base > 0.0) {
-                return Reach {
-                    min: None,
-                    max: None,
-                    none: true,
-                };
-            }
-            if exponent == 0.0 {
-                let all = base >= target_me;
-                return Reach {
-                    min: None,
-                    max: None,
-                    none: !all,
-                };
-            }
-            let root = (target_me / base).powf(1.0 / exponent);
-            if exponent < 0.0 {
-                Reach {
-                    min: None,
-                    max: Some(root),
-                    none: false,
-                }
-            } else {
-                Reach {
-                    min: Some(root),
-                    max: None,
-                    none: false,
-                }
-            }
-        };
-        let rho = reach(p.predict(1.0, d_star, u_star, ar), p.b);
-        let rho_for_ar = rho_star.or(rho.max).or(rho.min).unwrap_or(1.0);
-        let ar_reach = reach(p.predict(rho_for_ar, d_star, u_star, 1.0), p.e);
-        let inside = |v: Option<f64>, [lo, hi]: [f64; 2]| v.is_none_or(|v| v >= lo && v <= hi);
-        let within_data = inside(rho.max, self.ranges.rho_star)
-            && inside(rho.min, self.ranges.rho_star)
-            && inside(ar_reach.max, self.ranges.ar)
-            && inside(ar_reach.min, self.ranges.ar);
-        Ok(Design {
+        design_separable(
+            &SeparableForm {
+                predict: &|r, d, u, a| p.predict(r, d, u, a),
+                rho_exponent: p.b,
+                ar_exponent: p.e,
+                ranges: Some(&self.ranges),
+            },
             target_me,
-            predicted_me_at_rho_star_max: rho.max.map(|r| p.predict(r, d_star, u_star, ar)),
-            rho_star: rho,
-            ar: ar_reach,
-            ar_at_rho_star: rho_for_ar,
-            within_data,
-        })
+            d_star,
+            u_star,
+            ar,
+            rho_star,
+        )
     }
+}
+
+/// A correlation that is a power law in ρ* and in AR (Me = C·ρ*^b·AR^e with C
+/// depending on d* and u* only): the saturating form above and
+/// `spout correlate --form power`'s a·ρ*^b·d*^c·AR^e·(u* − 1)^f.
+pub struct SeparableForm<'a> {
+    /// Me predicted for (ρ*, d*, u*, AR), −.
+    pub predict: &'a dyn Fn(f64, f64, f64, f64) -> f64,
+    /// The exponents b of ρ* and e of AR, −.
+    pub rho_exponent: f64,
+    pub ar_exponent: f64,
+    /// The fitted data's ranges (`None`: unknown, every bound counts as inside).
+    pub ranges: Option<&'a DataRanges>,
+}
+
+/// The inverse design of a [`SeparableForm`] (see [`Correlation::design`]).
+pub fn design_separable(
+    form: &SeparableForm<'_>,
+    target_me: f64,
+    d_star: f64,
+    u_star: f64,
+    ar: f64,
+    rho_star: Option<f64>,
+) -> Result<Design, MixingError> {
+    if !(target_me.is_finite() && target_me > 0.0 && target_me <= 1.0) {
+        return Err(MixingError::Data(format!(
+            "the target Me must lie in (0, 1], got {target_me}"
+        )));
+    }
+    for (name, v) in [("d_star", d_star), ("ar", ar)] {
+        if !(v.is_finite() && v > 0.0) {
+            return Err(MixingError::Data(format!("{name} must be > 0, got {v}")));
+        }
+    }
+    if !(u_star.is_finite() && u_star > 1.0) {
+        return Err(MixingError::Data(format!(
+            "u_star must be > 1 (a fluidized bed), got {u_star}"
+        )));
+    }
+    if let Some(r) = rho_star
+        && !(r.is_finite() && r > 0.0)
+    {
+        return Err(MixingError::Data(format!("rho_star must be > 0, got {r}")));
+    }
+    let predict = form.predict;
+    let reach = |base: f64, exponent: f64| -> Reach {
+        // Me(x) = base·x^exponent ≥ target.
+        if !(base.is_finite() && base > 0.0) {
+            return Reach {
+                min: None,
+                max: None,
+                none: true,
+            };
+        }
+        if exponent == 0.0 {
+            let all = base >= target_me;
+            return Reach {
+                min: None,
+                max: None,
+                none: !all,
+            };
+        }
+        let root = (target_me / base).powf(1.0 / exponent);
+        if exponent < 0.0 {
+            Reach {
+                min: None,
+                max: Some(root),
+                none: false,
+            }
+        } else {
+            Reach {
+                min: Some(root),
+                max: None,
+                none: false,
+            }
+        }
+    };
+    let rho = reach(predict(1.0, d_star, u_star, ar), form.rho_exponent);
+    let rho_for_ar = rho_star.or(rho.max).or(rho.min).unwrap_or(1.0);
+    let ar_reach = reach(predict(rho_for_ar, d_star, u_star, 1.0), form.ar_exponent);
+    let inside = |v: Option<f64>, [lo, hi]: [f64; 2]| v.is_none_or(|v| v >= lo && v <= hi);
+    let within_data = form.ranges.is_none_or(|r| {
+        inside(rho.max, r.rho_star)
+            && inside(rho.min, r.rho_star)
+            && inside(ar_reach.max, r.ar)
+            && inside(ar_reach.min, r.ar)
+    });
+    Ok(Design {
+        target_me,
+        predicted_me_at_rho_star_max: rho.max.map(|r| predict(r, d_star, u_star, ar)),
+        rho_star: rho,
+        ar: ar_reach,
+        ar_at_rho_star: rho_for_ar,
+        within_data,
+    })
 }
