@@ -15,7 +15,7 @@ use spout_solver::{Case, Simulation};
 use crate::stability::{MapChart, MapPoint, Outcome, map_svg};
 
 /// Spheres of 2 mm glass in a 0.03 × 0.015 m slab (the bed of the
-/// fluidized-bed coupling test), 0.45 m tall so that slugs at 2.5 u_mf stay in.
+/// fluidized-bed coupling test), 0.45 m tall so that its slugs stay in.
 const DIAMETER: f64 = 0.002;
 const DENSITY: f64 = 2500.0;
 const WIDTH: f64 = 0.03;
@@ -64,7 +64,8 @@ impl PorosityGrid {
 #[derive(Debug, Clone)]
 pub struct PorosityPoint {
     pub requested: f64,
-    /// Cell width / particle diameter after rounding the counts.
+    /// Smaller cell side / particle diameter after rounding the counts (what
+    /// validation checks).
     pub cell_over_diameter: f64,
     pub cells: [usize; 2],
     pub u_over_umf: f64,
@@ -131,7 +132,7 @@ pub fn porosity_point(grid: &PorosityGrid, u_star: f64, ratio: f64) -> Result<Po
     let coupling = sim.coupling();
     let mut point = PorosityPoint {
         requested: ratio,
-        cell_over_diameter: WIDTH / nx as f64 / DIAMETER,
+        cell_over_diameter: (WIDTH / nx as f64).min(HEIGHT / ny as f64) / DIAMETER,
         cells: [nx, ny],
         u_over_umf: u_star,
         accepted,

@@ -889,7 +889,8 @@ pub struct SeparableForm<'a> {
     /// The exponents b of ρ* and e of AR, −.
     pub rho_exponent: f64,
     pub ar_exponent: f64,
-    /// The fitted data's ranges (`None`: unknown, every bound counts as inside).
+    /// The fitted data's ranges (`None`: unknown, and the design then
+    /// reports `within_data = false`: it cannot say it is not an extrapolation).
     pub ranges: Option<&'a DataRanges>,
 }
 
@@ -959,7 +960,7 @@ pub fn design_separable(
     let rho_for_ar = rho_star.or(rho.max).or(rho.min).unwrap_or(1.0);
     let ar_reach = reach(predict(rho_for_ar, d_star, u_star, 1.0), form.ar_exponent);
     let inside = |v: Option<f64>, [lo, hi]: [f64; 2]| v.is_none_or(|v| v >= lo && v <= hi);
-    let within_data = form.ranges.is_none_or(|r| {
+    let within_data = form.ranges.is_some_and(|r| {
         inside(rho.max, r.rho_star)
             && inside(rho.min, r.rho_star)
             && inside(ar_reach.max, r.ar)

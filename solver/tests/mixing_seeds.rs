@@ -22,7 +22,8 @@
 //! as `spout sweep`'s `m_late`). Seed spread = the sample standard deviation
 //! of the late M over the seeds of one ρ* (the definition of `me_spread` in
 //! `spout sweep`'s summary); the gap between the seed means of ρ* = 1.5 and
-//! 3 must exceed the larger of their two spreads. (With three seeds the
+//! 3 must exceed the larger of their two spreads, and twice the standard
+//! error of the difference of the means. (With three seeds the
 //! range max − min is a noisier estimate: one seed of ρ* = 3 mixing better
 //! than the other two made it exceed the gap after the gas solver's change
 //! from LU to BiCGSTAB moved every run's round-off.)
@@ -120,6 +121,14 @@ fn heavier_jetsam_settles_less_mixed_than_the_seed_noise() {
         assert!(*m > 0.8, "equal species, seed {s}: late M = {m:.3}");
     }
     let gap = mean(&mid) - mean(&heavy);
+    // Also twice the standard error of the difference of the two means
+    // (√(s₁²/n + s₂²/n)): the gap is not seed noise at about the 95% level.
+    let n = SEEDS.len() as f64;
+    let std_err = (spread(&mid).powi(2) / n + spread(&heavy).powi(2) / n).sqrt();
+    assert!(
+        gap > 2.0 * std_err,
+        "rho* = 3 vs 1.5: gap {gap:.3} is within twice its standard error {std_err:.3}"
+    );
     let spread = spread(&mid).max(spread(&heavy));
     assert!(
         gap > spread,

@@ -126,7 +126,7 @@ const TRANSPORT_MAX_ITERS: usize = 200;
 /// banded matrix was ~90% of a gas step. If it does not converge within
 /// [`TRANSPORT_MAX_ITERS`], sparse LU (faer, COLAMD ordering, the symbolic
 /// factorisation built once) solves the system directly.
-pub(crate) struct LuSolver {
+pub(crate) struct TransportSolver {
     symbolic: SymbolicLu<usize>,
     numeric: NumericLu<usize, f64>,
     buf: MemBuffer,
@@ -141,7 +141,7 @@ pub(crate) struct LuSolver {
     pub fallbacks: u64,
 }
 
-impl LuSolver {
+impl TransportSolver {
     pub fn new(st: &Stencil) -> Result<Self, String> {
         let symbolic = factorize_symbolic_lu(st.mat.symbolic(), Default::default())
             .map_err(|e| format!("symbolic LU: {e:?}"))?;
@@ -157,7 +157,7 @@ impl LuSolver {
             1,
             Par::Seq,
         ));
-        Ok(LuSolver {
+        Ok(TransportSolver {
             symbolic,
             numeric: NumericLu::new(),
             buf: MemBuffer::new(req),
@@ -170,18 +170,26 @@ impl LuSolver {
         })
     }
 
-    /// The initial guess of the next [`LuSolver::solve`], to be filled by the
+    /// The initial guess of the next [`TransportSolver::solve`], to be filled by the
     /// caller (the field of the last step).
     pub fn guess_mut(&mut self) -> &mut [f64] {
         &mut self.x
     }
 
-    /// Solves `st.mat · x = rhs` from the guess in [`LuSolver::guess_mut`]
+    /// Solves `st.mat · x = rhs` from the guess in [`TransportSolver::guess_mut`]
     /// and overwrites `rhs` with the solution (BiCGSTAB; LU if that fails).
     pub fn solve(&mut self, st: &Stencil, rhs: &mut [f64]) -> Result<(), String> {
         let n = rhs.len();
         for (k, d) in self.inv_diag.iter_mut().enumerate() {
             *d = 1.0 / st.diagonal(k);
+        }
+        // A non-finite value would make the stopping test NaN (200 useless
+        // iterations): such a system goes to the direct solver, as before.
+        let finite = |v: &[f64]| v.iter().all(|x| x.is_finite());
+        if !(finite(rhs) && finite(&self.inv_diag) && finite(&self.x)) {
+            self.solves += 1;
+            self.fallbacks += 1;
+            return self.factor_solve(st, rhs);
         }
         let params = BicgParams {
             initial_guess: InitialGuessStatus::MaybeNonZero,
@@ -303,5 +311,66 @@ impl LltSolver {
             Par::Seq,
             MemStack::new(&mut self.buf),
         );
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A diagonally dominant, non-symmetric five-point system like an
+    /// implicit transport step (a_P = Σ a_nb + a large transient term, the
+    /// convection making W/E and S/N unequal).
+    fn system(ni: usize, nj: usize) -> (Stencil, Vec<f64>) {
+        let mut st = Stencil::new(ni, nj).expect("pattern");
+        let rhs = (0..ni * nj)
+            .map(|k| (k as f64 * 0.37).sin() + 1.0)
+            .collect();
+        for k in 0..ni * nj {
+            let (i, j) = (k % ni, k / ni);
+            let w = if i > 0 {
+                1.0 + 0.3 * (k % 3) as f64
+            } else {
+                0.0
+            };
+            let e = if i + 1 < ni { 0.4 } else { 0.0 };
+            let so = if j > 0 { 0.9 } else { 0.0 };
+            let n = if j + 1 < nj {
+                0.2 + 0.1 * (k % 5) as f64
+            } else {
+                0.0
+            };
+            st.set_row(k, [w + e + so + n + 2.0, w, e, so, n]);
+        }
+        (st, rhs)
+    }
+
+    #[test]
+    fn bicgstab_agrees_with_lu_and_falls_back_on_non_finite_input() {
+        let (st, rhs) = system(12, 9);
+        let mut direct = rhs.clone();
+        TransportSolver::new(&st)
+            .expect("solver")
+            .factor_solve(&st, &mut direct)
+            .expect("LU");
+        let mut solver = TransportSolver::new(&st).expect("solver");
+        solver.guess_mut().fill(0.0);
+        let mut iterative = rhs.clone();
+        solver.solve(&st, &mut iterative).expect("BiCGSTAB");
+        let scale = direct.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+        for (a, b) in iterative.iter().zip(&direct) {
+            assert!((a - b).abs() <= 1e-8 * scale, "{a} vs {b}");
+        }
+        assert_eq!((solver.solves, solver.fallbacks), (1, 0));
+        assert!(solver.iterations > 0);
+
+        // A NaN guess goes straight to the direct solver, which still solves.
+        solver.guess_mut().fill(f64::NAN);
+        let mut again = rhs.clone();
+        solver.solve(&st, &mut again).expect("LU fallback");
+        assert_eq!(solver.fallbacks, 1);
+        for (a, b) in again.iter().zip(&direct) {
+            assert_eq!(a, b);
+        }
     }
 }

@@ -29,7 +29,7 @@ pub use grid::Grid;
 pub use state::GasState;
 pub use turbulence::Turbulence;
 
-use linsys::{LltSolver, LuSolver, Stencil};
+use linsys::{LltSolver, Stencil, TransportSolver};
 
 /// Parameters of a stand-alone gas solve.
 #[derive(Debug, Clone, PartialEq)]
@@ -143,7 +143,7 @@ pub struct GasTimers {
     pub turbulence: std::time::Duration,
 }
 
-/// Counts of the transport solves (see `linsys::LuSolver`).
+/// Counts of the transport solves (see `linsys::TransportSolver`).
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
 pub struct TransportSolves {
     /// Linear solves of u, v, k and ε.
@@ -213,10 +213,10 @@ pub struct GasSolver {
     st_v: Stencil,
     st_p: Stencil,
     st_c: Stencil,
-    lu_u: LuSolver,
-    lu_v: LuSolver,
+    lu_u: TransportSolver,
+    lu_v: TransportSolver,
     llt_p: LltSolver,
-    lu_c: LuSolver,
+    lu_c: TransportSolver,
 }
 
 fn config_error(field: &'static str, message: impl Into<String>) -> GasError {
@@ -326,11 +326,11 @@ impl GasSolver {
         let st_u = Stencil::new(nx - 1, ny).map_err(setup_error)?;
         let st_v = Stencil::new(nx, ny - 1).map_err(setup_error)?;
         let st_p = Stencil::new(nx, ny).map_err(setup_error)?;
-        let lu_u = LuSolver::new(&st_u).map_err(setup_error)?;
-        let lu_v = LuSolver::new(&st_v).map_err(setup_error)?;
+        let lu_u = TransportSolver::new(&st_u).map_err(setup_error)?;
+        let lu_v = TransportSolver::new(&st_v).map_err(setup_error)?;
         let llt_p = LltSolver::new(&st_p).map_err(setup_error)?;
         let st_c = Stencil::new(nx, ny).map_err(setup_error)?;
-        let lu_c = LuSolver::new(&st_c).map_err(setup_error)?;
+        let lu_c = TransportSolver::new(&st_c).map_err(setup_error)?;
         let mut v = vec![0.0; nv];
         let v_in = boundary::inlet_velocities(&cfg.inlet, &grid);
         for (i, vin) in v_in.iter().enumerate() {

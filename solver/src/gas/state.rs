@@ -3,8 +3,9 @@
 //! step to the next (velocities, pressure, porosities, the particle
 //! reaction, k–ε fields and the work arrays), and the step counters. The
 //! sparse-matrix machinery is not stored: it is rebuilt from the
-//! configuration, and its numeric factorisations are recomputed from the
-//! same matrix values, so a restored solver continues bit for bit.
+//! configuration, its numeric factorisations are recomputed from the same
+//! matrix values, and the iterative transport solves start from the stored
+//! fields, so a restored solver continues bit for bit.
 
 use serde::{Deserialize, Serialize};
 
