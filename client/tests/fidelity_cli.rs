@@ -113,10 +113,16 @@ fn the_quick_fidelity_study_writes_one_row_per_setting_and_a_true_pareto_front()
                 assert!(!flag, "{q}: a setting without a value is on the front");
                 continue;
             };
+            // The CSV rounds the figures the tool compared at full
+            // precision: a domination that rests on a tie after rounding
+            // is undecidable here, every other one is checked.
             let dominated = pts
                 .iter()
                 .any(|&(_, c2, e2)| c2 <= c && e2 <= e && (c2 < c || e2 < e));
-            assert_eq!(flag, !dominated, "{q}: {}", r["setting"]);
+            let strictly = pts.iter().any(|&(_, c2, e2)| c2 < c && e2 < e);
+            if strictly || !dominated {
+                assert_eq!(flag, !dominated, "{q}: {}", r["setting"]);
+            }
             fronts += usize::from(flag);
         }
     }
