@@ -387,7 +387,18 @@ fn load_bed(path: &Path, scene: &Scene) -> Option<(Particles, SettleReport)> {
 
 /// User + system CPU time of this process, s (from /proc/self/stat; 0 elsewhere).
 pub(crate) fn process_cpu_seconds() -> f64 {
-    let Ok(stat) = std::fs::read_to_string("/proc/self/stat") else {
+    cpu_seconds_from_stat("/proc/self/stat")
+}
+
+/// User + system CPU time of the calling thread, s (from
+/// /proc/thread-self/stat; 0 elsewhere).
+pub(crate) fn thread_cpu_seconds() -> f64 {
+    cpu_seconds_from_stat("/proc/thread-self/stat")
+}
+
+/// utime + stime of a /proc `stat` file, s (0 if it cannot be read).
+fn cpu_seconds_from_stat(path: &str) -> f64 {
+    let Ok(stat) = std::fs::read_to_string(path) else {
         return 0.0;
     };
     // Fields after the parenthesised command name; utime and stime are 14 and 15.

@@ -229,24 +229,7 @@ pub struct RunOutcome {
     pub dp: Option<f64>,
 }
 
-/// CPU time of the calling thread, s (Linux /proc; 0 elsewhere).
-fn thread_cpu_seconds() -> f64 {
-    let Ok(stat) = std::fs::read_to_string("/proc/thread-self/stat") else {
-        return 0.0;
-    };
-    let Some(rest) = stat.rsplit(')').next() else {
-        return 0.0;
-    };
-    let fields: Vec<&str> = rest.split_whitespace().collect();
-    // utime and stime are fields 14 and 15, i.e. 11 and 12 after the name.
-    let ticks = |i: usize| {
-        fields
-            .get(i)
-            .and_then(|f| f.parse::<f64>().ok())
-            .unwrap_or(0.0)
-    };
-    (ticks(11) + ticks(12)) / 100.0
-}
+use crate::bench::thread_cpu_seconds;
 
 /// Runs one setting with one seed on a one-thread pool, timing the settling
 /// and the run separately.

@@ -286,13 +286,25 @@ pub fn correlate(table: &Path, out: &Path, form: CorrelationForm) -> Result<()> 
         "  R² = {:.5}, residual std = {:.5}, {} rows",
         fit.r2, fit.residual_std, fit.rows
     );
+    write_fit(
+        out,
+        ("correlation.json", &serde_json::to_string_pretty(&fit)?),
+        ("parity.svg", &parity_svg(&fit, &rows)),
+    )
+}
+
+/// Writes a fit's JSON and its parity chart into `out` (created if missing).
+fn write_fit(
+    out: &Path,
+    (json_name, json): (&str, &str),
+    (svg_name, svg): (&str, &str),
+) -> Result<()> {
     std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
-    let json_path = out.join("correlation.json");
-    std::fs::write(&json_path, serde_json::to_string_pretty(&fit)? + "\n")
+    let json_path = out.join(json_name);
+    std::fs::write(&json_path, format!("{json}\n"))
         .with_context(|| format!("writing {}", json_path.display()))?;
-    let svg_path = out.join("parity.svg");
-    std::fs::write(&svg_path, parity_svg(&fit, &rows))
-        .with_context(|| format!("writing {}", svg_path.display()))?;
+    let svg_path = out.join(svg_name);
+    std::fs::write(&svg_path, svg).with_context(|| format!("writing {}", svg_path.display()))?;
     eprintln!("wrote {} and {}", json_path.display(), svg_path.display());
     Ok(())
 }
@@ -314,19 +326,18 @@ fn correlate_power(rows: &[SweepRow], out: &Path) -> Result<()> {
         "  R² = {:.5} (of ln Me: {:.5}), residual std of ln Me = {:.5}, {} rows",
         fit.r2, fit.r2_log, fit.residual_std_log, fit.rows
     );
-    std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
-    let json_path = out.join("correlation_power.json");
-    std::fs::write(&json_path, serde_json::to_string_pretty(&fit)? + "\n")
-        .with_context(|| format!("writing {}", json_path.display()))?;
     let points: Vec<[f64; 2]> = rows
         .iter()
         .map(|r| [r.me, p.predict(r.rho_star, r.d_star, r.u_star, r.ar)])
         .collect();
-    let svg_path = out.join("parity_power.svg");
-    std::fs::write(&svg_path, parity_chart(&points, fit.r2))
-        .with_context(|| format!("writing {}", svg_path.display()))?;
-    eprintln!("wrote {} and {}", json_path.display(), svg_path.display());
-    Ok(())
+    write_fit(
+        out,
+        (
+            "correlation_power.json",
+            &serde_json::to_string_pretty(&fit)?,
+        ),
+        ("parity_power.svg", &parity_chart(&points, fit.r2)),
+    )
 }
 
 /// Arguments of `spout design`.
