@@ -77,16 +77,13 @@ impl Coupling {
         macro_rules! put {
             ($($f:ident),*) => {
                 $(
-                    let (name, values) = (names.next(), fields.next());
-                    if let (Some(name), Some(values)) = (name, values) {
-                        if values.len() != self.$f.len() {
-                            return Err(GasError::Input(format!(
-                                "coupling state array {name} has {} values, the coupling {}",
-                                values.len(),
-                                self.$f.len()
-                            )));
-                        }
-                        self.$f = values;
+                    if let (Some(name), Some(values)) = (names.next(), fields.next()) {
+                        crate::gas::state::put_array(
+                            ("coupling", "coupling"),
+                            name,
+                            &mut self.$f,
+                            values,
+                        )?;
                     }
                 )*
             };

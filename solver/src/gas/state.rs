@@ -74,16 +74,8 @@ impl GasSolver {
         macro_rules! put {
             ($($f:ident),*) => {
                 $(
-                    let (name, values) = (names.next(), fields.next());
-                    if let (Some(name), Some(values)) = (name, values) {
-                        if values.len() != self.$f.len() {
-                            return Err(GasError::Input(format!(
-                                "gas state array {name} has {} values, the solver {}",
-                                values.len(),
-                                self.$f.len()
-                            )));
-                        }
-                        self.$f = values;
+                    if let (Some(name), Some(values)) = (names.next(), fields.next()) {
+                        put_array(("gas", "solver"), name, &mut self.$f, values)?;
                     }
                 )*
             };
@@ -94,4 +86,23 @@ impl GasSolver {
         self.particle_speed = state.particle_speed;
         Ok(())
     }
+}
+
+/// Restores one state array into `dst` if the lengths agree; `owner` names
+/// the state and its holder in the error ("gas", "solver").
+pub(crate) fn put_array(
+    (state, holder): (&str, &str),
+    name: &str,
+    dst: &mut Vec<f64>,
+    values: Vec<f64>,
+) -> Result<(), GasError> {
+    if values.len() != dst.len() {
+        return Err(GasError::Input(format!(
+            "{state} state array {name} has {} values, the {holder} {}",
+            values.len(),
+            dst.len()
+        )));
+    }
+    *dst = values;
+    Ok(())
 }
