@@ -354,6 +354,9 @@ fn simulate(args: &Yue2020Args) -> Result<bool> {
     if args.resume && sim.progress().is_some() {
         observer.last_checkpoint = Some(Instant::now());
     }
+    if !sim.is_settled() && !settle_in_chunks(&mut sim, &mut observer, &pool)? {
+        return Ok(false);
+    }
     let result = pool.install(|| sim.run(&mut observer));
     let result = match result {
         Ok(r) => r,
@@ -390,6 +393,52 @@ fn simulate(args: &Yue2020Args) -> Result<bool> {
         args.run_dir.display()
     );
     Ok(true)
+}
+
+/// Settles the bed in chunks of about `--checkpoint-every` wall seconds with
+/// a checkpoint after each (settling 175,800 beads takes the better part of
+/// an hour on 2 cores, and a kill must not lose it; the solver's settling
+/// report and time budget count over all chunks). `false` when stopped
+/// (Ctrl-C / SIGTERM) before the bed came to rest: the checkpoint then holds
+/// the partly settled bed and `--resume` settles on from it.
+fn settle_in_chunks(
+    sim: &mut Simulation,
+    observer: &mut RunObserver,
+    pool: &rayon::ThreadPool,
+) -> Result<bool> {
+    loop {
+        let chunk = Instant::now();
+        let (stop, every) = (observer.stop.clone(), observer.every_s);
+        let report = pool.install(|| {
+            sim.settle_until_cancelled(&mut || {
+                stop.load(Ordering::SeqCst) || chunk.elapsed().as_secs_f64() >= every
+            })
+        })?;
+        // (Once settled, `run` prints the total settling report.)
+        if !sim.is_settled() {
+            eprintln!(
+                "settling: {:.3} s of bed time so far, max speed {:.2e} m/s (at rest below {:.0e}), bed height {:.4} m",
+                report.time,
+                report.max_speed,
+                sim.scene().settle_speed,
+                report.bed_height
+            );
+        }
+        observer.write(sim);
+        if let Some(e) = observer.error.take() {
+            return Err(e.context("writing the checkpoint"));
+        }
+        if sim.is_settled() {
+            return Ok(true);
+        }
+        if observer.stop.load(Ordering::SeqCst) {
+            eprintln!(
+                "stopped while settling; continue with --resume (checkpoint {})",
+                observer.checkpoint.display()
+            );
+            return Ok(false);
+        }
+    }
 }
 
 // ------------------------------------------------------------ the comparison

@@ -132,6 +132,9 @@ pub struct Simulation {
     domain: Domain,
     model: LinearSpringDashpot,
     settled: bool,
+    /// Settling so far, over every call of
+    /// [`Simulation::settle_until_cancelled`] (a bed may settle in chunks).
+    settling: Option<SettleReport>,
     steps: u64,
     timers: StageTimers,
     /// The gas and its coupling, built at the first run step (after settling).
@@ -191,6 +194,7 @@ impl Simulation {
             domain,
             model: LinearSpringDashpot,
             settled: false,
+            settling: None,
             steps: 0,
             timers: StageTimers::default(),
             coupling: None,
@@ -497,14 +501,36 @@ impl Simulation {
 
     /// [`Simulation::settle`], polling `cancelled` every few steps; a raised
     /// flag ends settling early (the report then says `at_rest: false` and
-    /// the bed is not marked settled).
+    /// the bed is not marked settled). A later call goes on from there: the
+    /// report and the `settle_max_time` budget count over all calls (and
+    /// survive a checkpoint), so a long settling can be done in chunks.
     pub fn settle_until_cancelled(
+        &mut self,
+        cancelled: &mut dyn FnMut() -> bool,
+    ) -> Result<SettleReport, SimError> {
+        let chunk = self.settle_chunk(cancelled)?;
+        let total = match self.settling.take() {
+            Some(before) => SettleReport {
+                time: before.time + chunk.time,
+                steps: before.steps + chunk.steps,
+                wall_s: before.wall_s + chunk.wall_s,
+                ..chunk
+            },
+            None => chunk,
+        };
+        self.settling = Some(total.clone());
+        Ok(total)
+    }
+
+    /// One call's settling, within what is left of the budget.
+    fn settle_chunk(
         &mut self,
         cancelled: &mut dyn FnMut() -> bool,
     ) -> Result<SettleReport, SimError> {
         let started = Instant::now();
         let dt = self.dt_for(true);
-        let max_steps = (self.scene.settle_max_time / dt).ceil() as u64;
+        let spent = self.settling.as_ref().map_or(0.0, |r| r.time);
+        let max_steps = ((self.scene.settle_max_time - spent).max(0.0) / dt).ceil() as u64;
         let mut steps = 0u64;
         let mut speed = self.max_speed();
         let mut interrupted = false;
@@ -678,7 +704,9 @@ impl Simulation {
             }
             None => {
                 let settle = if self.settled {
-                    SettleReport::skipped(self.bed_height())
+                    self.settling
+                        .clone()
+                        .unwrap_or_else(|| SettleReport::skipped(self.bed_height()))
                 } else {
                     self.settle_until_cancelled(&mut || observer.cancelled())?
                 };
@@ -901,6 +929,7 @@ impl Simulation {
             particles: self.particles.clone(),
             neighbours: self.neighbours.clone(),
             settled: self.settled,
+            settling: self.settling.clone(),
             steps: self.steps,
             coupling: self.coupling.as_ref().map(|c| c.state()),
             progress: self.progress.clone(),
@@ -922,6 +951,7 @@ impl Simulation {
         let mut sim = Simulation::assemble(scene, state.particles);
         sim.neighbours = state.neighbours;
         sim.settled = state.settled;
+        sim.settling = state.settling;
         sim.steps = state.steps;
         // A state saved while settling has no run in progress (whatever an
         // older build recorded): the next `run` settles on from it.
@@ -1035,6 +1065,8 @@ pub struct SimulationState {
     pub particles: Particles,
     pub neighbours: NeighbourList,
     pub settled: bool,
+    /// Settling so far (over all chunks), if any.
+    pub settling: Option<SettleReport>,
     pub steps: u64,
     pub coupling: Option<crate::coupling::state::CouplingState>,
     pub progress: Option<RunProgress>,
