@@ -529,8 +529,8 @@ impl Simulation {
     ) -> Result<SettleReport, SimError> {
         let started = Instant::now();
         let dt = self.dt_for(true);
-        let spent = self.settling.as_ref().map_or(0.0, |r| r.time);
-        let max_steps = ((self.scene.settle_max_time - spent).max(0.0) / dt).ceil() as u64;
+        let spent = self.settling.as_ref().map_or(0, |r| r.steps);
+        let max_steps = ((self.scene.settle_max_time / dt).ceil() as u64).saturating_sub(spent);
         let mut steps = 0u64;
         let mut speed = self.max_speed();
         let mut interrupted = false;

@@ -274,23 +274,64 @@ impl Observer for CancelAfter {
 }
 
 /// A run stopped while the bed is still settling resumes by settling on
-/// (it must not start the run from an unsettled bed). Settling itself is
-/// not resumed bit for bit: its rest check counts steps from its own start.
+/// (it must not start the run from an unsettled bed), and the settling
+/// report counts both parts. Settling itself is not resumed bit for bit:
+/// its rest check (every 200 steps) counts from each call's start, and the
+/// largest speed of a settling bed flickers around the threshold, so the
+/// total differs a little from an uninterrupted settling (27,480 against
+/// 26,800 steps when written; 5% allowed).
 #[test]
 fn a_run_stopped_while_settling_settles_on_when_resumed() {
     let scene = common::scene(case(0.01));
+    let straight = Simulation::new(scene.clone())
+        .settle()
+        .expect("settles");
+    assert!(straight.at_rest, "{straight:?}");
     let mut sim = Simulation::new(scene.clone());
     let r = sim.run(&mut CancelAfter { polls: 20 }).expect("runs");
     assert_eq!(r.status, spout_solver::result::RunStatus::Cancelled);
+    // The cancel flag is polled every 64 steps: the 21st poll stops it.
+    assert_eq!(r.settling.steps, 20 * 64, "{:?}", r.settling);
     assert!(!sim.is_settled() && sim.progress().is_none());
     let mut resumed = round_trip(&sim, &scene);
     assert!(!resumed.is_settled());
     let r = resumed.run(&mut NoObserver).expect("runs");
     assert_eq!(r.status, spout_solver::result::RunStatus::Completed);
+    assert!(r.settling.at_rest, "{:?}", r.settling);
+    assert!(r.settling.steps > 20 * 64);
     assert!(
-        r.settling.at_rest && r.settling.steps > 0,
-        "{:?}",
-        r.settling
+        (r.settling.steps.abs_diff(straight.steps) as f64) < 0.05 * straight.steps as f64,
+        "settled in {} steps over two parts, {} in one",
+        r.settling.steps,
+        straight.steps
     );
+    assert!((r.settling.time - r.settling.steps as f64 * r.settling.dt).abs() < 1e-12);
     assert!((r.simulated_time - 0.01).abs() < 1e-4);
+}
+
+/// The settling time budget (`settle_max_time`) counts over every call:
+/// a bed settled in chunks stops at the budget, not at a budget per chunk.
+#[test]
+fn the_settling_budget_counts_over_chunks() {
+    let mut scene = common::scene(case(0.01));
+    let dt = Simulation::new(scene.clone()).settle().expect("settles").dt;
+    // 1000 steps of budget: less than this bed needs to come to rest.
+    scene.settle_max_time = 1000.0 * dt;
+    let mut sim = Simulation::new(scene);
+    let mut polls = 0;
+    let mut chunks = 0;
+    while !sim.is_settled() {
+        // Stop every 4 polls (256 steps).
+        sim.settle_until_cancelled(&mut || {
+            polls += 1;
+            polls % 5 == 0
+        })
+        .expect("settles");
+        chunks += 1;
+        assert!(chunks < 10, "the budget must end settling");
+    }
+    let total = sim.settle().expect("already settled");
+    assert_eq!(chunks, 4, "256 + 256 + 256 + 232 steps");
+    assert_eq!(total.steps, 1000, "{total:?}");
+    assert!(!total.at_rest);
 }
