@@ -76,6 +76,13 @@ pub struct Yue2020Args {
     /// Start of the averaging window, s (overrides `averaging.start`).
     #[arg(long)]
     pub average_from: Option<f64>,
+    /// Settling ends once every particle is slower than this, m/s (default:
+    /// the solver's 1e-3). The 175,800-bead bed's bulk is at rest after
+    /// about 0.75 s of settling, but single beads keep rolling down the
+    /// uneven surface at 3–4 cm/s (the contact law has no rolling
+    /// resistance); the spout that starts next moves them anyway.
+    #[arg(long)]
+    pub settle_speed: Option<f64>,
     /// Solver threads (default: all cores).
     #[arg(long)]
     pub threads: Option<usize>,
@@ -303,9 +310,15 @@ fn simulate(args: &Yue2020Args) -> Result<bool> {
             None => bail!("--average-from needs `averaging` in the case"),
         }
     }
-    let scene = case
+    let mut scene = case
         .validate()
         .map_err(|e| anyhow::anyhow!("{}: {e}", args.case.display()))?;
+    if let Some(v) = args.settle_speed {
+        if !(v.is_finite() && v > 0.0) {
+            bail!("--settle-speed must be a positive speed in m/s, got {v}");
+        }
+        scene.settle_speed = v;
+    }
     std::fs::create_dir_all(&args.run_dir)
         .with_context(|| format!("creating {}", args.run_dir.display()))?;
     let checkpoint = args.run_dir.join("checkpoint.bin");
