@@ -49,6 +49,10 @@ pub struct FidelityArgs {
     /// OUT/fidelity_runs.csv (same case and ladder).
     #[arg(long)]
     pub replot: bool,
+    /// Only these settings (comma-separated names as in fidelity.csv, e.g.
+    /// `defaults`), plus the reference the errors are measured against.
+    #[arg(long, value_delimiter = ',')]
+    pub only: Vec<String>,
 }
 
 /// Cells per largest particle diameter of the coarser gas grids.
@@ -67,6 +71,10 @@ pub struct Setting {
     pub case: Case,
 }
 
+/// The reference's DEM step (and the softened rungs'), as a fraction of t_c,
+/// when the case leaves `dt_dem` null.
+const REFERENCE_DT_FRACTION: f64 = 1.0 / 50.0;
+
 /// Gas cells of `c` largest diameters for the case's bed.
 fn grid_of(case: &Case, c: f64) -> [usize; 2] {
     let d = case.species.iter().map(|s| s.diameter).fold(0.0, f64::max);
@@ -84,6 +92,11 @@ pub fn ladder(base: &Case, quick: bool) -> Result<Vec<Setting>> {
         .validate()
         .map_err(|e| anyhow::anyhow!("the reference case is not valid: {e}"))?;
     let t_c = scene.contact_time;
+    // The reference is the finest step: t_c/50 unless the case gives one
+    // (the solver's default, t_c/20, is one of the rungs).
+    let mut base = base.clone();
+    base.numerics.dt_dem = base.numerics.dt_dem.or(Some(t_c * REFERENCE_DT_FRACTION));
+    let base = &base;
     let k = base.contact.stiffness;
     let mut out = Vec::new();
     let mut add = |name: String, knob: &'static str, f: &dyn Fn(&mut Case)| {
@@ -93,15 +106,15 @@ pub fn ladder(base: &Case, quick: bool) -> Result<Vec<Setting>> {
         out.push(Setting { name, knob, case });
     };
     add("reference".into(), "reference", &|_| {});
-    // Softer springs keep dt = t_c/50 of the softer contact (null dt_dem).
+    // Softer springs keep dt = t_c/50 of the softer contact.
     let stiffness: &[f64] = if quick { &[10.0] } else { &[10.0, 100.0] };
     // The gas step stays, unless it would be shorter than the longer DEM
     // step: then one DEM step per gas step.
     let dt_gas = base.numerics.dt_gas;
     let soften = move |c: &mut Case, div: f64| {
         c.contact.stiffness = k / div;
-        c.numerics.dt_dem = None;
-        let dt = scaled_tc(t_c, div) / 50.0;
+        let dt = scaled_tc(t_c, div) * REFERENCE_DT_FRACTION;
+        c.numerics.dt_dem = Some(dt);
         c.numerics.dt_gas = dt_gas.map(|g| g.max(dt));
     };
     for &div in stiffness {
@@ -179,6 +192,15 @@ pub fn ladder(base: &Case, quick: bool) -> Result<Vec<Setting>> {
                 c.physics.turbulence = Turbulence::Laminar;
                 c.physics.saffman = false;
                 c.physics.magnus = false;
+            },
+        );
+        add(
+            "fast: t_c/20, dt_gas=2e-4, laminar".into(),
+            "preset",
+            &|c| {
+                c.numerics.dt_dem = Some(t_c / 20.0);
+                c.numerics.dt_gas = Some(2e-4);
+                c.physics.turbulence = Turbulence::Laminar;
             },
         );
         add("fast: disk, t_c/20, laminar".into(), "preset", &|c| {
@@ -834,7 +856,20 @@ pub fn fidelity(args: &FidelityArgs) -> Result<()> {
         .validate()
         .map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?
         .contact_time;
-    let settings = ladder(&base, args.quick)?;
+    let mut settings = ladder(&base, args.quick)?;
+    if !args.only.is_empty() {
+        if let Some(unknown) = args
+            .only
+            .iter()
+            .find(|n| !settings.iter().any(|s| &s.name == *n))
+        {
+            bail!(
+                "--only: no setting named {unknown:?}; the ladder has {:?}",
+                settings.iter().map(|s| s.name.as_str()).collect::<Vec<_>>()
+            );
+        }
+        settings.retain(|s| s.knob == "reference" || args.only.contains(&s.name));
+    }
     std::fs::create_dir_all(&args.out)
         .with_context(|| format!("creating {}", args.out.display()))?;
     let title = format!(

@@ -145,3 +145,34 @@ fn the_quick_fidelity_study_writes_one_row_per_setting_and_a_true_pareto_front()
     assert_eq!(runs.lines().count(), 1 + names.len(), "{runs}");
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// `--only` keeps the named settings and the reference; an unknown name is
+/// refused with the ladder's names.
+#[test]
+fn only_runs_the_named_settings_and_the_reference() {
+    let dir = std::env::temp_dir().join(format!("spout-fidelity-only-{}", std::process::id()));
+    let case = Path::new(env!("CARGO_MANIFEST_DIR")).join("../examples/fidelity-quick.json");
+    let run = |only: &str| {
+        Command::new(env!("CARGO_BIN_EXE_spout"))
+            .args(["study", "fidelity", "--quick", "--only", only, "--case"])
+            .arg(&case)
+            .arg("--out")
+            .arg(&dir)
+            .output()
+            .expect("runs")
+    };
+    let out = run("laminar");
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{stderr}");
+    let (_, rows) = read_csv(&dir.join("fidelity.csv"));
+    let names: Vec<&str> = rows.iter().map(|r| r["setting"].as_str()).collect();
+    assert_eq!(names, ["reference", "laminar"]);
+    let out = run("no such setting");
+    assert!(!out.status.success());
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        stderr.contains("no setting named \"no such setting\"") && stderr.contains("laminar"),
+        "{stderr}"
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}

@@ -301,7 +301,8 @@ pub enum Turbulence {
 #[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Numerics {
-    /// DEM time step, s. Default: t_c/50 of the stiffest contact.
+    /// DEM time step, s. Default: t_c/20 of the stiffest contact
+    /// ([`crate::scene::DEFAULT_DT_FRACTION`]).
     #[serde(default)]
     pub dt_dem: Option<f64>,
     /// Gas time step (the coupling interval), s; rounded to a whole number
@@ -309,8 +310,12 @@ pub struct Numerics {
     /// 1e-4 s.
     #[serde(default)]
     pub dt_gas: Option<f64>,
-    /// Gas grid cells [nx, ny]. Default: cells of at least 3 of the largest
-    /// particle diameters; cells under 1.5 diameters are refused.
+    /// Gas grid cells [nx, ny]. Default ([`crate::scene::default_cells`]):
+    /// a uniform inlet gets cells of at least 3 of the largest particle
+    /// diameters; a jet gets the fewest cells across (of 3 down to 1.5
+    /// diameters) that put the jet on at least 2 bottom faces spread over
+    /// at most 1.25 jet widths, and near-square cells. Cells under 1.5
+    /// diameters are refused.
     #[serde(default)]
     pub cells: Option<[usize; 2]>,
 }

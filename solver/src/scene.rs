@@ -14,8 +14,15 @@ pub const GRAVITY: f64 = 9.81;
 /// Largest supported ratio of the largest to the smallest diameter (the
 /// neighbour search is exact up to it).
 pub const MAX_DIAMETER_RATIO: f64 = 4.0;
-/// Default DEM step as a fraction of the shortest contact duration.
-pub const DEFAULT_DT_FRACTION: f64 = 1.0 / 50.0;
+/// Default DEM step as a fraction of the shortest contact duration. The
+/// fidelity study (docs/fidelity.md) found t_c/30, t_c/20 and t_c/10 inside
+/// the seed-noise band of its t_c/50 reference for Me and the bed pressure
+/// drop; t_c/20 is the coarsest step that also kept the reference's seed
+/// spread (t_c/10 doubled it) and lies on both Pareto fronts. A single
+/// collision's restitution is then within 1% (particle–particle) and 4%
+/// (particle–wall, e = 0.5) of the set value
+/// (`restitution_at_the_default_step` in solver/tests/dem_analytical.rs).
+pub const DEFAULT_DT_FRACTION: f64 = 1.0 / 20.0;
 /// Largest DEM step accepted, as a fraction of the shortest contact duration.
 pub const MAX_DT_FRACTION: f64 = 1.0 / 5.0;
 /// Restitution used while the initial bed settles (extra damping so it comes to rest quickly).
@@ -23,8 +30,69 @@ pub const SETTLE_RESTITUTION: f64 = 0.3;
 /// Default coupling interval (gas step), s: the largest multiple of the DEM
 /// step not above it.
 pub const DEFAULT_DT_GAS: f64 = 1e-4;
-/// Default gas cell size, in largest particle diameters (at least).
+/// Default gas cell size, in largest particle diameters (at least), when
+/// nothing else decides it (a uniform inlet; see [`default_cells`]).
 pub const DEFAULT_CELL_DIAMETERS: f64 = 3.0;
+/// Largest spread of a jet over the bottom faces it touches (their total
+/// width over the jet width) that [`default_cells`] accepts at once.
+pub const MAX_JET_SPREAD: f64 = 1.25;
+
+/// Number of bottom faces a central jet of `jet` (m) touches on `nx` cells
+/// across `width` (m), and its spread: their total width / `jet`.
+pub fn jet_cells(width: f64, jet: f64, nx: usize) -> (usize, f64) {
+    let dx = width / nx as f64;
+    let (a, b) = (0.5 * (width - jet), 0.5 * (width + jet));
+    // A face edge within 1e-9 cells of a jet edge counts as aligned.
+    let first = (a / dx + 1e-9).floor();
+    let last = (b / dx - 1e-9).ceil();
+    let n = (last - first).max(1.0);
+    (n as usize, n * dx / jet)
+}
+
+/// The default gas grid [nx, ny] for a bed `width` × `height` (m) of
+/// particles up to `d_max` (m), with a central jet of `jet` (m) or a
+/// uniform inlet (`None`).
+///
+/// Uniform inlet: cells of at least [`DEFAULT_CELL_DIAMETERS`] d_max each way.
+/// Jet: the fidelity study (docs/fidelity.md) found the 3 d rule alone
+/// outside the seed-noise band (Me −36%, Δp +13% on its spouted bed)
+/// because the inlet spreads the jet's flow over every face it touches
+/// ([`crate::gas::boundary::inlet_velocities`]) and the jet became two
+/// faces at 60% of its speed. So: the fewest cells across, from 3 d_max
+/// down to [`MIN_CELL_DIAMETERS`] d_max, whose faces under the jet number
+/// at least 2 with a spread of at most [`MAX_JET_SPREAD`]; if no cell size
+/// in that range manages it, the one with the smallest spread. ny then
+/// makes the cells as square as a whole number allows (dy ≥ dx).
+pub fn default_cells(width: f64, height: f64, d_max: f64, jet: Option<f64>) -> [usize; 2] {
+    let cell = DEFAULT_CELL_DIAMETERS * d_max;
+    let coarsest = ((width / cell).floor() as usize).max(2);
+    let nx = match jet {
+        Some(jet) if jet > 0.0 && jet < width => {
+            let finest = ((width / (MIN_CELL_DIAMETERS * d_max)).floor() as usize).max(coarsest);
+            let mut best: Option<(usize, f64)> = None;
+            let mut chosen = None;
+            for nx in coarsest..=finest {
+                let (faces, spread) = jet_cells(width, jet, nx);
+                if faces < 2 {
+                    continue;
+                }
+                if spread <= MAX_JET_SPREAD {
+                    chosen = Some(nx);
+                    break;
+                }
+                if best.is_none_or(|(_, s)| spread < s - 1e-9) {
+                    best = Some((nx, spread));
+                }
+            }
+            chosen.or(best.map(|(nx, _)| nx)).unwrap_or(coarsest)
+        }
+        _ => return [coarsest, ((height / cell).floor() as usize).max(2)],
+    };
+    let dx = width / nx as f64;
+    // 1e-9: a height that is a whole number of cells stays one.
+    let ny = ((height / dx + 1e-9).floor() as usize).max(2);
+    [nx, ny]
+}
 /// Smallest gas cell accepted, in largest particle diameters: below it one
 /// particle fills most of a cell and the porosity is meaningless.
 pub const MIN_CELL_DIAMETERS: f64 = 1.5;
@@ -442,7 +510,7 @@ impl Scene {
                         format!(
                             "dt_dem = {dt:.3e} s exceeds t_c/5 = {:.3e} s (t_c = {t_c:.3e} s, the \
                              contact duration of the stiffest pair); the explicit DEM would be \
-                             unstable or inaccurate. Use dt_dem <= {:.3e} s or null for t_c/50",
+                             unstable or inaccurate. Use dt_dem <= {:.3e} s or null for t_c/20",
                             MAX_DT_FRACTION * t_c,
                             MAX_DT_FRACTION * t_c
                         ),
@@ -515,11 +583,11 @@ impl Scene {
             }
             let min_cell = MIN_CELL_DIAMETERS * d_max;
             let [nx, ny] = case.numerics.cells.unwrap_or_else(|| {
-                let cell = DEFAULT_CELL_DIAMETERS * d_max;
-                [
-                    ((bed.width / cell).floor() as usize).max(2),
-                    ((bed.height / cell).floor() as usize).max(2),
-                ]
+                let jet = match bed.inlet.kind {
+                    InletKind::Jet => bed.inlet.width,
+                    InletKind::Uniform => None,
+                };
+                default_cells(bed.width, bed.height, d_max, jet)
             });
             let (dx, dy) = (bed.width / nx as f64, bed.height / ny as f64);
             if nx < 2 || ny < 2 {
@@ -536,7 +604,8 @@ impl Scene {
                         "cells of {dx:.4} x {dy:.4} m are smaller than {MIN_CELL_DIAMETERS} \
                          particle diameters ({min_cell:.4} m): the porosity of a cell would \
                          swing with single particles. Use at most [{}, {}] cells or null \
-                         for cells of about {DEFAULT_CELL_DIAMETERS} diameters",
+                         for the default grid (cells of 1.5 to {DEFAULT_CELL_DIAMETERS} \
+                         diameters that resolve the jet)",
                         (bed.width / min_cell).floor(),
                         (bed.height / min_cell).floor()
                     ),

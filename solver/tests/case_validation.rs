@@ -59,6 +59,44 @@ fn a_gas_case_resolves_its_grid_step_and_inlet() {
     }
 }
 
+/// The default gas grid resolves the jet (docs/fidelity.md: the 3 d rule
+/// alone spread the fidelity bed's jet over two faces at 60% of its speed).
+#[test]
+fn the_default_grid_resolves_the_jet() {
+    use spout_solver::scene::{MAX_JET_SPREAD, default_cells, jet_cells};
+    // The fidelity bed: 0.04 m wide, 0.012 m jet, 3 mm spheres. 3 d would be
+    // 4 cells across, the jet on two faces at 60%: spread 20 mm / 12 mm.
+    let (faces, spread) = jet_cells(0.04, 0.012, 4);
+    assert_eq!(faces, 2);
+    assert!((spread - 20.0 / 12.0).abs() < 1e-12);
+    // The rule takes 6 cells of 6.67 mm: the jet on two faces at 90%.
+    assert_eq!(default_cells(0.04, 0.3, 0.003, Some(0.012)), [6, 45]);
+    let (faces, spread) = jet_cells(0.04, 0.012, 6);
+    assert_eq!(faces, 2);
+    assert!((spread - (2.0 * 0.04 / 6.0) / 0.012).abs() < 1e-12 && spread <= MAX_JET_SPREAD);
+    // A uniform inlet keeps cells of at least 3 diameters.
+    assert_eq!(default_cells(0.04, 0.3, 0.003, None), [4, 33]);
+    // Whatever the jet, the cells never go below 1.5 d: a 5 mm jet in the
+    // same bed cannot be resolved at >= 4.5 mm cells, so the least spread
+    // in range is taken (8 cells of 5 mm: faces 15-20 and 20-25 mm hold the
+    // jet 17.5-22.5 mm, spread 2).
+    let [nx, ny] = default_cells(0.04, 0.3, 0.003, Some(0.005));
+    assert!(0.04 / nx as f64 >= 1.5 * 0.003 && 0.3 / ny as f64 >= 0.04 / nx as f64);
+    assert_eq!(nx, 8);
+    assert_eq!(jet_cells(0.04, 0.005, 8), (2, 2.0));
+    // And validation uses it for null cells.
+    let mut case = base_case();
+    case["bed"] = json!({"width": 0.04, "height": 0.3, "depth": 0.009,
+                         "inlet": {"kind": "jet", "width": 0.012}});
+    case["species"] = json!([{"name": "a", "diameter": 0.003, "density": 1500.0, "count": 300},
+                             {"name": "b", "diameter": 0.003, "density": 2500.0, "count": 300}]);
+    case["physics"]["gas"] = json!(true);
+    case["gas"] = json!({"u_over_umf": 2.0});
+    let scene = common::scene(case);
+    let c = scene.coupling.as_ref().expect("gas on");
+    assert_eq!((c.gas.nx, c.gas.ny), (6, 45));
+}
+
 #[test]
 fn invalid_cases_name_their_field() {
     let probe = common::scene(base_case());
@@ -198,5 +236,8 @@ fn minimal_case_gets_every_default() {
     assert_eq!(c.run.sample_interval, 0.01);
     assert_eq!(c.mixing.cells, [6, 10]);
     let dt = c.numerics.dt_dem.expect("dt resolved");
-    assert!((dt / scene.contact_time - 0.02).abs() < 1e-12);
+    assert!(
+        (dt / scene.contact_time - 0.05).abs() < 1e-12,
+        "dt = t_c/20"
+    );
 }

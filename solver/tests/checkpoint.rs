@@ -283,9 +283,7 @@ impl Observer for CancelAfter {
 #[test]
 fn a_run_stopped_while_settling_settles_on_when_resumed() {
     let scene = common::scene(case(0.01));
-    let straight = Simulation::new(scene.clone())
-        .settle()
-        .expect("settles");
+    let straight = Simulation::new(scene.clone()).settle().expect("settles");
     assert!(straight.at_rest, "{straight:?}");
     let mut sim = Simulation::new(scene.clone());
     let r = sim.run(&mut CancelAfter { polls: 20 }).expect("runs");

@@ -24,29 +24,39 @@ struct Collision {
 /// t_c/100 and up to ±1.2% at the default t_c/50 (measured with a replica of
 /// the integrator); at t_c/200 it is below 0.3%.
 fn collide(e: f64, wall: bool) -> Collision {
+    collide_at(e, wall, Some(200.0), 0.0)
+}
+
+/// [`collide`] at a step of t_c/`steps_per_contact` of the particle pair
+/// (`None`: the default step), the bodies `phase` (0–1) of a step's travel
+/// closer, so that the contact begins at another point within a step.
+fn collide_at(e: f64, wall: bool, steps_per_contact: Option<f64>, phase: f64) -> Collision {
     let mut case = base_case();
     case["contact"]["restitution"] = e.into();
     case["contact"]["wall_restitution"] = e.into();
     let probe = scene(case.clone());
     let s = &probe.species[0];
     let t_pair = contact_time(probe.case.contact.stiffness, 0.5 * s.mass, e);
-    case["numerics"] = serde_json::json!({"dt_dem": t_pair / 200.0});
+    if let Some(n) = steps_per_contact {
+        case["numerics"] = serde_json::json!({"dt_dem": t_pair / n});
+    }
     let mut scene = scene(case);
     scene.gravity = Vector3::zeros();
     let s = scene.species[0].clone();
     let r = 0.5 * s.diameter;
     let v0 = 0.3;
     let z = 0.5 * scene.depth;
+    let shift = phase * v0 * scene.dt;
     let bodies = if wall {
         vec![(
-            Vector3::new(0.025, r + 0.0005, z),
+            Vector3::new(0.025, r + 0.0005 - shift, z),
             Vector3::new(0.0, -v0, 0.0),
         )]
     } else {
         vec![
             (Vector3::new(0.02, 0.05, z), Vector3::new(v0, 0.0, 0.0)),
             (
-                Vector3::new(0.02 + 2.0 * r + 0.001, 0.05, z),
+                Vector3::new(0.02 + 2.0 * r + 0.001 - 2.0 * shift, 0.05, z),
                 Vector3::new(-v0, 0.0, 0.0),
             ),
         ]
@@ -121,6 +131,41 @@ fn head_on_restitution_and_contact_duration() {
             );
         }
     }
+}
+
+/// At the default step (t_c/20 of the stiffest pair, chosen by the
+/// fidelity study, docs/fidelity.md) a single collision's restitution
+/// carries the O(dt) error of the dashpot's jump. Worst over eight contact
+/// phases within a step, when written: particle–particle 1.0% (e = 0.5) and
+/// 0.2% (e = 0.9); particle–wall 4.0% (e = 0.5) and 0.7% (e = 0.9). The
+/// bound is 5%; the duration stays within 0.1% of the formula (2% allowed).
+#[test]
+fn restitution_at_the_default_step() {
+    let mut worst: f64 = 0.0;
+    for wall in [false, true] {
+        for e in [0.5, 0.9] {
+            for k in 0..8 {
+                let c = collide_at(e, wall, None, k as f64 / 8.0);
+                let err = (c.restitution / e - 1.0).abs();
+                worst = worst.max(err);
+                assert!(
+                    err <= 0.05,
+                    "wall {wall}, e = {e}, phase {k}/8: measured {:.5}",
+                    c.restitution
+                );
+                assert!(
+                    (c.duration / c.expected_duration - 1.0).abs() <= 0.02,
+                    "wall {wall}, e = {e}, phase {k}/8: contact lasted {:.4e} s, formula {:.4e} s",
+                    c.duration,
+                    c.expected_duration
+                );
+            }
+        }
+    }
+    println!(
+        "worst restitution error at the default step: {:.2}%",
+        100.0 * worst
+    );
 }
 
 /// A sphere (or disk) sliding on the bottom with v0 and no spin: Coulomb

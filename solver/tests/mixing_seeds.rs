@@ -9,9 +9,12 @@
 //! particles from the bottom through the fountain onto the annulus, so equal
 //! species (a tracer pair) mix fully within the run (late M ≈ 0.99 at every
 //! seed); a heavy jetsam (ρ* = 3) is thrown up by the spout at first too
-//! (M peaks near 0.8–0.95 at 0.4–0.5 s, seed 1) but sinks back through the
-//! annulus and settles at a late M of 0.36–0.56: density segregation visible
-//! within the run. ρ* = 1.5 lies between (0.67–0.84). Disk mode and the
+//! but sinks back through the annulus and settles at a late M of 0.56–0.63
+//! (seeds 1–3, default gas grid 8 × 40 that resolves the jet): density
+//! segregation visible within the run. ρ* = 1.5 lies between (0.87–0.99).
+//! (On the older 3 d grid of 6 × 33, which spread the jet over two faces
+//! at 60% of its speed, the figures were 0.35–0.66 and 0.63–0.75: the
+//! weaker spout mixed less.) Disk mode and the
 //! 3 mm size keep a run near 8 s of CPU (dt_dem = t_c/20, given in
 //! `numerics.dt_dem`; t_c = 2.6e-4 s for the 1000 kg/m³ pair).
 //!
