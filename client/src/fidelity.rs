@@ -49,9 +49,11 @@ pub struct FidelityArgs {
     /// OUT/fidelity_runs.csv (same case and ladder).
     #[arg(long)]
     pub replot: bool,
-    /// Only these settings (comma-separated names as in fidelity.csv, e.g.
-    /// `defaults`), plus the reference the errors are measured against.
-    #[arg(long, value_delimiter = ',')]
+    /// Only this setting (its name as printed or as in fidelity.csv, e.g.
+    /// `defaults` or `fast: t_c/20; dt_gas=2e-4; laminar`; repeat for more),
+    /// plus the reference the errors are measured against. OUT's CSVs and
+    /// chart then hold just these settings.
+    #[arg(long)]
     pub only: Vec<String>,
 }
 
@@ -169,13 +171,13 @@ pub fn ladder(base: &Case, quick: bool) -> Result<Vec<Setting>> {
             c.numerics.dt_dem = Some(scaled_tc(t_c, 10.0) / 20.0);
             c.numerics.dt_gas = dt_gas.map(|g| g.max(scaled_tc(t_c, 10.0) / 20.0));
         });
-        let default_grid = grid_of(base, GRID_DIAMETERS[0]);
+        let grid_3d = grid_of(base, GRID_DIAMETERS[0]);
         add(
             "fast: t_c/20, 3d grid, dt_gas=1e-4, no lift".into(),
             "preset",
             &|c| {
                 c.numerics.dt_dem = Some(t_c / 20.0);
-                c.numerics.cells = Some(default_grid);
+                c.numerics.cells = Some(grid_3d);
                 c.numerics.dt_gas = Some(1e-4);
                 c.physics.saffman = false;
                 c.physics.magnus = false;
@@ -858,17 +860,22 @@ pub fn fidelity(args: &FidelityArgs) -> Result<()> {
         .contact_time;
     let mut settings = ladder(&base, args.quick)?;
     if !args.only.is_empty() {
-        if let Some(unknown) = args
-            .only
-            .iter()
-            .find(|n| !settings.iter().any(|s| &s.name == *n))
-        {
+        let named = |s: &Setting| {
+            args.only
+                .iter()
+                .any(|n| *n == s.name || *n == csv_cell(&s.name))
+        };
+        if let Some(unknown) = args.only.iter().find(|n| {
+            !settings
+                .iter()
+                .any(|s| *n == &s.name || *n == &csv_cell(&s.name))
+        }) {
             bail!(
                 "--only: no setting named {unknown:?}; the ladder has {:?}",
                 settings.iter().map(|s| s.name.as_str()).collect::<Vec<_>>()
             );
         }
-        settings.retain(|s| s.knob == "reference" || args.only.contains(&s.name));
+        settings.retain(|s| s.knob == "reference" || named(s));
     }
     std::fs::create_dir_all(&args.out)
         .with_context(|| format!("creating {}", args.out.display()))?;

@@ -16,9 +16,10 @@ pub const GRAVITY: f64 = 9.81;
 pub const MAX_DIAMETER_RATIO: f64 = 4.0;
 /// Default DEM step as a fraction of the shortest contact duration. The
 /// fidelity study (docs/fidelity.md) found t_c/30, t_c/20 and t_c/10 inside
-/// the seed-noise band of its t_c/50 reference for Me and the bed pressure
-/// drop; t_c/20 is the coarsest step that also kept the reference's seed
-/// spread (t_c/10 doubled it) and lies on both Pareto fronts. A single
+/// the Me noise band of its t_c/50 reference (+9, +7, +17%; the bed
+/// pressure drop 1.4–3.5% below the reference's, like the finer gas-step
+/// rungs, see docs/fidelity.md on that band); t_c/20 is the coarsest step
+/// whose λ could be measured (−3%), t_c/10 sits at the band's edge. A single
 /// collision's restitution is then within 1% (particle–particle) and 4%
 /// (particle–wall, e = 0.5) of the set value
 /// (`restitution_at_the_default_step` in solver/tests/dem_analytical.rs).
@@ -37,8 +38,9 @@ pub const DEFAULT_CELL_DIAMETERS: f64 = 3.0;
 /// width over the jet width) that [`default_cells`] accepts at once.
 pub const MAX_JET_SPREAD: f64 = 1.25;
 
-/// Number of bottom faces a central jet of `jet` (m) touches on `nx` cells
-/// across `width` (m), and its spread: their total width / `jet`.
+/// Number of bottom faces a central jet of `jet` (m, 0 < jet ≤ width)
+/// touches on `nx` cells across `width` (m), and its spread: their total
+/// width / `jet` (dimensionless, ≥ 1).
 pub fn jet_cells(width: f64, jet: f64, nx: usize) -> (usize, f64) {
     let dx = width / nx as f64;
     let (a, b) = (0.5 * (width - jet), 0.5 * (width + jet));
@@ -55,14 +57,16 @@ pub fn jet_cells(width: f64, jet: f64, nx: usize) -> (usize, f64) {
 ///
 /// Uniform inlet: cells of at least [`DEFAULT_CELL_DIAMETERS`] d_max each way.
 /// Jet: the fidelity study (docs/fidelity.md) found the 3 d rule alone
-/// outside the seed-noise band (Me −36%, Δp +13% on its spouted bed)
+/// outside the seed-noise band (Me −27%, Δp +9.8% on its spouted bed)
 /// because the inlet spreads the jet's flow over every face it touches
 /// ([`crate::gas::boundary::inlet_velocities`]) and the jet became two
 /// faces at 60% of its speed. So: the fewest cells across, from 3 d_max
 /// down to [`MIN_CELL_DIAMETERS`] d_max, whose faces under the jet number
 /// at least 2 with a spread of at most [`MAX_JET_SPREAD`]; if no cell size
 /// in that range manages it, the one with the smallest spread. ny then
-/// makes the cells as square as a whole number allows (dy ≥ dx).
+/// makes the cells as square as a whole number allows (dy ≥ dx). A default
+/// grid above 4096 cells per axis is refused by validation, which then asks
+/// for `numerics.cells`.
 pub fn default_cells(width: f64, height: f64, d_max: f64, jet: Option<f64>) -> [usize; 2] {
     let cell = DEFAULT_CELL_DIAMETERS * d_max;
     let coarsest = ((width / cell).floor() as usize).max(2);
@@ -76,7 +80,8 @@ pub fn default_cells(width: f64, height: f64, d_max: f64, jet: Option<f64>) -> [
                 if faces < 2 {
                     continue;
                 }
-                if spread <= MAX_JET_SPREAD {
+                // 1e-9: a spread of exactly 1.25 in decimal stays accepted.
+                if spread <= MAX_JET_SPREAD + 1e-9 {
                     chosen = Some(nx);
                     break;
                 }
@@ -590,7 +595,17 @@ impl Scene {
                 default_cells(bed.width, bed.height, d_max, jet)
             });
             let (dx, dy) = (bed.width / nx as f64, bed.height / ny as f64);
-            if nx < 2 || ny < 2 {
+            if case.numerics.cells.is_none() && (nx > 4096 || ny > 4096) {
+                c.push(
+                    "numerics.cells",
+                    format!(
+                        "the default gas grid for this bed would be [{nx}, {ny}] cells, above \
+                         4096 per axis; give numerics.cells"
+                    ),
+                    format!("[{nx}, {ny}]"),
+                    "<= 4096 per axis",
+                );
+            } else if nx < 2 || ny < 2 {
                 c.push(
                     "numerics.cells",
                     format!("the gas grid needs at least 2 cells each way, got [{nx}, {ny}]"),

@@ -504,10 +504,17 @@ impl Simulation {
     /// the bed is not marked settled). A later call goes on from there: the
     /// report and the `settle_max_time` budget count over all calls (and
     /// survive a checkpoint), so a long settling can be done in chunks.
+    /// On a settled bed it settles no further and returns the report so far.
     pub fn settle_until_cancelled(
         &mut self,
         cancelled: &mut dyn FnMut() -> bool,
     ) -> Result<SettleReport, SimError> {
+        if self.settled {
+            return Ok(self
+                .settling
+                .clone()
+                .unwrap_or_else(|| SettleReport::skipped(self.bed_height())));
+        }
         let chunk = self.settle_chunk(cancelled)?;
         let total = match self.settling.take() {
             Some(before) => SettleReport {
@@ -541,7 +548,9 @@ impl Simulation {
             }
             self.advance(true)?;
             steps += 1;
-            if steps.is_multiple_of(SETTLE_CHECK_EVERY) {
+            // Counted over all chunks, so that settling in chunks checks
+            // at the same steps as settling in one go (and ends alike).
+            if (spent + steps).is_multiple_of(SETTLE_CHECK_EVERY) {
                 speed = self.max_speed();
                 if speed < self.scene.settle_speed {
                     break;
@@ -703,6 +712,9 @@ impl Simulation {
                 (pr, false, true)
             }
             None => {
+                // Settling done by earlier calls (chunks, or `settle`) counts
+                // in the run's wall time like settling done here.
+                let settled_before_s = self.settling.as_ref().map_or(0.0, |r| r.wall_s);
                 let settle = if self.settled {
                     self.settling
                         .clone()
@@ -731,7 +743,7 @@ impl Simulation {
                     averages,
                     averaging_wall_s: 0.0,
                     cells_used: 0,
-                    wall_before_s: 0.0,
+                    wall_before_s: settled_before_s,
                     wall_s: 0.0,
                     run_wall_before_s: 0.0,
                     run_wall_s: 0.0,

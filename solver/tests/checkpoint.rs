@@ -274,17 +274,16 @@ impl Observer for CancelAfter {
 }
 
 /// A run stopped while the bed is still settling resumes by settling on
-/// (it must not start the run from an unsettled bed), and the settling
-/// report counts both parts. Settling itself is not resumed bit for bit:
-/// its rest check (every 200 steps) counts from each call's start, and the
-/// largest speed of a settling bed flickers around the threshold, so the
-/// total differs a little from an uninterrupted settling (27,480 against
-/// 26,800 steps when written; 5% allowed).
+/// (it must not start the run from an unsettled bed), the settling report
+/// counts both parts, and the rest check counts steps over both parts, so
+/// the bed settles exactly as it would have in one go: the same number of
+/// steps and bit-identical particles.
 #[test]
 fn a_run_stopped_while_settling_settles_on_when_resumed() {
     let scene = common::scene(case(0.01));
-    let straight = Simulation::new(scene.clone()).settle().expect("settles");
-    assert!(straight.at_rest, "{straight:?}");
+    let mut straight = Simulation::new(scene.clone());
+    let report = straight.settle().expect("settles");
+    assert!(report.at_rest, "{report:?}");
     let mut sim = Simulation::new(scene.clone());
     let r = sim.run(&mut CancelAfter { polls: 20 }).expect("runs");
     assert_eq!(r.status, spout_solver::result::RunStatus::Cancelled);
@@ -293,17 +292,26 @@ fn a_run_stopped_while_settling_settles_on_when_resumed() {
     assert!(!sim.is_settled() && sim.progress().is_none());
     let mut resumed = round_trip(&sim, &scene);
     assert!(!resumed.is_settled());
+    let total = resumed.settle().expect("settles on");
+    assert!(total.at_rest, "{total:?}");
+    assert_eq!(total.steps, report.steps, "two parts against one go");
+    assert!((total.time - total.steps as f64 * total.dt).abs() < 1e-12);
+    let differ = by_id(&resumed)
+        .iter()
+        .zip(&by_id(&straight))
+        .filter(|(a, b)| a != b)
+        .count();
+    assert_eq!(differ, 0, "{differ} particles differ after settling");
     let r = resumed.run(&mut NoObserver).expect("runs");
     assert_eq!(r.status, spout_solver::result::RunStatus::Completed);
-    assert!(r.settling.at_rest, "{:?}", r.settling);
-    assert!(r.settling.steps > 20 * 64);
-    assert!(
-        (r.settling.steps.abs_diff(straight.steps) as f64) < 0.05 * straight.steps as f64,
-        "settled in {} steps over two parts, {} in one",
-        r.settling.steps,
-        straight.steps
+    assert_eq!(
+        r.settling, total,
+        "the run reports the settling of both parts"
     );
-    assert!((r.settling.time - r.settling.steps as f64 * r.settling.dt).abs() < 1e-12);
+    assert!(
+        r.timing.wall_s >= total.wall_s,
+        "wall time includes settling"
+    );
     assert!((r.simulated_time - 0.01).abs() < 1e-4);
 }
 

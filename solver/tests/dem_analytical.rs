@@ -21,8 +21,9 @@ struct Collision {
 /// The step is t_c/200 of the particle pair. The dashpot force jumps at the
 /// start and end of a contact, so the rebound carries an O(dt) error that
 /// depends on where in a step the contact begins: about ±0.6% for e = 0.5 at
-/// t_c/100 and up to ±1.2% at the default t_c/50 (measured with a replica of
-/// the integrator); at t_c/200 it is below 0.3%.
+/// t_c/100 and up to ±1.2% at t_c/50 (measured with a replica of the
+/// integrator); at t_c/200 it is below 0.3%. (The default step, t_c/20, is
+/// checked in `restitution_at_the_default_step`.)
 fn collide(e: f64, wall: bool) -> Collision {
     collide_at(e, wall, Some(200.0), 0.0)
 }

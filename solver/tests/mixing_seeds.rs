@@ -13,8 +13,8 @@
 //! (seeds 1–3, default gas grid 8 × 40 that resolves the jet): density
 //! segregation visible within the run. ρ* = 1.5 lies between (0.87–0.99).
 //! (On the older 3 d grid of 6 × 33, which spread the jet over two faces
-//! at 60% of its speed, the figures were 0.35–0.66 and 0.63–0.75: the
-//! weaker spout mixed less.) Disk mode and the
+//! at 60% of its speed, the figures were 0.35–0.66 and 0.63–0.75 when last
+//! measured, at 0bca500: the weaker spout mixed less.) Disk mode and the
 //! 3 mm size keep a run near 8 s of CPU (dt_dem = t_c/20, given in
 //! `numerics.dt_dem`; t_c = 2.6e-4 s for the 1000 kg/m³ pair).
 //!
