@@ -45,6 +45,9 @@ pub enum BenchCommand {
     /// CFD–DEM: a coupled case (default examples/spouted-bed.json) timed
     /// coupled and then DEM-only on the same particles.
     Coupled(crate::bench_coupled::CoupledArgs),
+    /// Every benchmark above in turn, and the table of figures against the
+    /// targets (OUT/report.md, raw JSON in OUT/report.jsonl).
+    Report(crate::perf_report::ReportArgs),
     /// DEM cost per particle-step and memory per particle at several sizes:
     /// one settled block of 5,000 copied side by side (the bed widens, its
     /// height stays that of the 24,500 bed), timed over S steps per size.
@@ -127,6 +130,7 @@ pub fn dem_case(particles: usize) -> Case {
 pub fn run(which: BenchCommand) -> Result<()> {
     match which {
         BenchCommand::Coupled(args) => crate::bench_coupled::run(args),
+        BenchCommand::Report(args) => crate::perf_report::run(args),
         BenchCommand::Dem {
             particles,
             steps,

@@ -4,6 +4,7 @@ mod alloc;
 mod bench;
 mod bench_coupled;
 mod fidelity;
+mod perf_report;
 mod porosity_map;
 mod remote;
 mod scaling;

@@ -1,0 +1,301 @@
+//! `spout bench report`: every benchmark of docs/performance.md in one
+//! command, and the table of figures against the targets.
+//!
+//! Runs this same binary's `bench dem` (1 and 2 threads), `bench coupled`
+//! (1 and 2 threads) and `bench scaling` (1 thread) with `--json`, one after
+//! the other, keeps their JSON lines in `OUT/report.jsonl` and writes
+//! `OUT/report.md`: machine load before and after, the commit, and one row
+//! per target (DEM ≥ 10 M particle-steps/s on one thread and ≥ 1.8× that on
+//! two, coupled ≥ 60% of DEM-only, cost per particle-step within 25% over
+//! the sizes, the paper-scale case under 30 minutes), each marked met or
+//! not. The prose of docs/performance.md (what the figures mean, what was
+//! tried) stays written by hand.
+
+use std::fmt::Write as _;
+use std::path::PathBuf;
+use std::process::Command;
+
+use anyhow::{Context, Result, bail};
+use clap::Args;
+use serde_json::Value;
+
+/// DEM throughput target on one thread, particle-steps/s.
+const DEM_TARGET: f64 = 10e6;
+/// Two-thread speed-up target.
+const SPEEDUP_TARGET: f64 = 1.8;
+/// Coupled / DEM-only throughput target.
+const COUPLED_RATIO_TARGET: f64 = 0.6;
+/// Paper-scale case: particles and simulated seconds, and the wall-time
+/// target, s.
+const PAPER_PARTICLES: f64 = 20_000.0;
+const PAPER_DURATION: f64 = 10.0;
+const PAPER_TARGET_S: f64 = 1800.0;
+
+/// Arguments of `spout bench report`.
+#[derive(Args)]
+pub struct ReportArgs {
+    /// Output folder (report.md, report.jsonl).
+    #[arg(long, default_value = "docs/performance")]
+    pub out: PathBuf,
+    /// Tiny sizes and few steps: the whole command in seconds (what the
+    /// tests run); the figures mean nothing.
+    #[arg(long)]
+    pub quick: bool,
+    /// Coupled case (default examples/spouted-bed.json, or
+    /// examples/fidelity-quick.json with --quick).
+    #[arg(long)]
+    pub case: Option<PathBuf>,
+}
+
+/// One benchmark: a label and its `spout bench …` arguments.
+struct Bench {
+    label: &'static str,
+    args: Vec<String>,
+}
+
+fn benches(args: &ReportArgs) -> Vec<Bench> {
+    let s = |v: &[&str]| v.iter().map(|x| x.to_string()).collect::<Vec<_>>();
+    let case = args
+        .case
+        .clone()
+        .unwrap_or_else(|| {
+            PathBuf::from(if args.quick {
+                "examples/fidelity-quick.json"
+            } else {
+                "examples/spouted-bed.json"
+            })
+        })
+        .display()
+        .to_string();
+    let (dem, coupled, scaling): (Vec<&str>, Vec<&str>, Vec<&str>) = if args.quick {
+        (
+            vec!["--particles", "1000", "--steps", "20"],
+            vec!["--spin-up", "0.005", "--duration", "0.005"],
+            vec!["--particles", "5000", "--steps", "10"],
+        )
+    } else {
+        (
+            vec!["--repeats", "3"],
+            vec![],
+            vec!["--runs", "3", "--steps", "1000"],
+        )
+    };
+    let mut out = Vec::new();
+    for threads in ["1", "2"] {
+        let mut a = s(&["dem", "--json", "--threads", threads]);
+        a.extend(s(&dem));
+        out.push(Bench {
+            label: if threads == "1" { "dem1" } else { "dem2" },
+            args: a,
+        });
+    }
+    for threads in ["1", "2"] {
+        let mut a = s(&["coupled", "--json", "--threads", threads, "--case", &case]);
+        a.extend(s(&coupled));
+        out.push(Bench {
+            label: if threads == "1" {
+                "coupled1"
+            } else {
+                "coupled2"
+            },
+            args: a,
+        });
+    }
+    let mut a = s(&["scaling", "--json", "--threads", "1"]);
+    a.extend(s(&scaling));
+    out.push(Bench {
+        label: "scaling1",
+        args: a,
+    });
+    out
+}
+
+/// Runs `spout bench ARGS` and returns its last JSON line.
+fn run_bench(bench: &Bench) -> Result<Value> {
+    let exe = std::env::current_exe().context("locating the spout binary")?;
+    eprintln!("bench report: spout bench {}", bench.args.join(" "));
+    let out = Command::new(exe)
+        .arg("bench")
+        .args(&bench.args)
+        .output()
+        .with_context(|| format!("running spout bench {}", bench.args.join(" ")))?;
+    if !out.status.success() {
+        bail!(
+            "spout bench {} failed: {}",
+            bench.args.join(" "),
+            String::from_utf8_lossy(&out.stderr)
+        );
+    }
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    let line = stdout
+        .lines()
+        .rev()
+        .find(|l| l.trim_start().starts_with('{'))
+        .with_context(|| format!("spout bench {} printed no JSON", bench.args.join(" ")))?;
+    serde_json::from_str(line).with_context(|| format!("parsing {line}"))
+}
+
+/// A number at `key` of a bench's JSON, or NaN.
+fn num(v: &Value, key: &str) -> f64 {
+    v.get(key).and_then(Value::as_f64).unwrap_or(f64::NAN)
+}
+
+/// First line of a command's output, or "unknown".
+fn first_line(cmd: &str, args: &[&str]) -> String {
+    Command::new(cmd)
+        .args(args)
+        .output()
+        .ok()
+        .filter(|o| o.status.success())
+        .and_then(|o| {
+            String::from_utf8_lossy(&o.stdout)
+                .lines()
+                .next()
+                .map(|l| l.trim().to_string())
+        })
+        .unwrap_or_else(|| "unknown".into())
+}
+
+fn load_average() -> String {
+    std::fs::read_to_string("/proc/loadavg")
+        .ok()
+        .and_then(|t| t.split_whitespace().next().map(String::from))
+        .unwrap_or_else(|| "unknown".into())
+}
+
+fn yes(met: bool) -> &'static str {
+    if met { "yes" } else { "**no**" }
+}
+
+/// The markdown table of the results against the targets.
+pub fn table(results: &[(&str, Value)]) -> String {
+    let get = |label: &str| {
+        results
+            .iter()
+            .find(|(l, _)| *l == label)
+            .map(|(_, v)| v.clone())
+            .unwrap_or(Value::Null)
+    };
+    let (dem1, dem2) = (get("dem1"), get("dem2"));
+    let (c1, c2, sc) = (get("coupled1"), get("coupled2"), get("scaling1"));
+    let r1 = num(&dem1, "particle_steps_per_s");
+    let r2 = num(&dem2, "particle_steps_per_s");
+    let speedup = r2 / r1;
+    let mut t = String::from("| quantity | measured | target | met? |\n|---|---|---|---|\n");
+    let _ = writeln!(
+        t,
+        "| DEM, {} spheres, 1 thread (median repeat) | {:.2} M particle-steps/s ({:.1} ns) | ≥ 10 M | {} |",
+        num(&dem1, "particles"),
+        r1 / 1e6,
+        num(&dem1, "ns_per_particle_step"),
+        yes(r1 >= DEM_TARGET)
+    );
+    let _ = writeln!(
+        t,
+        "| DEM, 2 threads | {:.2} M ({:.2}×) | ≥ 18 M and ≥ 1.8× | {} |",
+        r2 / 1e6,
+        speedup,
+        yes(r2 >= SPEEDUP_TARGET * DEM_TARGET && speedup >= SPEEDUP_TARGET)
+    );
+    let _ = writeln!(
+        t,
+        "| memory per particle (DEM bed) | {:.0} B | – | – |",
+        num(&dem1, "bytes_per_particle")
+    );
+    for (threads, c) in [(1, &c1), (2, &c2)] {
+        let ratio = num(c, "throughput_ratio");
+        let _ = writeln!(
+            t,
+            "| coupled, {}, {threads} thread(s) | {:.2} M coupled vs {:.2} M DEM-only (ratio {:.2}), {:.1} simulated s per wall hour, {:.2} ms per gas step | ratio ≥ 0.6 | {} |",
+            c.get("case").and_then(Value::as_str).unwrap_or("?"),
+            num(c, "coupled_particle_steps_per_s") / 1e6,
+            num(c, "dem_only_particle_steps_per_s") / 1e6,
+            ratio,
+            num(c, "simulated_s_per_wall_hour"),
+            num(c, "ms_per_gas_step"),
+            yes(ratio >= COUPLED_RATIO_TARGET)
+        );
+    }
+    let sizes: Vec<String> = sc
+        .get("sizes")
+        .and_then(Value::as_array)
+        .map(|rows| {
+            rows.iter()
+                .map(|r| {
+                    format!(
+                        "{}: {:.1} ns, {:.0} B",
+                        num(r, "particles"),
+                        num(r, "ns_per_particle_step"),
+                        num(r, "bytes_per_particle")
+                    )
+                })
+                .collect()
+        })
+        .unwrap_or_default();
+    let spread = num(&sc, "ns_per_particle_step_spread");
+    let _ = writeln!(
+        t,
+        "| scaling, 1 thread (ns per particle-step, bytes per particle) | {}; spread {:.0}% | within 25% | {} |",
+        sizes.join("; "),
+        100.0 * spread,
+        yes(spread <= crate::scaling::SPREAD_TARGET)
+    );
+    // The paper-scale case: 20,000 particles × 10 s at the coupled case's
+    // DEM step and its 2-thread coupled rate (an estimate, not a run).
+    let dt = num(&c2, "dt_dem");
+    let wall = PAPER_PARTICLES * PAPER_DURATION / dt / num(&c2, "coupled_particle_steps_per_s");
+    let _ = writeln!(
+        t,
+        "| paper-scale case, 20,000 particles × 10 s (estimate at the coupled case's dt_dem = {:.2e} s and its 2-thread coupled rate) | {:.0} min | < 30 min | {} |",
+        dt,
+        wall / 60.0,
+        yes(wall < PAPER_TARGET_S)
+    );
+    t
+}
+
+/// Runs every benchmark and writes OUT/report.md and OUT/report.jsonl.
+pub fn run(args: ReportArgs) -> Result<()> {
+    std::fs::create_dir_all(&args.out)
+        .with_context(|| format!("creating {}", args.out.display()))?;
+    let load_before = load_average();
+    let started = std::time::Instant::now();
+    let mut results = Vec::new();
+    for bench in benches(&args) {
+        results.push((bench.label, run_bench(&bench)?));
+    }
+    let wall = started.elapsed().as_secs_f64();
+    let jsonl: String = results
+        .iter()
+        .map(|(label, v)| format!("{{\"bench\":\"{label}\",\"result\":{v}}}\n"))
+        .collect();
+    let jsonl_path = args.out.join("report.jsonl");
+    std::fs::write(&jsonl_path, jsonl)
+        .with_context(|| format!("writing {}", jsonl_path.display()))?;
+    let mut md = String::from("# Performance figures (`spout bench report`)\n\n");
+    let _ = writeln!(
+        md,
+        "Commit {}, {} UTC; {} cores; load average {} before, {} after; {:.0} s for the whole report{}.\n",
+        first_line("git", &["rev-parse", "--short", "HEAD"]),
+        first_line("date", &["-u", "+%Y-%m-%d %H:%M"]),
+        std::thread::available_parallelism().map_or(0, |n| n.get()),
+        load_before,
+        load_average(),
+        wall,
+        if args.quick {
+            " (--quick: tiny sizes, the figures mean nothing)"
+        } else {
+            ""
+        }
+    );
+    md.push_str(&table(&results));
+    md.push_str("\nRaw JSON of every benchmark: report.jsonl. What the figures mean and what was done about them: docs/performance.md.\n");
+    let md_path = args.out.join("report.md");
+    std::fs::write(&md_path, &md).with_context(|| format!("writing {}", md_path.display()))?;
+    eprintln!(
+        "wrote {} and {} in {wall:.0} s",
+        md_path.display(),
+        jsonl_path.display()
+    );
+    Ok(())
+}

@@ -1,0 +1,57 @@
+//! `spout bench report --quick` through the binary: every benchmark runs,
+//! the JSON of each is kept, and the table has a row per target with a
+//! met/not-met verdict computed from the figures.
+
+use std::path::Path;
+use std::process::Command;
+
+#[test]
+fn the_quick_report_runs_every_benchmark_and_judges_each_target() {
+    let dir = std::env::temp_dir().join(format!("spout-perf-report-{}", std::process::id()));
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
+    let out = Command::new(env!("CARGO_BIN_EXE_spout"))
+        .current_dir(&root)
+        .args(["bench", "report", "--quick", "--out"])
+        .arg(&dir)
+        .output()
+        .expect("runs");
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{stderr}");
+    let jsonl = std::fs::read_to_string(dir.join("report.jsonl")).expect("report.jsonl");
+    let benches: Vec<serde_json::Value> = jsonl
+        .lines()
+        .map(|l| serde_json::from_str(l).expect("one JSON object per line"))
+        .collect();
+    let labels: Vec<&str> = benches
+        .iter()
+        .map(|b| b["bench"].as_str().expect("label"))
+        .collect();
+    assert_eq!(labels, ["dem1", "dem2", "coupled1", "coupled2", "scaling1"]);
+    for b in &benches {
+        assert!(b["result"].is_object(), "{b}");
+    }
+    assert_eq!(benches[0]["result"]["threads"], 1);
+    assert_eq!(benches[1]["result"]["threads"], 2);
+    let md = std::fs::read_to_string(dir.join("report.md")).expect("report.md");
+    let rows: Vec<&str> = md.lines().filter(|l| l.starts_with("| ")).collect();
+    // Header plus DEM 1 and 2 threads, memory, coupled 1 and 2, scaling,
+    // paper-scale.
+    assert_eq!(rows.len(), 8, "{md}");
+    // Every target row carries a verdict, and the DEM one follows its figure.
+    let r1 = benches[0]["result"]["particle_steps_per_s"]
+        .as_f64()
+        .expect("rate");
+    let dem_row = rows[1];
+    assert!(
+        dem_row.ends_with(if r1 >= 10e6 { "| yes |" } else { "| **no** |" }),
+        "{dem_row}"
+    );
+    for row in rows.iter().skip(1).filter(|r| !r.contains("memory")) {
+        assert!(
+            row.ends_with("| yes |") || row.ends_with("| **no** |"),
+            "{row}"
+        );
+        assert!(!row.contains("NaN"), "a figure is missing: {row}");
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}
