@@ -299,3 +299,77 @@ pub fn run(args: ReportArgs) -> Result<()> {
     );
     Ok(())
 }
+
+#[cfg(test)]
+mod tests {
+    use super::table;
+    use serde_json::{Value, json};
+
+    /// Benchmark JSON with the given DEM rates (1 and 2 threads), coupled
+    /// ratio (both thread counts), scaling spread and coupled dt and rate.
+    fn results(
+        r1: f64,
+        r2: f64,
+        ratio: f64,
+        spread: f64,
+        rate2: f64,
+    ) -> Vec<(&'static str, Value)> {
+        let dem = |r: f64, t: u32| {
+            json!({"particles": 24500, "threads": t, "particle_steps_per_s": r,
+                   "ns_per_particle_step": 1e9 / r, "bytes_per_particle": 800.0})
+        };
+        let coupled = |t: u32, rate: f64| {
+            json!({"case": "bed.json", "threads": t, "throughput_ratio": ratio,
+                   "coupled_particle_steps_per_s": rate, "dem_only_particle_steps_per_s": rate / ratio,
+                   "simulated_s_per_wall_hour": 10.0, "ms_per_gas_step": 1.0, "dt_dem": 1e-5})
+        };
+        vec![
+            ("dem1", dem(r1, 1)),
+            ("dem2", dem(r2, 2)),
+            ("coupled1", coupled(1, rate2)),
+            ("coupled2", coupled(2, rate2)),
+            (
+                "scaling1",
+                json!({"ns_per_particle_step_spread": spread,
+                                "sizes": [{"particles": 5000, "ns_per_particle_step": 100.0, "bytes_per_particle": 700.0}]}),
+            ),
+        ]
+    }
+
+    /// The verdict column of each row of the table, in order.
+    fn verdicts(t: &str) -> Vec<String> {
+        t.lines()
+            .skip(2)
+            .map(|l| {
+                l.trim_end_matches(" |")
+                    .rsplit("| ")
+                    .next()
+                    .unwrap_or("")
+                    .to_string()
+            })
+            .collect()
+    }
+
+    #[test]
+    fn each_target_is_judged_from_its_figures() {
+        // 20,000 × 10 s / 1e-5 s = 2e10 particle-steps: at 2e7/s 1000 s (< 30 min).
+        let all_met = table(&results(11e6, 20e6, 0.7, 0.2, 2e7));
+        assert_eq!(
+            verdicts(&all_met),
+            ["yes", "yes", "–", "yes", "yes", "yes", "yes"],
+            "{all_met}"
+        );
+        // Two threads: 19 M at 1.73× misses (the speed-up), 17 M at 1.89× misses (the rate).
+        let t = table(&results(11e6, 19e6, 0.7, 0.2, 2e7));
+        assert_eq!(verdicts(&t)[1], "**no**", "{t}");
+        let t = table(&results(9e6, 17e6, 0.7, 0.2, 2e7));
+        assert_eq!(verdicts(&t)[..2], ["**no**", "**no**"], "{t}");
+        // Coupled ratio, scaling spread and the paper-scale time each on their own.
+        let t = table(&results(11e6, 20e6, 0.5, 0.3, 1e7));
+        assert_eq!(
+            verdicts(&t)[3..],
+            ["**no**", "**no**", "**no**", "**no**"],
+            "{t}"
+        );
+    }
+}

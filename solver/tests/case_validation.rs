@@ -97,6 +97,21 @@ fn the_default_grid_resolves_the_jet() {
     assert_eq!((c.gas.nx, c.gas.ny), (6, 45));
 }
 
+/// A bed so wide that its default grid would exceed 4096 cells per axis is
+/// refused, asking for `numerics.cells` (a given grid that size is refused
+/// by the count check instead).
+#[test]
+fn a_default_grid_above_4096_cells_is_refused() {
+    let mut case = gas_on(&["bed", "width"], json!(30.0));
+    case["bed"]["inlet"] = json!({"kind": "jet", "width": 0.01});
+    let fields: Vec<String> = error_of(case)
+        .field_errors()
+        .into_iter()
+        .map(|e| e.field)
+        .collect();
+    assert!(fields.iter().any(|f| f == "numerics.cells"), "{fields:?}");
+}
+
 #[test]
 fn invalid_cases_name_their_field() {
     let probe = common::scene(base_case());

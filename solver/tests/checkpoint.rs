@@ -315,6 +315,18 @@ fn a_run_stopped_while_settling_settles_on_when_resumed() {
     assert!((r.simulated_time - 0.01).abs() < 1e-4);
 }
 
+/// Settling a bed that has settled changes nothing: no further step, the
+/// same report, bit-identical particles.
+#[test]
+fn settling_a_settled_bed_changes_nothing() {
+    let mut sim = Simulation::new(common::scene(case(0.01)));
+    let first = sim.settle().expect("settles");
+    let before = by_id(&sim);
+    let again = sim.settle().expect("already settled");
+    assert_eq!(again, first);
+    assert_eq!(by_id(&sim), before);
+}
+
 /// The settling time budget (`settle_max_time`) counts over every call:
 /// a bed settled in chunks stops at the budget, not at a budget per chunk.
 #[test]
