@@ -109,6 +109,22 @@ fn collide_at(e: f64, wall: bool, steps_per_contact: Option<f64>, phase: f64) ->
     }
 }
 
+/// Asserts the rebound restitution within `restitution_tol` of `e` and the
+/// contact duration within `duration_tol` of the formula (both relative).
+fn assert_collision(c: &Collision, e: f64, restitution_tol: f64, duration_tol: f64, what: &str) {
+    assert!(
+        (c.restitution - e).abs() <= restitution_tol * e,
+        "{what}: measured {:.5}",
+        c.restitution
+    );
+    assert!(
+        (c.duration / c.expected_duration - 1.0).abs() <= duration_tol,
+        "{what}: contact lasted {:.4e} s, formula {:.4e} s",
+        c.duration,
+        c.expected_duration
+    );
+}
+
 #[test]
 fn head_on_restitution_and_contact_duration() {
     for wall in [false, true] {
@@ -119,17 +135,7 @@ fn head_on_restitution_and_contact_duration() {
             } else {
                 "particle-particle"
             };
-            assert!(
-                (c.restitution - e).abs() <= 0.005 * e,
-                "{what} e = {e}: measured {:.5}",
-                c.restitution
-            );
-            assert!(
-                (c.duration / c.expected_duration - 1.0).abs() <= 0.01,
-                "{what} e = {e}: contact lasted {:.4e} s, formula {:.4e} s",
-                c.duration,
-                c.expected_duration
-            );
+            assert_collision(&c, e, 0.005, 0.01, &format!("{what} e = {e}"));
         }
     }
 }
@@ -147,18 +153,13 @@ fn restitution_at_the_default_step() {
         for e in [0.5, 0.9] {
             for k in 0..8 {
                 let c = collide_at(e, wall, None, k as f64 / 8.0);
-                let err = (c.restitution / e - 1.0).abs();
-                worst = worst.max(err);
-                assert!(
-                    err <= 0.05,
-                    "wall {wall}, e = {e}, phase {k}/8: measured {:.5}",
-                    c.restitution
-                );
-                assert!(
-                    (c.duration / c.expected_duration - 1.0).abs() <= 0.02,
-                    "wall {wall}, e = {e}, phase {k}/8: contact lasted {:.4e} s, formula {:.4e} s",
-                    c.duration,
-                    c.expected_duration
+                worst = worst.max((c.restitution / e - 1.0).abs());
+                assert_collision(
+                    &c,
+                    e,
+                    0.05,
+                    0.02,
+                    &format!("wall {wall}, e = {e}, phase {k}/8"),
                 );
             }
         }
