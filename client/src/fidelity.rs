@@ -860,22 +860,19 @@ pub fn fidelity(args: &FidelityArgs) -> Result<()> {
         .contact_time;
     let mut settings = ladder(&base, args.quick)?;
     if !args.only.is_empty() {
-        let named = |s: &Setting| {
-            args.only
-                .iter()
-                .any(|n| *n == s.name || *n == csv_cell(&s.name))
-        };
-        if let Some(unknown) = args.only.iter().find(|n| {
-            !settings
-                .iter()
-                .any(|s| *n == &s.name || *n == &csv_cell(&s.name))
-        }) {
+        // A setting is named by its name or by its CSV spelling.
+        let is = |s: &Setting, n: &str| n == s.name || n == csv_cell(&s.name);
+        if let Some(unknown) = args
+            .only
+            .iter()
+            .find(|n| !settings.iter().any(|s| is(s, n)))
+        {
             bail!(
                 "--only: no setting named {unknown:?}; the ladder has {:?}",
                 settings.iter().map(|s| s.name.as_str()).collect::<Vec<_>>()
             );
         }
-        settings.retain(|s| s.knob == "reference" || named(s));
+        settings.retain(|s| s.knob == "reference" || args.only.iter().any(|n| is(s, n)));
     }
     std::fs::create_dir_all(&args.out)
         .with_context(|| format!("creating {}", args.out.display()))?;
