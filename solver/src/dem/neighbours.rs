@@ -65,6 +65,11 @@ pub struct RowBlock {
 struct CellGrid {
     n: [usize; 3],
     inv_size: [f64; 3],
+    /// Index step along each axis: the axis with the most cells varies
+    /// slowest (see [`CellGrid::strides`]). Rebuilt with the grid at every
+    /// list build, so a checkpoint without it loads as zeros harmlessly.
+    #[serde(default)]
+    stride: [usize; 3],
 }
 
 impl CellGrid {
@@ -80,7 +85,38 @@ impl CellGrid {
             n[a] = ((extent[a] / min_size).floor() as usize).clamp(1, 1 << 20);
             inv_size[a] = n[a] as f64 / extent[a];
         }
-        CellGrid { n, inv_size }
+        CellGrid {
+            n,
+            inv_size,
+            stride: CellGrid::strides(n),
+        }
+    }
+
+    /// Cell-index steps for counts `n`. Particles are sorted by cell index,
+    /// so a pair's two rows lie about one step of the slowest axis apart:
+    /// that step, the product of the two other counts, sets how far the
+    /// row blocks' force accumulators reach. The slowest axis is therefore
+    /// the one with the most cells (height in a tall bed, width in a wide
+    /// one; ties go to height), then the depth, then the remaining axis
+    /// fastest. A bed taller than wide keeps the order (y, z, x).
+    fn strides(n: [usize; 3]) -> [usize; 3] {
+        let slowest = if n[0] > n[1] && n[0] >= n[2] {
+            0
+        } else if n[2] > n[1] {
+            2
+        } else {
+            1
+        };
+        let (middle, fastest) = match slowest {
+            0 => (2, 1),
+            1 => (2, 0),
+            _ => (1, 0),
+        };
+        let mut stride = [0; 3];
+        stride[fastest] = 1;
+        stride[middle] = n[fastest];
+        stride[slowest] = n[fastest] * n[middle];
+        stride
     }
 
     #[inline]
@@ -99,7 +135,7 @@ impl CellGrid {
 
     #[inline]
     fn index(&self, c: [usize; 3]) -> usize {
-        (c[1] * self.n[2] + c[2]) * self.n[0] + c[0]
+        c[0] * self.stride[0] + c[1] * self.stride[1] + c[2] * self.stride[2]
     }
 
     fn count(&self) -> usize {
@@ -350,5 +386,138 @@ impl NeighbourList {
             + (self.spring.capacity() + self.position_at_build.capacity()) * v3
             + self.blocks.capacity() * size_of::<RowBlock>()
             + blocks
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::{Rng, SeedableRng};
+    use rand_chacha::ChaCha8Rng;
+
+    /// Particles of radius 0.5–2 mm (diameter ratio 4) at random in `extent`.
+    fn random_bed(n: usize, extent: [f64; 3], seed: u64) -> Particles {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let mut p = Particles::default();
+        for _ in 0..n {
+            let r = rng.gen_range(0.5e-3..2.0e-3);
+            let x = Vector3::new(
+                rng.gen_range(0.0..extent[0]),
+                rng.gen_range(0.0..extent[1]),
+                if extent[2] > 0.0 {
+                    rng.gen_range(0.0..extent[2])
+                } else {
+                    0.0
+                },
+            );
+            p.push(0, r, 1.0, 1.0, x);
+        }
+        p
+    }
+
+    /// Every pair within `r_i + r_j + skin`, by position (the slots change
+    /// at the build, so pairs are compared by coordinates).
+    fn brute_force(p: &Particles, skin: f64) -> Vec<([u64; 3], [u64; 3])> {
+        let key = |x: &Vector3<f64>| [x.x.to_bits(), x.y.to_bits(), x.z.to_bits()];
+        let mut pairs = Vec::new();
+        for i in 0..p.len() {
+            for j in i + 1..p.len() {
+                let cut = p.radius[i] + p.radius[j] + skin;
+                if (p.position[j] - p.position[i]).norm_squared() < cut * cut {
+                    let (a, b) = (key(&p.position[i]), key(&p.position[j]));
+                    pairs.push(if a < b { (a, b) } else { (b, a) });
+                }
+            }
+        }
+        pairs.sort_unstable();
+        pairs
+    }
+
+    fn listed(list: &NeighbourList, p: &Particles) -> Vec<([u64; 3], [u64; 3])> {
+        let key = |x: &Vector3<f64>| [x.x.to_bits(), x.y.to_bits(), x.z.to_bits()];
+        let mut pairs = Vec::new();
+        for i in 0..p.len() {
+            for k in list.start[i] as usize..list.start[i + 1] as usize {
+                let j = list.neighbour[k] as usize;
+                assert!(j > i, "a half list holds j > i only");
+                let (a, b) = (key(&p.position[i]), key(&p.position[j]));
+                pairs.push(if a < b { (a, b) } else { (b, a) });
+            }
+        }
+        pairs.sort_unstable();
+        pairs
+    }
+
+    #[test]
+    fn the_list_holds_exactly_the_pairs_within_the_cut_off() {
+        // A tall, a wide and a deep box: every axis order of the cell index.
+        for (extent, dim) in [
+            ([0.02, 0.08, 0.01], Dimension::Slab),
+            ([0.10, 0.02, 0.01], Dimension::Slab),
+            ([0.02, 0.02, 0.05], Dimension::Slab),
+            ([0.10, 0.03, 0.0], Dimension::Disk),
+        ] {
+            let mut p = random_bed(3000, extent, 7);
+            let skin = 2.5e-4;
+            let expected = brute_force(&p, skin);
+            let mut list = NeighbourList::new(skin);
+            list.build(&mut p, extent, dim);
+            assert_eq!(listed(&list, &p), expected, "extent {extent:?}");
+            assert!(!expected.is_empty());
+        }
+    }
+
+    #[test]
+    fn the_axis_with_most_cells_varies_slowest() {
+        // Tall bed: (y, z, x), the order before this rule.
+        assert_eq!(CellGrid::strides([54, 218, 5]), [1, 54 * 5, 54]);
+        // Wide bed: (x, z, y).
+        assert_eq!(CellGrid::strides([731, 104, 5]), [104 * 5, 1, 104]);
+        // Deep box: (z, y, x).
+        assert_eq!(CellGrid::strides([4, 6, 20]), [1, 4, 24]);
+        // A tie between width and height goes to height.
+        assert_eq!(CellGrid::strides([10, 10, 3]), [1, 30, 10]);
+    }
+
+    #[test]
+    fn a_wide_bed_keeps_pairs_within_one_row_block() {
+        // 20,000 spheres of 2 mm, 3 layers deep in a 1.6 m wide, 2 cm deep
+        // box: a cell layer across the width holds about 27 particles, so
+        // no pair spans more than some 40 rows. Height-major order would
+        // put the next layer up some 6,500 rows away.
+        let extent = [1.6, 0.05, 0.02];
+        let mut p = Particles::default();
+        let (d, mut k) = (2.05e-3, 0usize);
+        'fill: for iy in 0..20 {
+            for iz in 0..9 {
+                for ix in 0..727 {
+                    if k == 20_000 {
+                        break 'fill;
+                    }
+                    let x = Vector3::new(
+                        (ix as f64 + 0.5) * d,
+                        (iy as f64 + 0.5) * d,
+                        (iz as f64 + 0.5) * d,
+                    );
+                    p.push(0, 1.0e-3, 1.0, 1.0, x);
+                    k += 1;
+                }
+            }
+        }
+        let mut list = NeighbourList::new(1.0e-4);
+        list.build(&mut p, extent, Dimension::Slab);
+        let span = (0..p.len())
+            .flat_map(|i| (list.start[i]..list.start[i + 1]).map(move |k| (i, k as usize)))
+            .map(|(i, k)| list.neighbour[k] as usize - i)
+            .max()
+            .unwrap_or(0);
+        assert!(list.pairs() > 2 * p.len(), "{} pairs", list.pairs());
+        assert!(span < ROW_BLOCK / 2, "pairs span {span} rows");
+        assert!(
+            list.blocks
+                .iter()
+                .enumerate()
+                .all(|(b, blk)| blk.first_source as usize + 1 >= b)
+        );
     }
 }
