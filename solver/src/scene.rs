@@ -26,6 +26,11 @@ pub const MAX_DIAMETER_RATIO: f64 = 4.0;
 pub const DEFAULT_DT_FRACTION: f64 = 1.0 / 20.0;
 /// Largest DEM step accepted, as a fraction of the shortest contact duration.
 pub const MAX_DT_FRACTION: f64 = 1.0 / 5.0;
+/// Relative slack on that limit: the refusal prints t_c/5 to 4 significant
+/// figures (rounding up to 5e-4 relative), and a step computed as t_c/5
+/// elsewhere may differ from `MAX_DT_FRACTION * t_c` in the last bit; both
+/// are accepted. Any step 0.05% or more above t_c/5 is refused.
+const DT_LIMIT_SLACK: f64 = 5e-4;
 /// Restitution used while the initial bed settles (extra damping so it comes to rest quickly).
 pub const SETTLE_RESTITUTION: f64 = 0.3;
 /// Default coupling interval (gas step), s: the largest multiple of the DEM
@@ -509,7 +514,7 @@ impl Scene {
         let dt = match case.numerics.dt_dem {
             Some(dt) => {
                 c.positive("numerics.dt_dem", dt);
-                if dt > MAX_DT_FRACTION * t_c {
+                if dt > MAX_DT_FRACTION * t_c * (1.0 + DT_LIMIT_SLACK) {
                     c.push(
                         "numerics.dt_dem",
                         format!(

@@ -237,6 +237,33 @@ fn text_that_is_not_json_is_a_syntax_error() {
 }
 
 #[test]
+fn the_dt_limit_accepts_t_c_over_5_and_refuses_above_it() {
+    for stiffness in [1000.0, 1234.0, 2500.0, 777.0, 5000.0] {
+        let base = with(&["contact", "stiffness"], json!(stiffness));
+        let t_c = common::scene(base.clone()).contact_time;
+        let with_dt = |dt: f64| {
+            let mut case = base.clone();
+            case["numerics"] = json!({ "dt_dem": dt });
+            case
+        };
+        // t_c/5 one bit above the product, and as the refusal prints it
+        // (4 significant figures, rounded either way).
+        let one_bit_up = f64::from_bits((0.2 * t_c).to_bits() + 1);
+        let printed: f64 = format!("{:.3e}", t_c / 5.0).parse().unwrap_or(0.0);
+        for dt in [t_c / 5.0, one_bit_up, printed] {
+            let scene = Case::from_value(with_dt(dt)).and_then(|c| c.validate());
+            assert!(
+                scene.is_ok(),
+                "k = {stiffness}: dt = {dt:e} (t_c/5 = {:e}) refused",
+                t_c / 5.0
+            );
+        }
+        let err = error_of(with_dt(0.2 * t_c * 1.001));
+        assert!(err.to_string().contains("numerics.dt_dem"), "{err}");
+    }
+}
+
+#[test]
 fn minimal_case_gets_every_default() {
     let case = Case::from_value(json!({
         "bed": {"width": 0.15, "height": 0.6},
