@@ -196,7 +196,7 @@ async fn dispatch(command: RemoteCommand) -> Result<()> {
         }
         RemoteCommand::Cancel { id, server } => {
             let api = Api::new(&server.url)?;
-            let job = api.post_empty(&format!("/v1/jobs/{id}/cancel")).await?;
+            let job = api.cancel(&id).await?;
             if str_of(&job, "status") == "cancelled" {
                 println!("job {id} cancelled");
             } else {
@@ -349,6 +349,11 @@ impl Api {
             .send(self.http.post(format!("{}{path}", self.base)))
             .await?;
         response.json().await.context("reading the server's JSON")
+    }
+
+    /// Asks the server to cancel job `id`; returns the job's JSON.
+    pub(crate) async fn cancel(&self, id: &str) -> Result<Value> {
+        self.post_empty(&format!("/v1/jobs/{id}/cancel")).await
     }
 
     pub(crate) async fn submit(&self, case_text: String) -> Result<Value> {

@@ -902,15 +902,42 @@ pub fn sweep(path: &Path, out: &Path, server: Option<&str>, threads: Option<usiz
             runtime.block_on(async {
                 let api = Api::new(url)?;
                 let mut ids = Vec::with_capacity(n);
-                for p in &cases {
-                    let job = api.submit(serde_json::to_string(&p.case)?).await?;
-                    ids.push(str_of(&job, "id").to_string());
+                for (k, p) in cases.iter().enumerate() {
+                    let submitted = match serde_json::to_string(&p.case) {
+                        Ok(text) => api.submit(text).await,
+                        Err(e) => Err(e.into()),
+                    };
+                    match submitted {
+                        Ok(job) => ids.push(str_of(&job, "id").to_string()),
+                        Err(e) => {
+                            // Leave nothing running that no one will collect.
+                            let cancelled = cancel_all(&api, &ids).await;
+                            return Err(e.context(format!(
+                                "submitting run {} of {n} to {}; cancelled the {cancelled} \
+                                 job(s) already submitted",
+                                k + 1,
+                                api.base
+                            )));
+                        }
+                    }
                 }
                 eprintln!("submitted {n} jobs to {}", api.base);
                 for (k, (p, id)) in cases.iter().zip(&ids).enumerate() {
-                    let record = collect_remote(&api, id, &run_dir(p)).await?;
-                    progress(k, p, &record);
-                    records.push(record);
+                    match collect_remote(&api, id, &run_dir(p)).await {
+                        Ok(record) => {
+                            progress(k, p, &record);
+                            records.push(record);
+                        }
+                        Err(e) => {
+                            let cancelled = cancel_all(&api, &ids[k..]).await;
+                            return Err(e.context(format!(
+                                "collecting run {} of {n}; cancelled {cancelled} of the {} \
+                                 job(s) not yet collected",
+                                k + 1,
+                                n - k
+                            )));
+                        }
+                    }
                 }
                 anyhow::Ok(())
             })?;
@@ -939,6 +966,20 @@ pub fn sweep(path: &Path, out: &Path, server: Option<&str>, threads: Option<usiz
         out.join("sweep_summary.csv").display()
     );
     Ok(())
+}
+
+/// Cancels the server jobs `ids` (best effort: a job that already ended, or
+/// a server that no longer answers, is skipped); returns how many the
+/// server accepted the cancel for.
+async fn cancel_all(api: &Api, ids: &[String]) -> usize {
+    let mut cancelled = 0;
+    for id in ids {
+        match api.cancel(id).await {
+            Ok(_) => cancelled += 1,
+            Err(e) => tracing::warn!(job = %id, error = %e, "could not cancel"),
+        }
+    }
+    cancelled
 }
 
 /// The spouted and the fluidized bed of `case`, at the same u*.

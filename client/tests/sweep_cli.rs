@@ -264,3 +264,67 @@ async fn a_sweep_can_run_on_a_server() {
         "nothing varies but the seed"
     );
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_refused_submit_cancels_the_jobs_already_submitted() {
+    let dir = temp_dir("refused");
+    let mut config = spout_server::Config::local(dir.join("spout.db"), dir.join("data"));
+    config.threads_per_job = Some(1);
+    // The first run (AR 0.1, about 100 particles) is accepted, the second
+    // (AR 0.4, about 400) is over the server's particle limit.
+    config.max_particles = 250;
+    let server = spout_server::start(config).await.expect("server");
+    let url = server.url();
+    let mut base = tiny_base();
+    // Long enough that the first job is still running when the second is refused.
+    base["run"]["duration"] = json!(50.0);
+    base["run"]["sample_interval"] = json!(0.01);
+    let sweep = write(&dir, "sweep.json", &json!({"base": base, "ar": [0.1, 0.4]}));
+    let args: Vec<String> = vec![
+        "sweep".into(),
+        sweep,
+        "--out".into(),
+        dir.join("out").display().to_string(),
+        "--server".into(),
+        url.clone(),
+    ];
+    let out = tokio::task::spawn_blocking(move || {
+        Command::new(env!("CARGO_BIN_EXE_spout"))
+            .args(&args)
+            .output()
+            .expect("spout runs")
+    })
+    .await
+    .expect("join");
+    let stderr = text(&out.stderr);
+    assert!(!out.status.success(), "{stderr}");
+    assert!(
+        stderr.contains("submitting run 2 of 2") && stderr.contains("cancelled the 1 job"),
+        "{stderr}"
+    );
+    // The one accepted job ends cancelled, not left running.
+    let http = reqwest::Client::new();
+    let mut statuses = Vec::new();
+    for _ in 0..300 {
+        let list: Value = http
+            .get(format!("{url}/v1/jobs"))
+            .send()
+            .await
+            .expect("list")
+            .json()
+            .await
+            .expect("json");
+        statuses = list["jobs"]
+            .as_array()
+            .expect("jobs")
+            .iter()
+            .map(|j| j["status"].as_str().unwrap_or("").to_string())
+            .collect();
+        if statuses.iter().all(|s| s == "cancelled") {
+            break;
+        }
+        tokio::time::sleep(std::time::Duration::from_millis(100)).await;
+    }
+    server.shutdown().await;
+    assert_eq!(statuses, vec!["cancelled".to_string()], "{stderr}");
+}
