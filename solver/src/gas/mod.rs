@@ -213,10 +213,10 @@ pub struct GasSolver {
     st_v: Stencil,
     st_p: Stencil,
     st_c: Stencil,
-    lu_u: TransportSolver,
-    lu_v: TransportSolver,
+    solve_u: TransportSolver,
+    solve_v: TransportSolver,
     llt_p: LltSolver,
-    lu_c: TransportSolver,
+    solve_c: TransportSolver,
 }
 
 fn config_error(field: &'static str, message: impl Into<String>) -> GasError {
@@ -326,11 +326,11 @@ impl GasSolver {
         let st_u = Stencil::new(nx - 1, ny).map_err(setup_error)?;
         let st_v = Stencil::new(nx, ny - 1).map_err(setup_error)?;
         let st_p = Stencil::new(nx, ny).map_err(setup_error)?;
-        let lu_u = TransportSolver::new(&st_u).map_err(setup_error)?;
-        let lu_v = TransportSolver::new(&st_v).map_err(setup_error)?;
+        let solve_u = TransportSolver::new(&st_u).map_err(setup_error)?;
+        let solve_v = TransportSolver::new(&st_v).map_err(setup_error)?;
         let llt_p = LltSolver::new(&st_p).map_err(setup_error)?;
         let st_c = Stencil::new(nx, ny).map_err(setup_error)?;
-        let lu_c = TransportSolver::new(&st_c).map_err(setup_error)?;
+        let solve_c = TransportSolver::new(&st_c).map_err(setup_error)?;
         let mut v = vec![0.0; nv];
         let v_in = boundary::inlet_velocities(&cfg.inlet, &grid);
         for (i, vin) in v_in.iter().enumerate() {
@@ -426,10 +426,10 @@ impl GasSolver {
             st_v,
             st_p,
             st_c,
-            lu_u,
-            lu_v,
+            solve_u,
+            solve_v,
             llt_p,
-            lu_c,
+            solve_c,
         })
     }
 
@@ -454,7 +454,7 @@ impl GasSolver {
     /// How the transport equations (u, v, k, ε) were solved so far.
     pub fn transport_solves(&self) -> TransportSolves {
         let mut t = TransportSolves::default();
-        for s in [&self.lu_u, &self.lu_v, &self.lu_c] {
+        for s in [&self.solve_u, &self.solve_v, &self.solve_c] {
             t.solves += s.solves;
             t.iterations += s.iterations;
             t.direct_fallbacks += s.fallbacks;

@@ -136,13 +136,13 @@ impl GasSolver {
                 self.rhs_u[k] = b;
             }
         }
-        let guess = self.lu_u.guess_mut();
+        let guess = self.solve_u.guess_mut();
         for j in 0..ny {
             for i in 1..nx {
                 guess[j * (nx - 1) + (i - 1)] = self.u[g.uf(i, j)];
             }
         }
-        self.lu_u.solve(&self.st_u, &mut self.rhs_u)?;
+        self.solve_u.solve(&self.st_u, &mut self.rhs_u)?;
         for j in 0..ny {
             for i in 1..nx {
                 self.u[g.uf(i, j)] = self.rhs_u[j * (nx - 1) + (i - 1)];
@@ -218,13 +218,13 @@ impl GasSolver {
                 self.rhs_v[k] = b;
             }
         }
-        let guess = self.lu_v.guess_mut();
+        let guess = self.solve_v.guess_mut();
         for j in 1..ny {
             for i in 0..nx {
                 guess[(j - 1) * nx + i] = self.v[g.vf(i, j)];
             }
         }
-        self.lu_v.solve(&self.st_v, &mut self.rhs_v)?;
+        self.solve_v.solve(&self.st_v, &mut self.rhs_v)?;
         for j in 1..ny {
             for i in 0..nx {
                 self.v[g.vf(i, j)] = self.rhs_v[(j - 1) * nx + i];

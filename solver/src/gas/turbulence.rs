@@ -233,8 +233,8 @@ impl GasSolver {
             Field::K => &mut self.k,
             Field::Dissipation => &mut self.diss,
         };
-        self.lu_c.guess_mut().copy_from_slice(target);
-        self.lu_c.solve(&self.st_c, &mut self.rhs_c)?;
+        self.solve_c.guess_mut().copy_from_slice(target);
+        self.solve_c.solve(&self.st_c, &mut self.rhs_c)?;
         for (t, x) in target.iter_mut().zip(&self.rhs_c) {
             *t = (*t + RELAX * (x - *t)).max(FLOOR);
         }
