@@ -929,12 +929,13 @@ pub fn sweep(path: &Path, out: &Path, server: Option<&str>, threads: Option<usiz
                             records.push(record);
                         }
                         Err(e) => {
-                            let cancelled = cancel_all(&api, &ids[k..]).await;
+                            // The jobs keep running (their results are not
+                            // lost): say which, for `spout result`.
                             return Err(e.context(format!(
-                                "collecting run {} of {n}; cancelled {cancelled} of the {} \
-                                 job(s) not yet collected",
+                                "collecting run {} of {n}; the jobs not yet collected are \
+                                 still on the server: {}",
                                 k + 1,
-                                n - k
+                                ids[k..].join(", ")
                             )));
                         }
                     }
@@ -970,7 +971,8 @@ pub fn sweep(path: &Path, out: &Path, server: Option<&str>, threads: Option<usiz
 
 /// Cancels the server jobs `ids` (best effort: a job that already ended, or
 /// a server that no longer answers, is skipped); returns how many the
-/// server accepted the cancel for.
+/// server accepted the cancel for. Used when a sweep is refused before it
+/// starts, so nothing is left running that no one will collect.
 async fn cancel_all(api: &Api, ids: &[String]) -> usize {
     let mut cancelled = 0;
     for id in ids {

@@ -155,8 +155,8 @@ fn pool(threads: Option<usize>) -> Result<rayon::ThreadPool> {
 }
 
 /// Writes `bytes` to `path` atomically: a temporary file in the same
-/// folder, flushed to disk, then renamed over the old one, and the folder
-/// flushed so the rename itself survives a power cut.
+/// folder, flushed to disk, then renamed over the old one, and (on Unix)
+/// the folder flushed so the rename itself survives a power cut.
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
     let tmp = path.with_extension("bin.tmp");
     {
@@ -168,13 +168,17 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
             .with_context(|| format!("syncing {}", tmp.display()))?;
     }
     std::fs::rename(&tmp, path).with_context(|| format!("renaming to {}", path.display()))?;
-    let folder = match path.parent() {
-        Some(p) if !p.as_os_str().is_empty() => p,
-        _ => Path::new("."),
-    };
-    std::fs::File::open(folder)
-        .and_then(|d| d.sync_all())
-        .with_context(|| format!("syncing the folder {}", folder.display()))?;
+    // A folder can be opened and flushed on Unix only.
+    #[cfg(unix)]
+    {
+        let folder = match path.parent() {
+            Some(p) if !p.as_os_str().is_empty() => p,
+            _ => Path::new("."),
+        };
+        std::fs::File::open(folder)
+            .and_then(|d| d.sync_all())
+            .with_context(|| format!("syncing the folder {}", folder.display()))?;
+    }
     Ok(())
 }
 

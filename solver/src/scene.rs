@@ -29,7 +29,7 @@ pub const MAX_DT_FRACTION: f64 = 1.0 / 5.0;
 /// Relative slack on that limit: the refusal prints t_c/5 to 4 significant
 /// figures (rounding up to 5e-4 relative), and a step computed as t_c/5
 /// elsewhere may differ from `MAX_DT_FRACTION * t_c` in the last bit; both
-/// are accepted. Any step 0.05% or more above t_c/5 is refused.
+/// are accepted. A step more than 0.05% above t_c/5 is refused.
 const DT_LIMIT_SLACK: f64 = 5e-4;
 /// Restitution used while the initial bed settles (extra damping so it comes to rest quickly).
 pub const SETTLE_RESTITUTION: f64 = 0.3;

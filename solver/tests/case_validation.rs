@@ -246,11 +246,12 @@ fn the_dt_limit_accepts_t_c_over_5_and_refuses_above_it() {
             case["numerics"] = json!({ "dt_dem": dt });
             case
         };
-        // t_c/5 one bit above the product, and as the refusal prints it
-        // (4 significant figures, rounded either way).
+        // t_c/5 one bit above the product, as the refusal prints it (4
+        // significant figures), and at the worst upward rounding of 4
+        // figures (+4.99e-4 relative).
         let one_bit_up = f64::from_bits((0.2 * t_c).to_bits() + 1);
         let printed: f64 = format!("{:.3e}", t_c / 5.0).parse().unwrap_or(0.0);
-        for dt in [t_c / 5.0, one_bit_up, printed] {
+        for dt in [t_c / 5.0, one_bit_up, printed, 0.2 * t_c * (1.0 + 4.99e-4)] {
             let scene = Case::from_value(with_dt(dt)).and_then(|c| c.validate());
             assert!(
                 scene.is_ok(),
@@ -258,8 +259,11 @@ fn the_dt_limit_accepts_t_c_over_5_and_refuses_above_it() {
                 t_c / 5.0
             );
         }
-        let err = error_of(with_dt(0.2 * t_c * 1.001));
-        assert!(err.to_string().contains("numerics.dt_dem"), "{err}");
+        // More than 0.05% above t_c/5 is refused.
+        for over in [6e-4, 1e-3, 0.1] {
+            let err = error_of(with_dt(0.2 * t_c * (1.0 + over)));
+            assert!(err.to_string().contains("numerics.dt_dem"), "{err}");
+        }
     }
 }
 

@@ -66,9 +66,10 @@ struct CellGrid {
     n: [usize; 3],
     inv_size: [f64; 3],
     /// Index step along each axis: the axis with the most cells varies
-    /// slowest (see [`CellGrid::strides`]). Rebuilt with the grid at every
-    /// list build, so a checkpoint without it loads as zeros harmlessly.
-    #[serde(default)]
+    /// slowest (see [`CellGrid::strides`]). Not stored in checkpoints (which
+    /// keep their layout): the grid is only used inside
+    /// [`NeighbourList::build`], which recreates it first.
+    #[serde(skip)]
     stride: [usize; 3],
 }
 

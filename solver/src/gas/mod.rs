@@ -7,10 +7,10 @@
 //!
 //! 1. `mass_fluxes` — lag the face mass fluxes ερu of step n;
 //! 2. `predict_u`, `predict_v` — implicit momentum predictor
-//!    ([`momentum`]), sparse LU;
+//!    ([`momentum`]), BiCGSTAB (sparse LU fallback);
 //! 3. `project` — pressure correction ([`pressure`]), sparse Cholesky;
 //! 4. `solve_turbulence` — k and ε_d, then μ_t ([`turbulence`]; skipped
-//!    when laminar), sparse LU;
+//!    when laminar), BiCGSTAB (sparse LU fallback);
 //! 5. `check` — finiteness guard and [`StepStats`] (continuity residual,
 //!    steadiness, flow rates).
 //!

@@ -24,8 +24,9 @@
 //! * the particle reaction: `−S_p` explicit, `−βu` implicit (drag
 //!   `β(v_p − u)` is `S_p = −βv_p` plus the implicit part).
 //!
-//! Each component is a five-point system solved by faer's sparse LU, the
-//! symbolic factorisation reused every step.
+//! Each component is a five-point system solved by Jacobi-preconditioned
+//! BiCGSTAB warm-started from the last step's field, with faer's sparse LU
+//! (symbolic factorisation reused) as the fallback when it does not converge.
 
 use super::GasSolver;
 use super::boundary::Top;

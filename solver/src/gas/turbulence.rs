@@ -19,7 +19,7 @@
 //!
 //! Both equations: implicit upwind convection with the step's mass fluxes,
 //! implicit diffusion, destruction linearised implicitly (so k, ε_d stay
-//! positive), sparse LU. The inlet carries k = 1.5(I·v_in)² and
+//! positive), BiCGSTAB (sparse LU fallback). The inlet carries k = 1.5(I·v_in)² and
 //! ε_d = C_μ^{3/4}k^{3/2}/ℓ; outlets have zero gradient; walls zero flux.
 
 use super::GasSolver;
