@@ -494,7 +494,9 @@ impl Simulation {
     /// Lets the initial bed fall and come to rest: with the settling contact
     /// table (restitution at most 0.3) and a background damping −m v/τ,
     /// −I ω/τ (τ = 0.02 s), until no particle moves faster than
-    /// `scene.settle_speed`, or `scene.settle_max_time` has passed.
+    /// `scene.settle_speed` and the largest speed is no longer rising (so a
+    /// bed let go from rest is not taken for a settled one), or
+    /// `scene.settle_max_time` has passed.
     pub fn settle(&mut self) -> Result<SettleReport, SimError> {
         self.settle_until_cancelled(&mut || false)
     }
@@ -540,6 +542,10 @@ impl Simulation {
         let max_steps = ((self.scene.settle_max_time / dt).ceil() as u64).saturating_sub(spent);
         let mut steps = 0u64;
         let mut speed = self.max_speed();
+        // A bed placed at rest is slow before it falls: it is at rest only
+        // when the speed is below the limit and no longer rising (the first
+        // check of a bed let go from rest sees it speeding up).
+        let mut previous = speed;
         let mut interrupted = false;
         while steps < max_steps {
             if steps.is_multiple_of(CANCEL_POLL_EVERY) && cancelled() {
@@ -552,9 +558,10 @@ impl Simulation {
             // at the same steps as settling in one go (and ends alike).
             if (spent + steps).is_multiple_of(SETTLE_CHECK_EVERY) {
                 speed = self.max_speed();
-                if speed < self.scene.settle_speed {
+                if speed < self.scene.settle_speed && speed <= previous {
                     break;
                 }
+                previous = speed;
             }
         }
         speed = speed.min(self.max_speed());

@@ -203,3 +203,31 @@ fn escaping_through_the_top_is_an_error() {
         "got {err:?}"
     );
 }
+
+/// A bed let go from its lattice is slow at the first rest check (g·200·dt
+/// ≈ 0.02 m/s at dt = 1e-5 s): with a loose rest speed of 0.05 m/s it must
+/// still fall before it counts as settled (the bug: settling "ended" after
+/// 200 steps with the lattice's bed height).
+#[test]
+fn a_loose_rest_speed_still_lets_the_bed_fall() {
+    let mut case = base_case();
+    case["species"][0]["count"] = serde_json::json!(600); // about 7 layers
+    let mut scene = scene(case);
+    scene.settle_speed = 0.05;
+    let mut sim = Simulation::new(scene);
+    let lattice_height = sim.bed_height();
+    let report = sim.settle().expect("settles");
+    assert!(report.at_rest, "{report:?}");
+    assert!(
+        report.steps > 200,
+        "settling ended at the first check: {report:?}"
+    );
+    // The bed has fallen and packed: its height is clearly below the
+    // lattice's (spacing 1.05 d, so at least a few % lower when packed).
+    assert!(
+        report.bed_height < 0.97 * lattice_height,
+        "bed height {} m against {} m on the lattice",
+        report.bed_height,
+        lattice_height
+    );
+}
