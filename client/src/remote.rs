@@ -470,15 +470,44 @@ impl Api {
         outcome
     }
 
-    /// Polls a job (once a second, quietly) until it ends; returns the job's
-    /// JSON at its terminal status (`succeeded`, `failed` or `cancelled`).
+    /// Polls a job (twice a second, quietly) until it ends; returns the
+    /// job's JSON at its terminal status (`succeeded`, `failed` or
+    /// `cancelled`). A server that cannot be reached is asked again, as
+    /// [`Api::watch`] does, for up to `UNREACHABLE_FOR` (a restart or a
+    /// network blip must not end a long sweep); an answer with an error
+    /// status ends the wait at once.
     pub(crate) async fn wait(&self, id: &str) -> Result<Value> {
+        const POLL: Duration = Duration::from_millis(500);
+        const UNREACHABLE_FOR: Duration = Duration::from_secs(60);
+        let url = format!("{}/v1/jobs/{id}", self.base);
+        let mut unreachable_since: Option<std::time::Instant> = None;
         loop {
-            let job = self.get_json(&format!("/v1/jobs/{id}")).await?;
-            if matches!(str_of(&job, "status"), "succeeded" | "failed" | "cancelled") {
-                return Ok(job);
+            match self.http.get(&url).send().await {
+                Ok(response) => {
+                    unreachable_since = None;
+                    let job: Value = self
+                        .check(response)
+                        .await?
+                        .json()
+                        .await
+                        .context("reading the server's JSON")?;
+                    if matches!(str_of(&job, "status"), "succeeded" | "failed" | "cancelled") {
+                        return Ok(job);
+                    }
+                }
+                Err(e) => {
+                    let since = *unreachable_since.get_or_insert_with(std::time::Instant::now);
+                    if since.elapsed() >= UNREACHABLE_FOR {
+                        return Err(anyhow::Error::new(e).context(format!(
+                            "the Spout server at {} stayed unreachable for {} s while \
+                             waiting for job {id}",
+                            self.base,
+                            UNREACHABLE_FOR.as_secs()
+                        )));
+                    }
+                }
             }
-            tokio::time::sleep(Duration::from_millis(500)).await;
+            tokio::time::sleep(POLL).await;
         }
     }
 

@@ -328,3 +328,76 @@ async fn a_refused_submit_cancels_the_jobs_already_submitted() {
     server.shutdown().await;
     assert_eq!(statuses, vec!["cancelled".to_string()], "{stderr}");
 }
+
+/// The server restarts while a sweep waits on it: the sweep asks again
+/// until the new server (same address, same database) answers, the
+/// interrupted job is re-run, and the sweep completes. Before the retry in
+/// `Api::wait`, the first refused connection ended the sweep.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_sweep_on_a_server_survives_a_server_restart() {
+    let dir = temp_dir("restart");
+    let mut config = spout_server::Config::local(dir.join("spout.db"), dir.join("data"));
+    config.threads_per_job = Some(1);
+    let server = spout_server::start(config.clone()).await.expect("server");
+    let url = server.url();
+    config.addr = server.addr();
+    let mut base = tiny_base();
+    // Long enough to be running when the server stops.
+    base["run"]["duration"] = json!(0.3);
+    base["run"]["sample_interval"] = json!(0.01);
+    let sweep = write(&dir, "sweep.json", &json!({"base": base, "seeds": [3]}));
+    let out_dir = dir.join("out");
+    let args: Vec<String> = vec![
+        "sweep".into(),
+        sweep,
+        "--out".into(),
+        out_dir.display().to_string(),
+        "--server".into(),
+        url.clone(),
+    ];
+    let sweep_run = tokio::task::spawn_blocking(move || {
+        Command::new(env!("CARGO_BIN_EXE_spout"))
+            .args(&args)
+            .output()
+            .expect("spout runs")
+    });
+    // Stop the server once the sweep's job runs and has progress.
+    let http = reqwest::Client::new();
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(60);
+    loop {
+        assert!(std::time::Instant::now() < deadline, "the job never ran");
+        let jobs: Value = http
+            .get(format!("{url}/v1/jobs"))
+            .send()
+            .await
+            .expect("list")
+            .json()
+            .await
+            .expect("jobs");
+        let running = jobs["jobs"]
+            .as_array()
+            .is_some_and(|a| a.iter().any(|j| j["progress"].is_object()));
+        if running {
+            break;
+        }
+        tokio::time::sleep(std::time::Duration::from_millis(20)).await;
+    }
+    server.shutdown().await;
+    // Down for a few of the sweep's polls.
+    tokio::time::sleep(std::time::Duration::from_millis(1500)).await;
+    let server = spout_server::start(config)
+        .await
+        .expect("restart on the same address");
+    let out = tokio::time::timeout(std::time::Duration::from_secs(120), sweep_run)
+        .await
+        .expect("the sweep ends")
+        .expect("join");
+    server.shutdown().await;
+    assert!(out.status.success(), "{}", text(&out.stderr));
+    let csv = read(&out_dir.join("sweep.csv"));
+    assert!(
+        csv.lines().nth(1).expect("row").contains(",completed,"),
+        "{csv}"
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}
