@@ -472,31 +472,43 @@ impl Api {
 
     /// Polls a job (twice a second, quietly) until it ends; returns the
     /// job's JSON at its terminal status (`succeeded`, `failed` or
-    /// `cancelled`). A server that cannot be reached is asked again, as
-    /// [`Api::watch`] does, for up to `UNREACHABLE_FOR` (a restart or a
-    /// network blip must not end a long sweep); an answer with an error
-    /// status ends the wait at once.
+    /// `cancelled`). A server that cannot be reached, or drops or stalls a
+    /// response (30 s per request), is asked again for up to
+    /// `UNREACHABLE_FOR` (a restart or a network blip must not end a long
+    /// sweep); an answer with an error status ends the wait at once.
     pub(crate) async fn wait(&self, id: &str) -> Result<Value> {
         const POLL: Duration = Duration::from_millis(500);
+        const REQUEST_TIMEOUT: Duration = Duration::from_secs(30);
         const UNREACHABLE_FOR: Duration = Duration::from_secs(60);
         let url = format!("{}/v1/jobs/{id}", self.base);
         let mut unreachable_since: Option<std::time::Instant> = None;
         loop {
-            match self.http.get(&url).send().await {
-                Ok(response) => {
+            let answer = match self.http.get(&url).timeout(REQUEST_TIMEOUT).send().await {
+                Ok(response) => match self.check(response).await?.json::<Value>().await {
+                    Ok(job) => Ok(job),
+                    Err(e) if e.is_decode() => {
+                        return Err(anyhow::Error::new(e).context("reading the server's JSON"));
+                    }
+                    Err(e) => Err(e),
+                },
+                Err(e) => Err(e),
+            };
+            match answer {
+                Ok(job) => {
                     unreachable_since = None;
-                    let job: Value = self
-                        .check(response)
-                        .await?
-                        .json()
-                        .await
-                        .context("reading the server's JSON")?;
                     if matches!(str_of(&job, "status"), "succeeded" | "failed" | "cancelled") {
                         return Ok(job);
                     }
                 }
                 Err(e) => {
-                    let since = *unreachable_since.get_or_insert_with(std::time::Instant::now);
+                    let since = *unreachable_since.get_or_insert_with(|| {
+                        eprintln!(
+                            "the Spout server at {} does not answer ({e}); asking again for up to {} s",
+                            self.base,
+                            UNREACHABLE_FOR.as_secs()
+                        );
+                        std::time::Instant::now()
+                    });
                     if since.elapsed() >= UNREACHABLE_FOR {
                         return Err(anyhow::Error::new(e).context(format!(
                             "the Spout server at {} stayed unreachable for {} s while \

@@ -342,8 +342,9 @@ async fn a_sweep_on_a_server_survives_a_server_restart() {
     let url = server.url();
     config.addr = server.addr();
     let mut base = tiny_base();
-    // Long enough to be running when the server stops.
-    base["run"]["duration"] = json!(0.3);
+    // Long enough to be running when the server stops (seconds of wall
+    // time), so the restart re-runs it.
+    base["run"]["duration"] = json!(3.0);
     base["run"]["sample_interval"] = json!(0.01);
     let sweep = write(&dir, "sweep.json", &json!({"base": base, "seeds": [3]}));
     let out_dir = dir.join("out");
@@ -361,10 +362,10 @@ async fn a_sweep_on_a_server_survives_a_server_restart() {
             .output()
             .expect("spout runs")
     });
-    // Stop the server once the sweep's job runs and has progress.
+    // Stop the server once the sweep's job runs.
     let http = reqwest::Client::new();
     let deadline = std::time::Instant::now() + std::time::Duration::from_secs(60);
-    loop {
+    let id = loop {
         assert!(std::time::Instant::now() < deadline, "the job never ran");
         let jobs: Value = http
             .get(format!("{url}/v1/jobs"))
@@ -376,12 +377,14 @@ async fn a_sweep_on_a_server_survives_a_server_restart() {
             .expect("jobs");
         let running = jobs["jobs"]
             .as_array()
-            .is_some_and(|a| a.iter().any(|j| j["progress"].is_object()));
-        if running {
-            break;
+            .and_then(|a| a.iter().find(|j| j["status"] == "running"))
+            .and_then(|j| j["id"].as_str())
+            .map(str::to_string);
+        if let Some(id) = running {
+            break id;
         }
         tokio::time::sleep(std::time::Duration::from_millis(20)).await;
-    }
+    };
     server.shutdown().await;
     // Down for a few of the sweep's polls.
     tokio::time::sleep(std::time::Duration::from_millis(1500)).await;
@@ -392,8 +395,22 @@ async fn a_sweep_on_a_server_survives_a_server_restart() {
         .await
         .expect("the sweep ends")
         .expect("join");
+    let job: Value = http
+        .get(format!("{url}/v1/jobs/{id}"))
+        .send()
+        .await
+        .expect("get")
+        .json()
+        .await
+        .expect("job");
     server.shutdown().await;
     assert!(out.status.success(), "{}", text(&out.stderr));
+    assert!(
+        text(&out.stderr).contains("does not answer"),
+        "{}",
+        text(&out.stderr)
+    );
+    assert_eq!(job["attempts"], 2, "the restart re-ran the job: {job}");
     let csv = read(&out_dir.join("sweep.csv"));
     assert!(
         csv.lines().nth(1).expect("row").contains(",completed,"),

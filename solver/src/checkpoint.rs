@@ -23,7 +23,7 @@ use crate::simulation::{Simulation, SimulationState};
 /// First bytes of every checkpoint.
 pub const MAGIC: &[u8; 8] = b"SPOUTCKP";
 /// Version of the layout; a checkpoint of another version is refused.
-pub const FORMAT_VERSION: u32 = 2;
+pub const FORMAT_VERSION: u32 = 3;
 
 /// Why a checkpoint could not be made or read.
 #[derive(Debug, thiserror::Error)]

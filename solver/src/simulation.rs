@@ -135,6 +135,11 @@ pub struct Simulation {
     /// Settling so far, over every call of
     /// [`Simulation::settle_until_cancelled`] (a bed may settle in chunks).
     settling: Option<SettleReport>,
+    /// Largest particle speed at the last rest check while settling (at
+    /// the start of settling before the first check), m/s; `None` before
+    /// settling began. Kept across chunks and checkpoints so that settling
+    /// in chunks ends where settling in one go does.
+    settle_check_speed: Option<f64>,
     steps: u64,
     timers: StageTimers,
     /// The gas and its coupling, built at the first run step (after settling).
@@ -195,6 +200,7 @@ impl Simulation {
             model: LinearSpringDashpot,
             settled: false,
             settling: None,
+            settle_check_speed: None,
             steps: 0,
             timers: StageTimers::default(),
             coupling: None,
@@ -495,7 +501,8 @@ impl Simulation {
     /// table (restitution at most 0.3) and a background damping −m v/τ,
     /// −I ω/τ (τ = 0.02 s), until no particle moves faster than
     /// `scene.settle_speed` and the largest speed is no longer rising (so a
-    /// bed let go from rest is not taken for a settled one), or
+    /// bed let go from rest is not taken for a settled one; this holds for
+    /// a `settle_speed` below the damped fall speed g·τ ≈ 0.2 m/s), or
     /// `scene.settle_max_time` has passed.
     pub fn settle(&mut self) -> Result<SettleReport, SimError> {
         self.settle_until_cancelled(&mut || false)
@@ -543,9 +550,9 @@ impl Simulation {
         let mut steps = 0u64;
         let mut speed = self.max_speed();
         // A bed placed at rest is slow before it falls: it is at rest only
-        // when the speed is below the limit and no longer rising (the first
-        // check of a bed let go from rest sees it speeding up).
-        let mut previous = speed;
+        // when the speed is below the limit and no longer rising since the
+        // last check (or since settling began, at the first check).
+        let mut previous = *self.settle_check_speed.get_or_insert(speed);
         let mut interrupted = false;
         while steps < max_steps {
             if steps.is_multiple_of(CANCEL_POLL_EVERY) && cancelled() {
@@ -558,10 +565,12 @@ impl Simulation {
             // at the same steps as settling in one go (and ends alike).
             if (spent + steps).is_multiple_of(SETTLE_CHECK_EVERY) {
                 speed = self.max_speed();
-                if speed < self.scene.settle_speed && speed <= previous {
+                let rising = speed > previous;
+                previous = speed;
+                self.settle_check_speed = Some(speed);
+                if speed < self.scene.settle_speed && !rising {
                     break;
                 }
-                previous = speed;
             }
         }
         speed = speed.min(self.max_speed());
@@ -949,6 +958,7 @@ impl Simulation {
             neighbours: self.neighbours.clone(),
             settled: self.settled,
             settling: self.settling.clone(),
+            settle_check_speed: self.settle_check_speed,
             steps: self.steps,
             coupling: self.coupling.as_ref().map(|c| c.state()),
             progress: self.progress.clone(),
@@ -971,6 +981,7 @@ impl Simulation {
         sim.neighbours = state.neighbours;
         sim.settled = state.settled;
         sim.settling = state.settling;
+        sim.settle_check_speed = state.settle_check_speed;
         sim.steps = state.steps;
         // A state saved while settling has no run in progress (whatever an
         // older build recorded): the next `run` settles on from it.
@@ -1086,6 +1097,8 @@ pub struct SimulationState {
     pub settled: bool,
     /// Settling so far (over all chunks), if any.
     pub settling: Option<SettleReport>,
+    /// Largest particle speed at the last rest check while settling, m/s.
+    pub settle_check_speed: Option<f64>,
     pub steps: u64,
     pub coupling: Option<crate::coupling::state::CouplingState>,
     pub progress: Option<RunProgress>,

@@ -353,3 +353,44 @@ fn the_settling_budget_counts_over_chunks() {
     assert_eq!(total.steps, 1000, "{total:?}");
     assert!(!total.at_rest);
 }
+
+/// With a loose rest speed (0.05 m/s, which the lattice bed is below at its
+/// first checks while it speeds up), settling in short chunks through
+/// checkpoints — stopped every 3 cancel polls (192 steps), so the chunks
+/// end before, between and after the 200-step rest checks — ends exactly
+/// as settling in one go: the "speed no longer rising" rule compares with
+/// the last check's speed, which the checkpoint keeps.
+#[test]
+fn loose_settling_in_chunks_ends_as_in_one_go() {
+    let mut scene = common::scene(case(0.01));
+    scene.settle_speed = 0.05;
+    let mut straight = Simulation::new(scene.clone());
+    let report = straight.settle().expect("settles");
+    assert!(report.at_rest && report.steps > 400, "{report:?}");
+    let mut sim = Simulation::new(scene.clone());
+    let mut chunks = 0;
+    let total = loop {
+        let mut polls = 0;
+        let r = sim
+            .settle_until_cancelled(&mut || {
+                polls += 1;
+                polls > 3
+            })
+            .expect("settles");
+        chunks += 1;
+        sim = round_trip(&sim, &scene);
+        if sim.is_settled() {
+            break r;
+        }
+        assert!(chunks < 10_000, "never settled");
+    };
+    assert!(chunks > 2, "{chunks} chunks");
+    assert_eq!(total.steps, report.steps, "chunks against one go");
+    assert_eq!(total.at_rest, report.at_rest);
+    let differ = by_id(&sim)
+        .iter()
+        .zip(&by_id(&straight))
+        .filter(|(a, b)| a != b)
+        .count();
+    assert_eq!(differ, 0, "{differ} particles differ after settling");
+}
