@@ -971,8 +971,9 @@ pub fn sweep(path: &Path, out: &Path, server: Option<&str>, threads: Option<usiz
 
 /// Cancels the server jobs `ids` (best effort: a job that already ended, or
 /// a server that no longer answers, is skipped); returns how many the
-/// server accepted the cancel for. Used when a sweep is refused before it
-/// starts, so nothing is left running that no one will collect.
+/// server accepted the cancel for. Used when a submit fails after some of
+/// the sweep's jobs were submitted, so nothing is left running that no one
+/// will collect.
 async fn cancel_all(api: &Api, ids: &[String]) -> usize {
     let mut cancelled = 0;
     for id in ids {
