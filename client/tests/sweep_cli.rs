@@ -24,6 +24,17 @@ fn spout(args: &[&str]) -> Output {
         .expect("spout runs")
 }
 
+/// `spout ARGS` on a blocking thread, so a server in this test's runtime
+/// keeps answering it.
+fn spout_in_background(args: Vec<String>) -> tokio::task::JoinHandle<Output> {
+    tokio::task::spawn_blocking(move || {
+        Command::new(env!("CARGO_BIN_EXE_spout"))
+            .args(&args)
+            .output()
+            .expect("spout runs")
+    })
+}
+
 fn text(bytes: &[u8]) -> String {
     String::from_utf8_lossy(bytes).to_string()
 }
@@ -241,14 +252,7 @@ async fn a_sweep_can_run_on_a_server() {
         "--server".into(),
         url,
     ];
-    let out = tokio::task::spawn_blocking(move || {
-        Command::new(env!("CARGO_BIN_EXE_spout"))
-            .args(&args)
-            .output()
-            .expect("spout runs")
-    })
-    .await
-    .expect("join");
+    let out = spout_in_background(args).await.expect("join");
     server.shutdown().await;
     assert!(out.status.success(), "{}", text(&out.stderr));
     let csv = read(&out_dir.join("sweep.csv"));
@@ -288,14 +292,7 @@ async fn a_refused_submit_cancels_the_jobs_already_submitted() {
         "--server".into(),
         url.clone(),
     ];
-    let out = tokio::task::spawn_blocking(move || {
-        Command::new(env!("CARGO_BIN_EXE_spout"))
-            .args(&args)
-            .output()
-            .expect("spout runs")
-    })
-    .await
-    .expect("join");
+    let out = spout_in_background(args).await.expect("join");
     let stderr = text(&out.stderr);
     assert!(!out.status.success(), "{stderr}");
     assert!(
@@ -356,12 +353,7 @@ async fn a_sweep_on_a_server_survives_a_server_restart() {
         "--server".into(),
         url.clone(),
     ];
-    let sweep_run = tokio::task::spawn_blocking(move || {
-        Command::new(env!("CARGO_BIN_EXE_spout"))
-            .args(&args)
-            .output()
-            .expect("spout runs")
-    });
+    let sweep_run = spout_in_background(args);
     // Stop the server once the sweep's job runs.
     let http = reqwest::Client::new();
     let deadline = std::time::Instant::now() + std::time::Duration::from_secs(60);
