@@ -35,6 +35,17 @@ fn spout_in_background(args: Vec<String>) -> tokio::task::JoinHandle<Output> {
     })
 }
 
+/// GET `url` and its JSON body.
+async fn get_json(http: &reqwest::Client, url: String) -> Value {
+    http.get(&url)
+        .send()
+        .await
+        .unwrap_or_else(|e| panic!("GET {url}: {e}"))
+        .json()
+        .await
+        .unwrap_or_else(|e| panic!("JSON of {url}: {e}"))
+}
+
 fn text(bytes: &[u8]) -> String {
     String::from_utf8_lossy(bytes).to_string()
 }
@@ -303,14 +314,7 @@ async fn a_refused_submit_cancels_the_jobs_already_submitted() {
     let http = reqwest::Client::new();
     let mut statuses = Vec::new();
     for _ in 0..300 {
-        let list: Value = http
-            .get(format!("{url}/v1/jobs"))
-            .send()
-            .await
-            .expect("list")
-            .json()
-            .await
-            .expect("json");
+        let list: Value = get_json(&http, format!("{url}/v1/jobs")).await;
         statuses = list["jobs"]
             .as_array()
             .expect("jobs")
@@ -359,14 +363,7 @@ async fn a_sweep_on_a_server_survives_a_server_restart() {
     let deadline = std::time::Instant::now() + std::time::Duration::from_secs(60);
     let id = loop {
         assert!(std::time::Instant::now() < deadline, "the job never ran");
-        let jobs: Value = http
-            .get(format!("{url}/v1/jobs"))
-            .send()
-            .await
-            .expect("list")
-            .json()
-            .await
-            .expect("jobs");
+        let jobs: Value = get_json(&http, format!("{url}/v1/jobs")).await;
         let running = jobs["jobs"]
             .as_array()
             .and_then(|a| a.iter().find(|j| j["status"] == "running"))
@@ -387,14 +384,7 @@ async fn a_sweep_on_a_server_survives_a_server_restart() {
         .await
         .expect("the sweep ends")
         .expect("join");
-    let job: Value = http
-        .get(format!("{url}/v1/jobs/{id}"))
-        .send()
-        .await
-        .expect("get")
-        .json()
-        .await
-        .expect("job");
+    let job: Value = get_json(&http, format!("{url}/v1/jobs/{id}")).await;
     server.shutdown().await;
     assert!(out.status.success(), "{}", text(&out.stderr));
     assert!(
