@@ -24,9 +24,17 @@ fn spout(args: &[&str]) -> Output {
         .expect("spout runs")
 }
 
-/// `spout ARGS` on a blocking thread, so a server in this test's runtime
-/// keeps answering it.
-fn spout_in_background(args: Vec<String>) -> tokio::task::JoinHandle<Output> {
+/// `spout sweep SWEEP --out OUT --server URL` on a blocking thread, so a
+/// server in this test's runtime keeps answering it.
+fn spout_sweep_on(sweep: &str, out: &Path, url: &str) -> tokio::task::JoinHandle<Output> {
+    let args: Vec<String> = vec![
+        "sweep".into(),
+        sweep.into(),
+        "--out".into(),
+        out.display().to_string(),
+        "--server".into(),
+        url.into(),
+    ];
     tokio::task::spawn_blocking(move || {
         Command::new(env!("CARGO_BIN_EXE_spout"))
             .args(&args)
@@ -255,15 +263,7 @@ async fn a_sweep_can_run_on_a_server() {
         &json!({"base": tiny_base(), "seeds": [3, 4]}),
     );
     let out_dir = dir.join("out");
-    let args: Vec<String> = vec![
-        "sweep".into(),
-        sweep,
-        "--out".into(),
-        out_dir.display().to_string(),
-        "--server".into(),
-        url,
-    ];
-    let out = spout_in_background(args).await.expect("join");
+    let out = spout_sweep_on(&sweep, &out_dir, &url).await.expect("join");
     server.shutdown().await;
     assert!(out.status.success(), "{}", text(&out.stderr));
     let csv = read(&out_dir.join("sweep.csv"));
@@ -295,15 +295,9 @@ async fn a_refused_submit_cancels_the_jobs_already_submitted() {
     base["run"]["duration"] = json!(50.0);
     base["run"]["sample_interval"] = json!(0.01);
     let sweep = write(&dir, "sweep.json", &json!({"base": base, "ar": [0.1, 0.4]}));
-    let args: Vec<String> = vec![
-        "sweep".into(),
-        sweep,
-        "--out".into(),
-        dir.join("out").display().to_string(),
-        "--server".into(),
-        url.clone(),
-    ];
-    let out = spout_in_background(args).await.expect("join");
+    let out = spout_sweep_on(&sweep, &dir.join("out"), &url)
+        .await
+        .expect("join");
     let stderr = text(&out.stderr);
     assert!(!out.status.success(), "{stderr}");
     assert!(
@@ -349,15 +343,7 @@ async fn a_sweep_on_a_server_survives_a_server_restart() {
     base["run"]["sample_interval"] = json!(0.01);
     let sweep = write(&dir, "sweep.json", &json!({"base": base, "seeds": [3]}));
     let out_dir = dir.join("out");
-    let args: Vec<String> = vec![
-        "sweep".into(),
-        sweep,
-        "--out".into(),
-        out_dir.display().to_string(),
-        "--server".into(),
-        url.clone(),
-    ];
-    let sweep_run = spout_in_background(args);
+    let sweep_run = spout_sweep_on(&sweep, &out_dir, &url);
     // Stop the server once the sweep's job runs.
     let http = reqwest::Client::new();
     let deadline = std::time::Instant::now() + std::time::Duration::from_secs(60);
