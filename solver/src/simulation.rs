@@ -552,7 +552,7 @@ impl Simulation {
         // A bed placed at rest is slow before it falls: it is at rest only
         // when the speed is below the limit and no longer rising since the
         // last check (or since settling began, at the first check).
-        let mut previous = *self.settle_check_speed.get_or_insert(speed);
+        self.settle_check_speed.get_or_insert(speed);
         let mut interrupted = false;
         while steps < max_steps {
             if steps.is_multiple_of(CANCEL_POLL_EVERY) && cancelled() {
@@ -565,8 +565,7 @@ impl Simulation {
             // at the same steps as settling in one go (and ends alike).
             if (spent + steps).is_multiple_of(SETTLE_CHECK_EVERY) {
                 speed = self.max_speed();
-                let rising = speed > previous;
-                previous = speed;
+                let rising = self.settle_check_speed.is_some_and(|last| speed > last);
                 self.settle_check_speed = Some(speed);
                 if speed < self.scene.settle_speed && !rising {
                     break;
