@@ -18,7 +18,11 @@
 //!   at the cell centre.
 //!
 //! Everything is depth-averaged: z positions are ignored, and the bed's
-//! depth D enters only through V_c.
+//! depth D enters only through V_c. The one exception is the optional
+//! [`WallLayer`] filter: the same averages over the particles next to the
+//! front and back faces of a slab, the layer that a camera sees through a
+//! transparent face (PIV of pseudo-2D beds) — what an experiment measured,
+//! not the depth average.
 
 use std::f64::consts::PI;
 
@@ -45,6 +49,27 @@ pub struct AveragingSpec {
     /// Cells [nx, ny] across the bed width (x) and height (y), each in
     /// 1..=[`MAX_CELLS`].
     pub cells: [usize; 2],
+}
+
+/// The particles next to the front and back faces of a slab: centres within
+/// `thickness` of z = 0 or of z = `depth` (m). With `thickness` = the largest
+/// diameter this is the first layer of particles at each face, the one a
+/// camera sees through a transparent front wall (e.g. the PIV of Yue et
+/// al. 2020, Ind. Eng. Chem. Res. 59, 13810).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct WallLayer {
+    /// Largest distance of a centre from the face, m.
+    pub thickness: f64,
+    /// Bed depth D, m.
+    pub depth: f64,
+}
+
+impl WallLayer {
+    /// True if a centre at `z` (m) lies in the layer at either face.
+    #[inline]
+    pub fn holds(&self, z: f64) -> bool {
+        z < self.thickness || z > self.depth - self.thickness
+    }
 }
 
 /// Why an averaging grid could not be set up.
@@ -262,6 +287,38 @@ impl FieldAverages {
         )
     }
 
+    /// An accumulator for the [`WallLayer`] of `scene` (slab only; `None`
+    /// in disk mode): the layer of the largest diameter at each face. Its
+    /// cell measure uses the depth 2·thickness of the two layers, so its
+    /// solids fraction is roughly that of the layers (a particle counts
+    /// wholly where its centre is).
+    pub fn for_wall_layer(
+        spec: AveragingSpec,
+        scene: &Scene,
+    ) -> Result<Option<(WallLayer, FieldAverages)>, AveragingError> {
+        if scene.dimension != Dimension::Slab {
+            return Ok(None);
+        }
+        let thickness = scene
+            .species
+            .iter()
+            .map(|s| s.diameter)
+            .fold(0.0, f64::max)
+            .min(0.5 * scene.depth);
+        let layer = WallLayer {
+            thickness,
+            depth: scene.depth,
+        };
+        let acc = FieldAverages::new(
+            spec,
+            scene.width,
+            scene.height,
+            2.0 * thickness,
+            scene.dimension,
+        )?;
+        Ok(Some((layer, acc)))
+    }
+
     /// The spec it was built with.
     pub fn spec(&self) -> AveragingSpec {
         self.spec
@@ -278,6 +335,18 @@ impl FieldAverages {
     /// or a non-finite t is ignored; returns whether the sample was taken.
     /// O(N + nx·ny), allocation-free.
     pub fn add_sample(&mut self, t: f64, particles: &Particles, gas: Option<&GasSolver>) -> bool {
+        self.add_sample_in(t, particles, gas, None)
+    }
+
+    /// [`FieldAverages::add_sample`] over the particles of `layer` only
+    /// (every particle if `None`).
+    pub fn add_sample_in(
+        &mut self,
+        t: f64,
+        particles: &Particles,
+        gas: Option<&GasSolver>,
+        layer: Option<&WallLayer>,
+    ) -> bool {
         if !(t.is_finite() && t >= self.spec.start) {
             return false;
         }
@@ -297,6 +366,9 @@ impl FieldAverages {
             .zip(&particles.velocity)
             .zip(&particles.radius)
         {
+            if layer.is_some_and(|l| !l.holds(x.z)) {
+                continue;
+            }
             let Some(c) = g.cell(x.x, x.y) else {
                 outside += 1;
                 continue;

@@ -13,6 +13,17 @@
 //! little-endian, floats as their exact bits) behind an 8-byte magic and a
 //! format version. No I/O here: the caller writes the bytes (atomically:
 //! temporary file + rename).
+//!
+//! Older formats are read by upgrading their bytes (postcard is positional:
+//! a record is its fields one after the other, `None` is one 0 byte):
+//! * format 3 lacks only the wall-layer averages, the last field of the
+//!   last record ([`crate::simulation::RunProgress::wall_layer`]): one 0
+//!   byte appended makes it format 4 (the resumed run averages the wall
+//!   layer from the resume on);
+//! * format 2 (commits 89a23cb–479f6ea) also lacks
+//!   `SimulationState::settle_check_speed`, right after `settling`: a 0
+//!   byte is spliced in there. (Format-2 checkpoints of the earlier commits
+//!   2a80a1a–87b460e stored the neighbour grid's stride and do not decode.)
 
 use serde::{Deserialize, Serialize};
 
@@ -23,14 +34,16 @@ use crate::simulation::{Simulation, SimulationState};
 /// First bytes of every checkpoint.
 pub const MAGIC: &[u8; 8] = b"SPOUTCKP";
 /// Version of the layout; a checkpoint of another version is refused.
-pub const FORMAT_VERSION: u32 = 3;
+pub const FORMAT_VERSION: u32 = 4;
+/// The oldest format that [`Checkpoint::from_bytes`] upgrades.
+pub const OLDEST_READABLE: u32 = 2;
 
 /// Why a checkpoint could not be made or read.
 #[derive(Debug, thiserror::Error)]
 pub enum CheckpointError {
     #[error("not a Spout checkpoint (bad magic bytes)")]
     Magic,
-    #[error("checkpoint format {found}, this build reads {expected}")]
+    #[error("checkpoint format {found}, this build reads {OLDEST_READABLE} to {expected}")]
     Version { found: u32, expected: u32 },
     #[error("checkpoint encoding: {0}")]
     Encoding(String),
@@ -95,13 +108,39 @@ impl Checkpoint {
         let mut v = [0u8; 4];
         v.copy_from_slice(&bytes[8..12]);
         let found = u32::from_le_bytes(v);
-        if found != FORMAT_VERSION {
-            return Err(CheckpointError::Version {
+        let body = &bytes[12..];
+        let encoding = |e: postcard::Error| CheckpointError::Encoding(e.to_string());
+        match found {
+            FORMAT_VERSION => postcard::from_bytes(body).map_err(encoding),
+            2 | 3 => {
+                let mut upgraded = Vec::with_capacity(body.len() + 2);
+                if found == 2 {
+                    // Everything up to and including `state.settling`.
+                    type Head = (
+                        String,
+                        String,
+                        f64,
+                        crate::dem::particles::Particles,
+                        crate::dem::neighbours::NeighbourList,
+                        bool,
+                        Option<crate::result::SettleReport>,
+                    );
+                    let (_, rest) = postcard::take_from_bytes::<Head>(body).map_err(encoding)?;
+                    let head = body.len() - rest.len();
+                    upgraded.extend_from_slice(&body[..head]);
+                    upgraded.push(0); // settle_check_speed: None
+                    upgraded.extend_from_slice(rest);
+                } else {
+                    upgraded.extend_from_slice(body);
+                }
+                upgraded.push(0); // progress.wall_layer: None
+                postcard::from_bytes(&upgraded).map_err(encoding)
+            }
+            _ => Err(CheckpointError::Version {
                 found,
                 expected: FORMAT_VERSION,
-            });
+            }),
         }
-        postcard::from_bytes(&bytes[12..]).map_err(|e| CheckpointError::Encoding(e.to_string()))
     }
 
     /// Rebuilds the simulation: `scene` must come from the same case as the

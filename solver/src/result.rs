@@ -215,6 +215,16 @@ pub struct RunResult {
     /// How far the two halves of the averaging window differ.
     #[serde(default)]
     pub averages_convergence: Option<crate::averaging::Convergence>,
+    /// The same time averages over the particles at the front and back
+    /// faces only (slab runs with `averaging`; see
+    /// [`crate::averaging::WallLayer`]): what PIV through a transparent face
+    /// sees. Its window may start later than `averages` in a run resumed
+    /// from an older checkpoint (`first`).
+    #[serde(default)]
+    pub wall_layer_averages: Option<crate::averaging::Averages>,
+    /// How far the two halves of the wall layer's window differ.
+    #[serde(default)]
+    pub wall_layer_convergence: Option<crate::averaging::Convergence>,
 }
 
 /// The final particle state as CSV, one row per particle in id order:

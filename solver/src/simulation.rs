@@ -724,6 +724,11 @@ impl Simulation {
             Some(mut pr) => {
                 pr.wall_before_s = pr.wall_s;
                 pr.run_wall_before_s = pr.run_wall_s;
+                // A run checkpointed before the wall layer was averaged
+                // (checkpoint format ≤ 3) averages it from here on.
+                if pr.wall_layer.is_none() {
+                    pr.wall_layer = self.wall_layer_accumulator()?;
+                }
                 (pr, false, true)
             }
             None => {
@@ -748,6 +753,7 @@ impl Simulation {
                     ),
                     None => None,
                 };
+                let wall_layer = self.wall_layer_accumulator()?;
                 let pr = RunProgress {
                     settle,
                     steps_before: self.steps,
@@ -762,6 +768,7 @@ impl Simulation {
                     wall_s: 0.0,
                     run_wall_before_s: 0.0,
                     run_wall_s: 0.0,
+                    wall_layer,
                 };
                 (pr, cancelled_while_settling, false)
             }
@@ -871,6 +878,7 @@ impl Simulation {
             _ => None,
         };
         let averages = pr.averages.as_ref().map(|a| a.finish());
+        let wall_layer_averages = pr.wall_layer.as_ref().map(|(_, a)| a.finish());
         let pressure_drop = self
             .coupling
             .as_ref()
@@ -916,11 +924,25 @@ impl Simulation {
             coupling,
             averages_convergence: averages.as_ref().and_then(|a| a.convergence()),
             averages,
+            wall_layer_convergence: wall_layer_averages.as_ref().and_then(|a| a.convergence()),
+            wall_layer_averages,
         };
         // Cancelled while settling: no run has begun, the next `run` settles
         // on from the current state.
         self.progress = (!cancelled_while_settling).then_some(pr);
         Ok(result)
+    }
+
+    /// The wall-layer accumulator of a run with `averaging` in slab mode.
+    fn wall_layer_accumulator(
+        &self,
+    ) -> Result<Option<(crate::averaging::WallLayer, crate::averaging::FieldAverages)>, SimError>
+    {
+        match self.scene.averaging {
+            Some(spec) => crate::averaging::FieldAverages::for_wall_layer(spec, &self.scene)
+                .map_err(|e| SimError::Averaging(e.to_string())),
+            None => Ok(None),
+        }
     }
 
     /// Hands a sample to the observer with the run's progress in place (so
@@ -1032,6 +1054,11 @@ pub struct RunProgress {
     pub run_wall_before_s: f64,
     /// Wall time of the run steps so far, all sessions, s.
     pub run_wall_s: f64,
+    /// The same averages over the particles at the front and back faces
+    /// (slab runs with `averaging` only). Last in the record, so that a
+    /// checkpoint of format ≤ 3 reads with it `None` (see
+    /// [`crate::checkpoint`]).
+    pub wall_layer: Option<(crate::averaging::WallLayer, crate::averaging::FieldAverages)>,
 }
 
 impl RunProgress {
@@ -1050,6 +1077,7 @@ impl RunProgress {
             wall_s: 0.0,
             run_wall_before_s: 0.0,
             run_wall_s: 0.0,
+            wall_layer: None,
         }
     }
 
@@ -1065,6 +1093,9 @@ impl RunProgress {
     ) -> bool {
         if let Some(acc) = self.averages.as_mut() {
             acc.add_sample(s.t, &sim.particles, sim.coupling.as_ref().map(|c| c.gas()));
+            if let Some((layer, acc)) = self.wall_layer.as_mut() {
+                acc.add_sample_in(s.t, &sim.particles, None, Some(layer));
+            }
             if let Some(t0) = timed {
                 self.averaging_wall_s += t0.elapsed().as_secs_f64();
             }
