@@ -8,7 +8,7 @@ use nalgebra::Vector3;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use spout_solver::averaging::{
-    Averages, AveragingError, AveragingSpec, CHUNKS, Field, FieldAverages, MAX_CELLS,
+    Averages, AveragingError, AveragingSpec, CHUNKS, Field, FieldAverages, MAX_CELLS, WallLayer,
 };
 use spout_solver::case::Dimension;
 use spout_solver::dem::particles::Particles;
@@ -149,6 +149,60 @@ fn constant_velocities_give_exactly_their_volume_weighted_means() {
     assert!(json["gas_vx"].is_null());
     let back: Averages = serde_json::from_value(json).expect("deserializes");
     assert_eq!(back, a);
+}
+
+/// The wall layer takes the particles whose centres lie within `thickness`
+/// of either face, and only those: here a front and a back particle (in,
+/// at 0.5·r and D − 0.5·r), one in the middle and one just at the layer's
+/// edge (z = thickness: out), all in one cell with different velocities.
+#[test]
+fn the_wall_layer_averages_only_the_particles_at_the_faces() {
+    let r = 0.01;
+    let layer = WallLayer {
+        thickness: 2.0 * r,
+        depth: D,
+    };
+    let bodies = [
+        (0.5 * r, Vector3::new(1.0, 0.0, 0.0)),
+        (D - 0.5 * r, Vector3::new(0.0, 3.0, 0.0)),
+        (0.5 * D, Vector3::new(10.0, 0.0, 0.0)),
+        (2.0 * r, Vector3::new(0.0, -20.0, 0.0)),
+    ];
+    let mut p = particles(&[]);
+    for (z, v) in bodies {
+        let mass = 2500.0 * 4.0 / 3.0 * PI * r.powi(3);
+        p.push(0, r, mass, 0.4 * mass * r * r, Vector3::new(0.1, 0.1, z));
+        let last = p.len() - 1;
+        p.velocity[last] = v;
+    }
+    let mut all = accumulator(Dimension::Slab);
+    let mut wall = FieldAverages::new(
+        spec(0.0, 4, 2),
+        W,
+        H,
+        2.0 * layer.thickness,
+        Dimension::Slab,
+    )
+    .expect("valid grid");
+    for k in 0..3 {
+        all.add_sample(k as f64, &p, None);
+        wall.add_sample_in(k as f64, &p, None, Some(&layer));
+    }
+    let (a, w) = (all.finish(), wall.finish());
+    let c = a.index(0, 0);
+    // Equal sizes: plain means over the particles taken.
+    assert!(close(w.particle_speed[c].unwrap(), 2.0, 1e-12));
+    assert!(close(w.particle_vx[c].unwrap(), 0.5, 1e-12));
+    assert!(close(w.particle_vy[c].unwrap(), 1.5, 1e-12));
+    assert!(close(a.particle_speed[c].unwrap(), 34.0 / 4.0, 1e-12));
+    // Two particles in the layers' volume dx·dy·(2·thickness).
+    let volume = 4.0 / 3.0 * PI * r.powi(3);
+    assert!(close(
+        w.solids_fraction[c],
+        2.0 * volume / (0.25 * 0.25 * 4.0 * r),
+        1e-12
+    ));
+    assert_eq!(w.samples, 3);
 }
 
 #[test]

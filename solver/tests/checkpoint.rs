@@ -135,6 +135,10 @@ fn assert_same(a: &Simulation, ra: &RunResult, b: &Simulation, rb: &RunResult, w
         "{what}: mixing series"
     );
     assert_eq!(ra.averages, rb.averages, "{what}: averages");
+    assert_eq!(
+        ra.wall_layer_averages, rb.wall_layer_averages,
+        "{what}: wall-layer averages"
+    );
     assert_eq!(ra.timing.particle_steps, rb.timing.particle_steps, "{what}");
     assert_eq!(ra.status, rb.status, "{what}: status");
 }
@@ -215,6 +219,127 @@ fn a_resumed_run_is_the_run_that_never_stopped() {
         &r_second,
         "resumed after cancel",
     );
+}
+
+/// The bytes an older build wrote for `cp`: the layout of checkpoint
+/// format 3 (no wall-layer averages at the end of the run progress) or 2
+/// (also no `settle_check_speed`), written field by field as tuples, so
+/// the test does not borrow the upgrade's own splicing.
+fn older_format(cp: &Checkpoint, format: u32) -> Vec<u8> {
+    let s = &cp.state;
+    let progress = s.progress.as_ref().map(|p| {
+        (
+            &p.settle,
+            p.steps_before,
+            p.next_sample,
+            &p.bed_height,
+            &p.mixing,
+            &p.pressure,
+            &p.averages,
+            p.averaging_wall_s,
+            p.cells_used,
+            p.wall_before_s,
+            p.wall_s,
+            p.run_wall_before_s,
+            p.run_wall_s,
+        )
+    });
+    let head = (&cp.case_json, &cp.comparable_json, cp.time);
+    let body = if format == 3 {
+        let state = (
+            &s.particles,
+            &s.neighbours,
+            s.settled,
+            &s.settling,
+            s.settle_check_speed,
+            s.steps,
+            &s.coupling,
+            progress,
+        );
+        postcard::to_allocvec(&(head, state))
+    } else {
+        let state = (
+            &s.particles,
+            &s.neighbours,
+            s.settled,
+            &s.settling,
+            s.steps,
+            &s.coupling,
+            progress,
+        );
+        postcard::to_allocvec(&(head, state))
+    }
+    .expect("encodes");
+    let mut out = spout_solver::checkpoint::MAGIC.to_vec();
+    out.extend_from_slice(&format.to_le_bytes());
+    out.extend_from_slice(&body);
+    out
+}
+
+/// Checkpoints of formats 2 and 3 (before the wall layer was averaged)
+/// still resume, bit for bit: the particles, the gas and the depth
+/// averages end as in the run that never stopped; the wall layer is
+/// averaged from the resume on (its first sample is the first after it).
+#[test]
+fn older_checkpoints_resume_and_average_the_wall_layer_from_the_resume() {
+    let scene = common::scene(case(DURATION));
+    let mut settled = Simulation::new(scene.clone());
+    settled.settle().expect("settles");
+    let mut straight = round_trip(&settled, &scene);
+    let r_straight = straight.run(&mut NoObserver).expect("runs");
+    let wall = r_straight.wall_layer_averages.as_ref().expect("slab run");
+    let all = r_straight.averages.as_ref().expect("averaging");
+    assert_eq!(wall.samples, all.samples);
+    assert_eq!(wall.depth, 2.0 * 0.002, "two layers of one diameter");
+    assert!(r_straight.wall_layer_convergence.is_some());
+
+    let mut taker = round_trip(&settled, &scene);
+    let mut obs = TakeAt {
+        at: 0.5 * DURATION,
+        bytes: None,
+    };
+    taker.run(&mut obs).expect("runs");
+    let cp = Checkpoint::from_bytes(&obs.bytes.expect("taken")).expect("decodes");
+    let resumed_at = cp.time;
+    for format in [2, 3] {
+        let bytes = older_format(&cp, format);
+        let old = Checkpoint::from_bytes(&bytes).unwrap_or_else(|e| panic!("format {format}: {e}"));
+        assert!(
+            old.state
+                .progress
+                .as_ref()
+                .is_some_and(|p| p.wall_layer.is_none())
+        );
+        let mut resumed = old.resume(scene.clone()).expect("resumes");
+        let mut r = resumed.run(&mut NoObserver).expect("runs on");
+        let w = r
+            .wall_layer_averages
+            .take()
+            .expect("averaged from the resume");
+        let first = w.first.expect("samples");
+        assert!(
+            first > resumed_at && first < resumed_at + 0.0051,
+            "format {format}: first wall-layer sample at {first}, resumed at {resumed_at}"
+        );
+        assert!(w.samples > 3 && w.samples < wall.samples, "{}", w.samples);
+        r.wall_layer_averages = r_straight.wall_layer_averages.clone();
+        assert_same(
+            &straight,
+            &r_straight,
+            &resumed,
+            &r,
+            &format!("format {format}"),
+        );
+    }
+    // Other formats are refused with both numbers.
+    let mut future = older_format(&cp, 3);
+    future[8..12].copy_from_slice(&9u32.to_le_bytes());
+    match Checkpoint::from_bytes(&future) {
+        Err(e @ CheckpointError::Version { found: 9, .. }) => {
+            assert!(e.to_string().contains("reads 2 to 4"), "{e}")
+        }
+        other => panic!("expected a version error, got {:?}", other.err()),
+    }
 }
 
 #[test]
