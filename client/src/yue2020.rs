@@ -135,10 +135,57 @@ pub fn run(args: &Yue2020Args) -> Result<()> {
     .context("reading the averages")?;
     let measured = read_reference(&args.reference)?;
     let comparison = compare(&averages, &measured);
-    write_comparison(&args.out, &comparison, &value)?;
-    eprintln!("{}", comparison_markdown(&comparison, &value));
+    // The wall layer (slab runs of this build): what the PIV camera saw.
+    let wall_layer = match value.get(Layer::Wall.member()) {
+        Some(v) if !v.is_null() => {
+            let a: Averages =
+                serde_json::from_value(v.clone()).context("reading the wall-layer averages")?;
+            Some(compare(&a, &measured))
+        }
+        _ => None,
+    };
+    write_comparison(&args.out, &comparison, wall_layer.as_deref(), &value)?;
+    eprintln!("{}", comparison_markdown(&comparison, Layer::Depth, &value));
+    if let Some(rows) = &wall_layer {
+        eprintln!("{}", comparison_markdown(rows, Layer::Wall, &value));
+    }
     eprintln!("wrote {}", args.out.display());
     Ok(())
+}
+
+/// Which simulated averages a comparison reads.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Layer {
+    /// Every particle: the depth average (`averages`).
+    Depth,
+    /// The particles at the front and back faces (`wall_layer_averages`),
+    /// the layer PIV through a glass face sees.
+    Wall,
+}
+
+impl Layer {
+    /// The member of result.json holding these averages.
+    pub fn member(self) -> &'static str {
+        match self {
+            Layer::Depth => "averages",
+            Layer::Wall => "wall_layer_averages",
+        }
+    }
+
+    fn label(self) -> &'static str {
+        match self {
+            Layer::Depth => "depth average (every particle)",
+            Layer::Wall => "wall layer (centres within one diameter of the front or back face)",
+        }
+    }
+
+    /// Suffix of its output files.
+    fn suffix(self) -> &'static str {
+        match self {
+            Layer::Depth => "",
+            Layer::Wall => "_wall_layer",
+        }
+    }
 }
 
 // ------------------------------------------------------------------ the run
@@ -732,8 +779,13 @@ fn verdict(ok: Option<bool>) -> &'static str {
 }
 
 /// The table (markdown), with the run's facts from its result JSON.
-pub fn comparison_markdown(rows: &[HeightComparison], result: &serde_json::Value) -> String {
+pub fn comparison_markdown(
+    rows: &[HeightComparison],
+    layer: Layer,
+    result: &serde_json::Value,
+) -> String {
     let mut s = String::new();
+    let member = layer.member();
     let num = |path: &[&str]| {
         let mut v = result;
         for p in path {
@@ -743,12 +795,13 @@ pub fn comparison_markdown(rows: &[HeightComparison], result: &serde_json::Value
     };
     let _ = writeln!(
         s,
-        "Simulated {} s (averaging window {} to {} s, {} samples), settled bed height {} m; \
-         H0 = {H0} m (measured static bed).\n",
+        "Simulated: {}. Simulated {} s (averaging window {} to {} s, {} samples), settled bed \
+         height {} m; H0 = {H0} m (measured static bed).\n",
+        layer.label(),
         opt(num(&["simulated_time"]), 3),
-        opt(num(&["averages", "first"]), 3),
-        opt(num(&["averages", "end"]), 3),
-        opt(num(&["averages", "samples"]), 0),
+        opt(num(&[member, "first"]), 3),
+        opt(num(&[member, "end"]), 3),
+        opt(num(&[member, "samples"]), 0),
         opt(num(&["settling", "bed_height"]), 4),
     );
     let _ = writeln!(
@@ -845,42 +898,72 @@ pub fn summary_csv(rows: &[HeightComparison]) -> String {
     s
 }
 
-/// Overlay chart of one height: measured points, simulated line.
-pub fn height_svg(r: &HeightComparison) -> String {
-    chart_svg(
-        &format!(
+/// Overlay chart of one height: measured points, the simulated depth
+/// average (blue line) and, if given, the simulated wall layer (green).
+pub fn height_svg(r: &HeightComparison, wall_layer: Option<&HeightComparison>) -> String {
+    let mut series = vec![
+        ChartSeries {
+            points: &r.measured,
+            colour: "#d62728",
+            markers: true,
+        },
+        ChartSeries {
+            points: &r.simulated,
+            colour: "#1f77b4",
+            markers: false,
+        },
+    ];
+    let title = match wall_layer {
+        Some(w) => {
+            series.push(ChartSeries {
+                points: &w.simulated,
+                colour: "#2ca02c",
+                markers: false,
+            });
+            format!(
+                "H/H0 = {:.2}: particle speed (red points: Yue et al. 2020 PIV; Spout: blue depth average, green wall layer)",
+                r.ratio
+            )
+        }
+        None => format!(
             "H/H0 = {:.2}: particle speed across the bed (points: Yue et al. 2020 PIV; line: Spout)",
             r.ratio
         ),
+    };
+    chart_svg(
+        &title,
         "x from the centre line (mm)",
         "time-averaged particle speed (m/s)",
-        &[
-            ChartSeries {
-                points: &r.measured,
-                colour: "#d62728",
-                markers: true,
-            },
-            ChartSeries {
-                points: &r.simulated,
-                colour: "#1f77b4",
-                markers: false,
-            },
-        ],
+        &series,
     )
 }
 
 fn write_comparison(
     out: &Path,
     rows: &[HeightComparison],
+    wall_layer: Option<&[HeightComparison]>,
     result: &serde_json::Value,
 ) -> Result<()> {
     std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
-    std::fs::write(out.join("comparison.csv"), comparison_csv(rows))?;
-    std::fs::write(out.join("comparison.md"), comparison_markdown(rows, result))?;
-    std::fs::write(out.join("summary.csv"), summary_csv(rows))?;
-    for r in rows {
+    let layers = std::iter::once((Layer::Depth, rows)).chain(wall_layer.map(|w| (Layer::Wall, w)));
+    for (layer, rows) in layers {
+        let suffix = layer.suffix();
+        std::fs::write(
+            out.join(format!("comparison{suffix}.csv")),
+            comparison_csv(rows),
+        )?;
+        std::fs::write(
+            out.join(format!("comparison{suffix}.md")),
+            comparison_markdown(rows, layer, result),
+        )?;
+        std::fs::write(out.join(format!("summary{suffix}.csv")), summary_csv(rows))?;
+    }
+    for (k, r) in rows.iter().enumerate() {
         let name = format!("profile_h{:03}.svg", (r.ratio * 100.0).round() as u32);
-        std::fs::write(out.join(name), height_svg(r))?;
+        std::fs::write(
+            out.join(name),
+            height_svg(r, wall_layer.and_then(|w| w.get(k))),
+        )?;
     }
     Ok(())
 }

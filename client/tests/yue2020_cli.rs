@@ -83,24 +83,29 @@ fn the_comparison_recovers_a_known_peak_half_width_and_convergence() {
             .collect()
     };
     let cells = nx * ny;
-    let averages = json!({
-        "dimension": "slab", "nx": nx, "ny": ny, "width": width, "height": height,
-        "depth": 0.04, "dx": dx, "dy": height / ny as f64,
-        "x": (0..nx).map(|i| (i as f64 + 0.5) * dx).collect::<Vec<_>>(),
-        "y": (0..ny).map(|j| (j as f64 + 0.5) * height / ny as f64).collect::<Vec<_>>(),
-        "start": 0.0, "first": 0.0, "end": 1.0, "samples": 100, "gas_samples": 100, "outside": 0,
-        "solids_fraction": vec![0.5; cells],
-        "particle_vx": vec![0.0; cells], "particle_vy": field(1.0), "particle_speed": field(1.0),
-        "gas_vx": null, "gas_vy": null,
-        "halves": [
-            {"samples": 50, "time": [0.0, 0.5], "solids_fraction": vec![0.5; cells], "particle_speed": field(1.0 / 1.1)},
-            {"samples": 50, "time": [0.5, 1.0], "solids_fraction": vec![0.5; cells], "particle_speed": field(1.2 / 1.1)}
-        ]
-    });
+    let averages_scaled = |scale: f64| {
+        json!({
+            "dimension": "slab", "nx": nx, "ny": ny, "width": width, "height": height,
+            "depth": 0.04, "dx": dx, "dy": height / ny as f64,
+            "x": (0..nx).map(|i| (i as f64 + 0.5) * dx).collect::<Vec<_>>(),
+            "y": (0..ny).map(|j| (j as f64 + 0.5) * height / ny as f64).collect::<Vec<_>>(),
+            "start": 0.0, "first": 0.0, "end": 1.0, "samples": 100, "gas_samples": 100, "outside": 0,
+            "solids_fraction": vec![0.5; cells],
+            "particle_vx": vec![0.0; cells], "particle_vy": field(scale), "particle_speed": field(scale),
+            "gas_vx": null, "gas_vy": null,
+            "halves": [
+                {"samples": 50, "time": [0.0, 0.5], "solids_fraction": vec![0.5; cells], "particle_speed": field(scale / 1.1)},
+                {"samples": 50, "time": [0.5, 1.0], "solids_fraction": vec![0.5; cells], "particle_speed": field(1.2 * scale / 1.1)}
+            ]
+        })
+    };
+    // The wall layer: the same spout at 3/4 of the depth average's speed.
     let result = dir.join("result.json");
     std::fs::write(
         &result,
-        json!({"simulated_time": 1.0, "averages": averages}).to_string(),
+        json!({"simulated_time": 1.0, "averages": averages_scaled(1.0),
+               "wall_layer_averages": averages_scaled(0.75)})
+        .to_string(),
     )
     .expect("write");
     let out = dir.join("out");
@@ -150,15 +155,36 @@ fn the_comparison_recovers_a_known_peak_half_width_and_convergence() {
         assert_eq!(row["converged"], "false");
         assert!(num(row, "rms_m_per_s") > 0.01);
     }
+    let wall = read_summary(&out.join("summary_wall_layer.csv"));
+    assert_eq!(wall.len(), 6);
+    for (row, depth) in wall.iter().zip(&rows) {
+        assert!(
+            (num(row, "peak_simulated_m_per_s") - 0.75 * peak_sim).abs() < 1e-5,
+            "{row:?}"
+        );
+        assert!((num(row, "peak_error") - (0.75 * peak_sim / 0.60 - 1.0)).abs() < 1e-5);
+        assert_eq!(
+            row["half_width_simulated_mm"],
+            depth["half_width_simulated_mm"]
+        );
+    }
     for h in ["015", "030", "045", "060", "075", "080"] {
         let svg = std::fs::read_to_string(out.join(format!("profile_h{h}.svg"))).expect("chart");
         assert!(
             svg.contains("<svg") && svg.contains("<circle"),
             "profile_h{h}.svg"
         );
+        assert_eq!(
+            svg.matches("<polyline").count(),
+            2,
+            "profile_h{h}.svg: depth average and wall layer"
+        );
     }
     let table = std::fs::read_to_string(out.join("comparison.md")).expect("table");
     assert!(table.contains("| 0.30 |") && table.contains("**no**"));
+    assert!(table.contains("depth average"));
+    let table = std::fs::read_to_string(out.join("comparison_wall_layer.md")).expect("table");
+    assert!(table.contains("wall layer"), "{table}");
     let _ = std::fs::remove_dir_all(&dir);
 }
 
@@ -244,6 +270,11 @@ fn a_tiny_run_checkpoints_refuses_to_clobber_and_resumes() {
         second["bed_height"]["series"][3], first["bed_height"]["series"][3],
         "the extended run kept its history"
     );
+    assert!(
+        second["wall_layer_averages"]["samples"].as_u64() == Some(samples(&second)),
+        "the slab run averages its wall layer over the same samples"
+    );
     assert!(dir.join("out/summary.csv").exists());
+    assert!(dir.join("out/summary_wall_layer.csv").exists());
     let _ = std::fs::remove_dir_all(&dir);
 }

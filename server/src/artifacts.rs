@@ -11,7 +11,9 @@ use std::path::Path;
 
 pub mod averages;
 
-pub use averages::{averages_csv, heat_map_svg, particle_speed_svg, porosity_svg};
+pub use averages::{
+    averages_csv, heat_map_svg, particle_speed_svg, porosity_svg, wall_layer_speed_svg,
+};
 
 use serde::Serialize;
 use spout_solver::mixing::{MixingFit, MixingReport};
@@ -38,6 +40,10 @@ pub const AVERAGES_CSV: &str = "averages.csv";
 pub const POROSITY_SVG: &str = "porosity.svg";
 /// Heat map of the time-averaged particle speed (see [`particle_speed_svg`]).
 pub const PARTICLE_SPEED_SVG: &str = "particle_speed.svg";
+/// The wall layer's time-averaged fields (slab runs), as [`AVERAGES_CSV`].
+pub const WALL_LAYER_AVERAGES_CSV: &str = "averages_wall_layer.csv";
+/// Heat map of the wall layer's particle speed (see [`wall_layer_speed_svg`]).
+pub const WALL_LAYER_SPEED_SVG: &str = "particle_speed_wall_layer.svg";
 /// Bed pressure drop over time, `t,dp` (see [`pressure_drop_csv`]).
 pub const PRESSURE_DROP_CSV: &str = "pressure_drop.csv";
 /// Chart of the bed pressure drop over time (see [`pressure_drop_svg`]).
@@ -94,6 +100,13 @@ pub fn write_all(
         std::fs::write(
             dir.join(PARTICLE_SPEED_SVG),
             particle_speed_svg(&result.name, averages),
+        )?;
+    }
+    if let Some(wall) = &result.wall_layer_averages {
+        std::fs::write(dir.join(WALL_LAYER_AVERAGES_CSV), averages_csv(wall))?;
+        std::fs::write(
+            dir.join(WALL_LAYER_SPEED_SVG),
+            wall_layer_speed_svg(&result.name, wall),
         )?;
     }
     if let Some(mixing) = &result.mixing {

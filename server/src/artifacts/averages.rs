@@ -282,6 +282,20 @@ pub fn particle_speed_svg(name: &str, averages: &Averages) -> String {
     )
 }
 
+/// Heat map of the time-averaged particle speed (m/s) in the wall layer
+/// (the particles at the front and back faces) of the run `name`.
+pub fn wall_layer_speed_svg(name: &str, averages: &Averages) -> String {
+    heat_map_svg(
+        &format!(
+            "{name}: particle speed at the front and back faces, {}",
+            window(averages)
+        ),
+        "particle speed |v| (m/s)",
+        averages,
+        Field::ParticleSpeed,
+    )
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -418,7 +432,11 @@ mod tests {
         a.particle_speed.truncate(4);
         a.solids_fraction.clear();
         a.width = f64::NAN;
-        for svg in [particle_speed_svg("x", &a), porosity_svg("x", &a)] {
+        for svg in [
+            particle_speed_svg("x", &a),
+            porosity_svg("x", &a),
+            wall_layer_speed_svg("x", &a),
+        ] {
             check_well_formed(&svg).unwrap_or_else(|e| panic!("{e}\n{svg}"));
             assert_eq!(svg.matches(r#"class="cell""#).count(), 12);
         }
