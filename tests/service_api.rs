@@ -163,6 +163,22 @@ async fn submit_stream_to_end_and_result_matches_offline_run() {
     assert!(vtk.starts_with("# vtk DataFile Version 3.0\n"));
     assert!(vtk.contains("DATASET POLYDATA\nPOINTS 200 double\n"));
     assert!(vtk.contains("SCALARS diameter double 1") && vtk.contains("SCALARS species int 1"));
+    // Both vector fields: 200 rows of three finite numbers each.
+    for name in ["velocity", "angular_velocity"] {
+        let block = vtk
+            .split(&format!("VECTORS {name} double\n"))
+            .nth(1)
+            .unwrap_or_else(|| panic!("no {name} in the VTK file"));
+        let rows: Vec<&str> = block.lines().take(200).collect();
+        assert_eq!(rows.len(), 200, "{name}");
+        for row in rows {
+            let v: Vec<f64> = row.split(' ').filter_map(|c| c.parse().ok()).collect();
+            assert!(
+                v.len() == 3 && v.iter().all(|c| c.is_finite()),
+                "{name}: {row:?}"
+            );
+        }
+    }
     let csv = fetch("bed_height.csv").await;
     assert_eq!(csv.lines().count(), 1 + progress.len());
     assert!(fetch("bed_height.svg").await.starts_with("<svg"));

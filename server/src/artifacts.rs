@@ -241,7 +241,8 @@ fn significant(v: f64, digits: i32) -> String {
 }
 
 /// The final particles as legacy ASCII VTK POLYDATA: one vertex per
-/// particle, with `diameter` (m), `species` (index) and `id` point fields.
+/// particle, with `diameter` (m), `species` (index) and `id` point fields
+/// and the `velocity` (m/s) and `angular_velocity` (rad/s) vectors.
 /// Open in ParaView and glyph with spheres scaled by `diameter`.
 pub fn particles_vtk(sim: &Simulation) -> String {
     let p = sim.particles();
@@ -281,6 +282,17 @@ pub fn particles_vtk(sim: &Simulation) -> String {
     let _ = writeln!(out, "LOOKUP_TABLE default");
     for &i in &order {
         let _ = writeln!(out, "{}", p.id[i]);
+    }
+    // Velocity (m/s) and angular velocity (rad/s), for glyphs in ParaView.
+    for (name, field) in [
+        ("velocity", &p.velocity),
+        ("angular_velocity", &p.angular_velocity),
+    ] {
+        let _ = writeln!(out, "VECTORS {name} double");
+        for &i in &order {
+            let v = field[i];
+            let _ = writeln!(out, "{:.9e} {:.9e} {:.9e}", v.x, v.y, v.z);
+        }
     }
     out
 }
