@@ -470,83 +470,81 @@ impl Api {
         outcome
     }
 
-    /// Polls a job (twice a second, quietly) until it ends; returns the
-    /// job's JSON at its terminal status (`succeeded`, `failed` or
-    /// `cancelled`). A server that cannot be reached, or drops or stalls a
-    /// response (30 s per request), is asked again for up to
-    /// `UNREACHABLE_FOR` (a restart or a network blip must not end a long
-    /// sweep); an answer with an error status ends the wait at once.
-    pub(crate) async fn wait(&self, id: &str) -> Result<Value> {
-        const POLL: Duration = Duration::from_millis(500);
-        const REQUEST_TIMEOUT: Duration = Duration::from_secs(30);
-        const UNREACHABLE_FOR: Duration = Duration::from_secs(60);
-        let url = format!("{}/v1/jobs/{id}", self.base);
+    /// GET `path` (e.g. `/v1/jobs/ID`), patiently: a server that cannot be
+    /// reached, or drops or stalls a response (`REQUEST_TIMEOUT` per
+    /// request), is asked again every `RETRY` for up to `UNREACHABLE_FOR`
+    /// (a restart or a network blip must not end a long sweep or lose its
+    /// results; one line on stderr says so); an answer with an error status
+    /// ends at once. Returns the body.
+    pub(crate) async fn get_patiently(&self, path: &str) -> Result<Vec<u8>> {
+        let url = format!("{}{path}", self.base);
         let mut unreachable_since: Option<std::time::Instant> = None;
         loop {
             let answer = match self.http.get(&url).timeout(REQUEST_TIMEOUT).send().await {
-                Ok(response) => match self.check(response).await?.json::<Value>().await {
-                    Ok(job) => Ok(job),
-                    Err(e) if e.is_decode() => {
-                        return Err(anyhow::Error::new(e).context("reading the server's JSON"));
-                    }
-                    Err(e) => Err(e),
-                },
+                Ok(response) => self.check(response).await?.bytes().await,
                 Err(e) => Err(e),
             };
-            match answer {
-                Ok(job) => {
-                    unreachable_since = None;
-                    if matches!(str_of(&job, "status"), "succeeded" | "failed" | "cancelled") {
-                        return Ok(job);
-                    }
-                }
-                Err(e) => {
-                    let since = *unreachable_since.get_or_insert_with(|| {
-                        eprintln!(
-                            "the Spout server at {} does not answer ({e}); asking again for up to {} s",
-                            self.base,
-                            UNREACHABLE_FOR.as_secs()
-                        );
-                        std::time::Instant::now()
-                    });
-                    if since.elapsed() >= UNREACHABLE_FOR {
-                        return Err(anyhow::Error::new(e).context(format!(
-                            "the Spout server at {} stayed unreachable for {} s while \
-                             waiting for job {id}",
-                            self.base,
-                            UNREACHABLE_FOR.as_secs()
-                        )));
-                    }
-                }
+            let e = match answer {
+                Ok(body) => return Ok(body.to_vec()),
+                Err(e) => e,
+            };
+            let since = *unreachable_since.get_or_insert_with(|| {
+                eprintln!(
+                    "the Spout server at {} does not answer ({e}); asking again for up to {} s",
+                    self.base,
+                    UNREACHABLE_FOR.as_secs()
+                );
+                std::time::Instant::now()
+            });
+            if since.elapsed() >= UNREACHABLE_FOR {
+                return Err(anyhow::Error::new(e).context(format!(
+                    "the Spout server at {} stayed unreachable for {} s (GET {path})",
+                    self.base,
+                    UNREACHABLE_FOR.as_secs()
+                )));
+            }
+            tokio::time::sleep(RETRY).await;
+        }
+    }
+
+    /// Polls a job (twice a second, quietly) until it ends; returns the
+    /// job's JSON at its terminal status (`succeeded`, `failed` or
+    /// `cancelled`). Each poll is [`Api::get_patiently`].
+    pub(crate) async fn wait(&self, id: &str) -> Result<Value> {
+        const POLL: Duration = Duration::from_millis(500);
+        loop {
+            let body = self.get_patiently(&format!("/v1/jobs/{id}")).await?;
+            let job: Value = serde_json::from_slice(&body).context("reading the server's JSON")?;
+            if matches!(str_of(&job, "status"), "succeeded" | "failed" | "cancelled") {
+                return Ok(job);
             }
             tokio::time::sleep(POLL).await;
         }
     }
 
-    /// Downloads result.json and every artifact into `out`.
+    /// Downloads result.json and every artifact into `out`, each request
+    /// [`Api::get_patiently`].
     pub(crate) async fn download(&self, id: &str, out: &Path) -> Result<Vec<PathBuf>> {
         let result = self
-            .send(self.http.get(format!("{}/v1/jobs/{id}/result", self.base)))
-            .await?
-            .bytes()
+            .get_patiently(&format!("/v1/jobs/{id}/result"))
             .await
             .context("reading the result")?;
         std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
         let mut written = vec![out.join("result.json")];
         std::fs::write(&written[0], &result)?;
-        let listing = self.get_json(&format!("/v1/jobs/{id}/artifacts")).await?;
+        let listing: Value = serde_json::from_slice(
+            &self
+                .get_patiently(&format!("/v1/jobs/{id}/artifacts"))
+                .await?,
+        )
+        .context("reading the server's JSON")?;
         for artifact in listing["artifacts"].as_array().cloned().unwrap_or_default() {
             let name = str_of(&artifact, "name");
             if name == "result.json" || name.contains('/') || name.starts_with('.') {
                 continue;
             }
             let bytes = self
-                .send(
-                    self.http
-                        .get(format!("{}/v1/jobs/{id}/artifacts/{name}", self.base)),
-                )
-                .await?
-                .bytes()
+                .get_patiently(&format!("/v1/jobs/{id}/artifacts/{name}"))
                 .await
                 .with_context(|| format!("downloading {name}"))?;
             let path = out.join(name);
@@ -556,6 +554,13 @@ impl Api {
         Ok(written)
     }
 }
+
+/// Longest wait for one answer of [`Api::get_patiently`].
+const REQUEST_TIMEOUT: Duration = Duration::from_secs(30);
+/// How long [`Api::get_patiently`] keeps asking an unreachable server.
+const UNREACHABLE_FOR: Duration = Duration::from_secs(60);
+/// Pause between its attempts.
+const RETRY: Duration = Duration::from_millis(500);
 
 /// `spout demo`: a local server on the default SQLite database, the demo
 /// case, live progress, then the results and charts in `out`.
@@ -610,4 +615,79 @@ async fn demo(db: PathBuf, data_dir: PathBuf, out: PathBuf, case: Option<PathBuf
     .await;
     server.shutdown().await;
     outcome
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use tokio::io::{AsyncReadExt, AsyncWriteExt};
+
+    /// Answers every connection on `listener` with `status` and `body`.
+    async fn serve(listener: tokio::net::TcpListener, status: &'static str, body: &'static str) {
+        loop {
+            let Ok((mut socket, _)) = listener.accept().await else {
+                return;
+            };
+            let mut request = [0u8; 4096];
+            let _ = socket.read(&mut request).await;
+            let answer = format!(
+                "HTTP/1.1 {status}\r\ncontent-type: application/json\r\ncontent-length: {}\r\nconnection: close\r\n\r\n{body}",
+                body.len()
+            );
+            let _ = socket.write_all(answer.as_bytes()).await;
+        }
+    }
+
+    /// A free loopback port (nothing listens on it when this returns).
+    async fn free_port() -> u16 {
+        let l = tokio::net::TcpListener::bind("127.0.0.1:0")
+            .await
+            .expect("bind");
+        l.local_addr().expect("addr").port()
+    }
+
+    /// A server that comes up 1.5 s after the first request (a restart)
+    /// is asked again until it answers: the download arrives, and a wait
+    /// on the same server sees the job's end.
+    #[tokio::test]
+    async fn a_get_outlasts_a_server_that_is_down_for_a_while() {
+        let port = free_port().await;
+        let api = Api::new(&format!("http://127.0.0.1:{port}")).expect("url");
+        let started = std::time::Instant::now();
+        tokio::spawn(async move {
+            tokio::time::sleep(Duration::from_millis(1500)).await;
+            let l = tokio::net::TcpListener::bind(("127.0.0.1", port))
+                .await
+                .expect("rebind");
+            serve(l, "200 OK", r#"{"status":"succeeded"}"#).await;
+        });
+        let out = std::env::temp_dir().join(format!("spout-patient-{}", std::process::id()));
+        let written = api.download("x", &out).await.expect("downloads");
+        assert!(started.elapsed() >= Duration::from_millis(1500));
+        assert_eq!(written, vec![out.join("result.json")]);
+        let body = std::fs::read(&written[0]).expect("written");
+        assert_eq!(body, br#"{"status":"succeeded"}"#);
+        let _ = std::fs::remove_dir_all(&out);
+        let job = api.wait("x").await.expect("waits");
+        assert_eq!(job["status"], "succeeded");
+    }
+
+    /// An answer with an error status is final: no retry.
+    #[tokio::test]
+    async fn an_error_answer_ends_the_get_at_once() {
+        let l = tokio::net::TcpListener::bind("127.0.0.1:0")
+            .await
+            .expect("bind");
+        let port = l.local_addr().expect("addr").port();
+        tokio::spawn(serve(
+            l,
+            "404 Not Found",
+            r#"{"error":{"code":"not_found","message":"no job x","field":null}}"#,
+        ));
+        let api = Api::new(&format!("http://127.0.0.1:{port}")).expect("url");
+        let started = std::time::Instant::now();
+        let e = api.get_patiently("/v1/jobs/x").await.expect_err("404");
+        assert!(e.to_string().contains("not_found"), "{e}");
+        assert!(started.elapsed() < Duration::from_secs(10));
+    }
 }
