@@ -899,7 +899,7 @@ pub fn sweep(path: &Path, out: &Path, server: Option<&str>, threads: Option<usiz
                 .enable_all()
                 .build()
                 .context("starting the async runtime")?;
-            runtime.block_on(async {
+            let collected = runtime.block_on(async {
                 let api = Api::new(url)?;
                 let mut ids = Vec::with_capacity(n);
                 for (k, p) in cases.iter().enumerate() {
@@ -941,7 +941,25 @@ pub fn sweep(path: &Path, out: &Path, server: Option<&str>, threads: Option<usiz
                     }
                 }
                 anyhow::Ok(())
-            })?;
+            });
+            if let Err(e) = collected {
+                if records.is_empty() {
+                    return Err(e);
+                }
+                // Keep what was collected: the rows so far (the files of
+                // those runs are in runs/ already).
+                let file = out.join("sweep.csv");
+                std::fs::write(
+                    &file,
+                    sweep_csv(&cases[..records.len()], &records, spec.me_from),
+                )
+                .with_context(|| format!("writing {}", file.display()))?;
+                return Err(e.context(format!(
+                    "the {} run(s) collected before are in {}",
+                    records.len(),
+                    file.display()
+                )));
+            }
         }
     }
     let write = |name: &str, text: String| -> Result<PathBuf> {

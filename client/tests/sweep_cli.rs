@@ -386,3 +386,68 @@ async fn a_sweep_on_a_server_survives_a_server_restart() {
     );
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// A collection that fails for good (here the server at the sweep's
+/// address came back with another, empty database, so it answers 404 for
+/// the second job) ends the sweep with an error that names the jobs not
+/// collected, and keeps the rows already collected in sweep.csv.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_failed_collection_keeps_the_rows_collected_before() {
+    let dir = temp_dir("partial");
+    let mut config = spout_server::Config::local(dir.join("spout.db"), dir.join("data"));
+    config.threads_per_job = Some(1);
+    // One worker: the second job starts when the first has ended.
+    config.workers = 1;
+    let server = spout_server::start(config.clone()).await.expect("server");
+    let url = server.url();
+    let mut base = tiny_base();
+    base["run"]["duration"] = json!(3.0);
+    base["run"]["sample_interval"] = json!(0.01);
+    let sweep = write(&dir, "sweep.json", &json!({"base": base, "seeds": [3, 4]}));
+    let out_dir = dir.join("out");
+    let sweep_run = spout_sweep_on(&sweep, &out_dir, &url);
+    let http = reqwest::Client::new();
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(120);
+    loop {
+        assert!(
+            std::time::Instant::now() < deadline,
+            "the first job never ended"
+        );
+        let jobs: Value = get_json(&http, format!("{url}/v1/jobs")).await;
+        let statuses: Vec<&str> = jobs["jobs"]
+            .as_array()
+            .map(|a| a.iter().filter_map(|j| j["status"].as_str()).collect())
+            .unwrap_or_default();
+        if statuses.contains(&"succeeded") && statuses.contains(&"running") {
+            break;
+        }
+        tokio::time::sleep(std::time::Duration::from_millis(20)).await;
+    }
+    // Time for the sweep to download the first job's few small files.
+    tokio::time::sleep(std::time::Duration::from_secs(2)).await;
+    config.addr = server.addr();
+    server.shutdown().await;
+    config.db = dir.join("other.db");
+    config.data_dir = dir.join("other-data");
+    let other = spout_server::start(config)
+        .await
+        .expect("same address, new store");
+    let out = tokio::time::timeout(std::time::Duration::from_secs(120), sweep_run)
+        .await
+        .expect("the sweep ends")
+        .expect("join");
+    other.shutdown().await;
+    let stderr = text(&out.stderr);
+    assert!(!out.status.success(), "{stderr}");
+    assert!(
+        stderr.contains("collecting run 2 of 2") && stderr.contains("1 run(s) collected before"),
+        "{stderr}"
+    );
+    let csv = read(&out_dir.join("sweep.csv"));
+    assert_eq!(csv.lines().count(), 2, "header and the first run: {csv}");
+    assert!(
+        csv.lines().nth(1).expect("row").contains(",3,completed,"),
+        "{csv}"
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}
