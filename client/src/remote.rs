@@ -277,6 +277,8 @@ fn progress_text(p: &Value) -> String {
 pub(crate) struct Api {
     pub(crate) base: String,
     http: reqwest::Client,
+    /// For [`Api::get_patiently`]: a stall limit instead of a total one.
+    patient: reqwest::Client,
 }
 
 impl Api {
@@ -289,7 +291,18 @@ impl Api {
             .connect_timeout(Duration::from_secs(5))
             .build()
             .context("building the HTTP client")?;
-        Ok(Api { base, http })
+        // No limit on a whole download (a large VTK file over a slow link
+        // takes its time), only on a stall between reads.
+        let patient = reqwest::Client::builder()
+            .connect_timeout(Duration::from_secs(5))
+            .read_timeout(STALL_TIMEOUT)
+            .build()
+            .context("building the HTTP client")?;
+        Ok(Api {
+            base,
+            http,
+            patient,
+        })
     }
 
     /// A non-2xx answer as an error naming the server's code and field.
@@ -471,8 +484,9 @@ impl Api {
     }
 
     /// GET `path` (e.g. `/v1/jobs/ID`), patiently: a server that cannot be
-    /// reached, or drops or stalls a response (`REQUEST_TIMEOUT` per
-    /// request), is asked again every `RETRY` for up to `UNREACHABLE_FOR`
+    /// reached, or drops a response or stalls it (no byte for
+    /// `STALL_TIMEOUT`), is asked again every `RETRY` for up to `UNREACHABLE_FOR`
+    /// after the first failure
     /// (a restart or a network blip must not end a long sweep or lose its
     /// results; one line on stderr says so); an answer with an error status
     /// ends at once. Returns the body.
@@ -480,7 +494,7 @@ impl Api {
         let url = format!("{}{path}", self.base);
         let mut unreachable_since: Option<std::time::Instant> = None;
         loop {
-            let answer = match self.http.get(&url).timeout(REQUEST_TIMEOUT).send().await {
+            let answer = match self.patient.get(&url).send().await {
                 Ok(response) => self.check(response).await?.bytes().await,
                 Err(e) => Err(e),
             };
@@ -555,8 +569,8 @@ impl Api {
     }
 }
 
-/// Longest wait for one answer of [`Api::get_patiently`].
-const REQUEST_TIMEOUT: Duration = Duration::from_secs(30);
+/// Longest pause between two reads of one answer of [`Api::get_patiently`].
+const STALL_TIMEOUT: Duration = Duration::from_secs(30);
 /// How long [`Api::get_patiently`] keeps asking an unreachable server.
 const UNREACHABLE_FOR: Duration = Duration::from_secs(60);
 /// Pause between its attempts.
@@ -638,27 +652,27 @@ mod tests {
         }
     }
 
-    /// A free loopback port (nothing listens on it when this returns).
-    async fn free_port() -> u16 {
-        let l = tokio::net::TcpListener::bind("127.0.0.1:0")
-            .await
-            .expect("bind");
-        l.local_addr().expect("addr").port()
-    }
-
-    /// A server that comes up 1.5 s after the first request (a restart)
-    /// is asked again until it answers: the download arrives, and a wait
+    /// A server that drops every connection for 1.5 s (a restart) is asked
+    /// again until it answers: the download arrives, and a wait
     /// on the same server sees the job's end.
     #[tokio::test]
     async fn a_get_outlasts_a_server_that_is_down_for_a_while() {
-        let port = free_port().await;
+        let l = tokio::net::TcpListener::bind("127.0.0.1:0")
+            .await
+            .expect("bind");
+        let port = l.local_addr().expect("addr").port();
         let api = Api::new(&format!("http://127.0.0.1:{port}")).expect("url");
         let started = std::time::Instant::now();
         tokio::spawn(async move {
-            tokio::time::sleep(Duration::from_millis(1500)).await;
-            let l = tokio::net::TcpListener::bind(("127.0.0.1", port))
-                .await
-                .expect("rebind");
+            // For 1.5 s every connection is dropped unanswered (a server
+            // going down), then the answers come.
+            let up = std::time::Instant::now() + Duration::from_millis(1500);
+            while std::time::Instant::now() < up {
+                let accepted = tokio::time::timeout_at(up.into(), l.accept()).await;
+                if let Ok(Ok((socket, _))) = accepted {
+                    drop(socket);
+                }
+            }
             serve(l, "200 OK", r#"{"status":"succeeded"}"#).await;
         });
         let out = std::env::temp_dir().join(format!("spout-patient-{}", std::process::id()));

@@ -401,30 +401,51 @@ async fn a_failed_collection_keeps_the_rows_collected_before() {
     let server = spout_server::start(config.clone()).await.expect("server");
     let url = server.url();
     let mut base = tiny_base();
-    base["run"]["duration"] = json!(3.0);
+    // Each run takes seconds of wall time: the second is still running
+    // well after the first has been collected.
+    base["run"]["duration"] = json!(6.0);
     base["run"]["sample_interval"] = json!(0.01);
     let sweep = write(&dir, "sweep.json", &json!({"base": base, "seeds": [3, 4]}));
     let out_dir = dir.join("out");
     let sweep_run = spout_sweep_on(&sweep, &out_dir, &url);
     let http = reqwest::Client::new();
     let deadline = std::time::Instant::now() + std::time::Duration::from_secs(120);
+    // Until the sweep has downloaded every file of the first job while the
+    // second runs.
+    let first_run = out_dir.join("runs/000");
     loop {
         assert!(
             std::time::Instant::now() < deadline,
-            "the first job never ended"
+            "the first job was never collected"
         );
         let jobs: Value = get_json(&http, format!("{url}/v1/jobs")).await;
-        let statuses: Vec<&str> = jobs["jobs"]
-            .as_array()
-            .map(|a| a.iter().filter_map(|j| j["status"].as_str()).collect())
-            .unwrap_or_default();
-        if statuses.contains(&"succeeded") && statuses.contains(&"running") {
-            break;
+        let done = jobs["jobs"].as_array().and_then(|a| {
+            a.iter()
+                .find(|j| j["status"] == "succeeded")
+                .and_then(|j| j["id"].as_str())
+                .map(str::to_string)
+        });
+        if let Some(id) = done {
+            let listing: Value = get_json(&http, format!("{url}/v1/jobs/{id}/artifacts")).await;
+            let names: Vec<&str> = listing["artifacts"]
+                .as_array()
+                .map(|a| a.iter().filter_map(|f| f["name"].as_str()).collect())
+                .unwrap_or_default();
+            if !names.is_empty() && names.iter().all(|n| first_run.join(n).exists()) {
+                // The last file may still be being written: a moment more.
+                tokio::time::sleep(std::time::Duration::from_millis(300)).await;
+                break;
+            }
         }
         tokio::time::sleep(std::time::Duration::from_millis(20)).await;
     }
-    // Time for the sweep to download the first job's few small files.
-    tokio::time::sleep(std::time::Duration::from_secs(2)).await;
+    let jobs: Value = get_json(&http, format!("{url}/v1/jobs")).await;
+    assert!(
+        jobs["jobs"]
+            .as_array()
+            .is_some_and(|a| a.iter().any(|j| j["status"] == "running")),
+        "the second job must still run when the server goes: {jobs}"
+    );
     config.addr = server.addr();
     server.shutdown().await;
     config.db = dir.join("other.db");

@@ -20,10 +20,11 @@
 //!   last record ([`crate::simulation::RunProgress::wall_layer`]): one 0
 //!   byte appended makes it format 4 (the resumed run averages the wall
 //!   layer from the resume on);
-//! * format 2 (commits 89a23cb–479f6ea) also lacks
-//!   `SimulationState::settle_check_speed`, right after `settling`: a 0
-//!   byte is spliced in there. (Format-2 checkpoints of the earlier commits
-//!   2a80a1a–87b460e stored the neighbour grid's stride and do not decode.)
+//! * format 2 also lacks `SimulationState::settle_check_speed`, right
+//!   after `settling`: a 0 byte is spliced in there. (This is the format-2
+//!   layout of every build that wrote format 2 except 2a80a1a–87b460e,
+//!   which also stored the neighbour grid's stride: those are refused,
+//!   because the body must end exactly where the state ends.)
 
 use serde::{Deserialize, Serialize};
 
@@ -110,8 +111,27 @@ impl Checkpoint {
         let found = u32::from_le_bytes(v);
         let body = &bytes[12..];
         let encoding = |e: postcard::Error| CheckpointError::Encoding(e.to_string());
+        // The whole body must be one checkpoint: a layout read at the wrong
+        // offsets (another build's bytes under the same version) rarely
+        // ends exactly at the end.
+        let whole = |bytes: &[u8], spliced_tail: bool| -> Result<Checkpoint, CheckpointError> {
+            let (cp, rest) = postcard::take_from_bytes::<Checkpoint>(bytes).map_err(encoding)?;
+            // Without a run in progress the spliced `wall_layer` byte is left over.
+            let expected: &[u8] = if spliced_tail && cp.state.progress.is_none() {
+                &[0]
+            } else {
+                &[]
+            };
+            if rest != expected {
+                return Err(CheckpointError::Encoding(format!(
+                    "{} bytes left over after the state: not a format-{found} layout",
+                    rest.len()
+                )));
+            }
+            Ok(cp)
+        };
         match found {
-            FORMAT_VERSION => postcard::from_bytes(body).map_err(encoding),
+            FORMAT_VERSION => whole(body, false),
             2 | 3 => {
                 let mut upgraded = Vec::with_capacity(body.len() + 2);
                 if found == 2 {
@@ -134,7 +154,7 @@ impl Checkpoint {
                     upgraded.extend_from_slice(body);
                 }
                 upgraded.push(0); // progress.wall_layer: None
-                postcard::from_bytes(&upgraded).map_err(encoding)
+                whole(&upgraded, true)
             }
             _ => Err(CheckpointError::Version {
                 found,

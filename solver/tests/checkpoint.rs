@@ -331,6 +331,37 @@ fn older_checkpoints_resume_and_average_the_wall_layer_from_the_resume() {
             &format!("format {format}"),
         );
     }
+    // A checkpoint without a run in progress (taken while settling, or
+    // before the run, as `spout study yue2020` writes them) upgrades too.
+    let before_run = Checkpoint::of(&settled).expect("state");
+    assert!(before_run.state.progress.is_none());
+    for format in [2, 3] {
+        let old = Checkpoint::from_bytes(&older_format(&before_run, format))
+            .unwrap_or_else(|e| panic!("format {format} before the run: {e}"));
+        let mut sim = old.resume(scene.clone()).expect("resumes");
+        let r = sim.run(&mut NoObserver).expect("runs");
+        assert_same(
+            &straight,
+            &r_straight,
+            &sim,
+            &r,
+            &format!("format {format}, before the run"),
+        );
+        assert_eq!(r.wall_layer_averages, r_straight.wall_layer_averages);
+    }
+    // Bytes left over (a layout read at the wrong offsets) are refused.
+    let mut longer = cp.to_bytes().expect("encodes");
+    longer.extend_from_slice(&[7, 7]);
+    assert!(matches!(
+        Checkpoint::from_bytes(&longer),
+        Err(CheckpointError::Encoding(m)) if m.contains("2 bytes left over")
+    ));
+    let mut longer = older_format(&cp, 3);
+    longer.extend_from_slice(&[7, 7]);
+    assert!(matches!(
+        Checkpoint::from_bytes(&longer),
+        Err(CheckpointError::Encoding(_))
+    ));
     // Other formats are refused with both numbers.
     let mut future = older_format(&cp, 3);
     future[8..12].copy_from_slice(&9u32.to_le_bytes());
