@@ -665,6 +665,20 @@ fn relative_difference(a: &[[f64; 2]], b: &[[f64; 2]]) -> Option<f64> {
     (den > 0.0).then_some(num / den)
 }
 
+/// The profile mirrored about the centre line and averaged with itself,
+/// (v(x) + v(−x))/2, at the x that have a mirror point (within 1 µm): a
+/// spout leaning to either side (it deflects and switches sides, the subject
+/// of Yue et al. 2020) gives the same symmetrised profile.
+pub fn symmetrised(points: &[[f64; 2]]) -> Vec<[f64; 2]> {
+    points
+        .iter()
+        .filter_map(|p| {
+            let mirror = points.iter().find(|q| (q[0] + p[0]).abs() < 1e-3)?;
+            Some([p[0], 0.5 * (p[1] + mirror[1])])
+        })
+        .collect()
+}
+
 /// One height's comparison.
 #[derive(Debug, Clone, PartialEq)]
 pub struct HeightComparison {
@@ -689,6 +703,9 @@ pub struct HeightComparison {
     /// the relative L1 difference of the profiles, −.
     pub halves_peak: Option<f64>,
     pub halves_profile: Option<f64>,
+    /// The same for the [`symmetrised`] profiles of the halves, −: how much
+    /// of `halves_profile` is the spout leaning to one side, then the other.
+    pub halves_symmetrised: Option<f64>,
 }
 
 fn relative(a: Option<f64>, b: Option<f64>) -> Option<f64> {
@@ -731,7 +748,7 @@ pub fn compare(averages: &Averages, measured: &[Profile]) -> Vec<HeightCompariso
                 &speed,
                 y,
             );
-            let (halves_peak, halves_profile) = match &averages.halves {
+            let (halves_peak, halves_profile, halves_symmetrised) = match &averages.halves {
                 Some([a, b]) => {
                     let (pa, pb) = (half_profile(averages, a, y), half_profile(averages, b, y));
                     let peaks = (peak(&pa).map(|p| p[1]), peak(&pb).map(|p| p[1]));
@@ -739,9 +756,13 @@ pub fn compare(averages: &Averages, measured: &[Profile]) -> Vec<HeightCompariso
                         (Some(x), Some(z)) if x + z > 0.0 => Some((x - z) / (0.5 * (x + z))),
                         _ => None,
                     };
-                    (hp, relative_difference(&pa, &pb))
+                    (
+                        hp,
+                        relative_difference(&pa, &pb),
+                        relative_difference(&symmetrised(&pa), &symmetrised(&pb)),
+                    )
                 }
-                None => (None, None),
+                None => (None, None, None),
             };
             HeightComparison {
                 ratio,
@@ -755,6 +776,7 @@ pub fn compare(averages: &Averages, measured: &[Profile]) -> Vec<HeightCompariso
                 annulus_simulated: annulus_speed(&simulated),
                 halves_peak,
                 halves_profile,
+                halves_symmetrised,
                 measured: m.points.clone(),
                 simulated,
             }
@@ -809,9 +831,9 @@ pub fn comparison_markdown(
         "| H/H0 | y (m) | peak meas. (m/s) | peak sim. (m/s) | peak error | within 20% | \
          half-width meas. (mm) | half-width sim. (mm) | error | within 25% | RMS diff. (m/s) | \
          annulus meas. (m/s) | annulus sim. (m/s) | annulus < 0.1 | halves: peak | halves: profile | \
-         halves within 10% |"
+         halves within 10% | halves: symmetrised profile |"
     );
-    let _ = writeln!(s, "|{}", "---|".repeat(17));
+    let _ = writeln!(s, "|{}", "---|".repeat(18));
     for r in rows {
         let peak_ok = if r.ratio >= 0.30 - 1e-9 {
             r.peak_error().map(|e| e.abs() <= PEAK_TOLERANCE)
@@ -820,7 +842,7 @@ pub fn comparison_markdown(
         };
         let _ = writeln!(
             s,
-            "| {:.2} | {:.3} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} |",
+            "| {:.2} | {:.3} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} |",
             r.ratio,
             r.y,
             opt(r.peak_measured, 3),
@@ -845,6 +867,7 @@ pub fn comparison_markdown(
             pct(r.halves_peak),
             pct(r.halves_profile),
             verdict(r.converged()),
+            pct(r.halves_symmetrised),
         );
     }
     s
@@ -873,12 +896,12 @@ pub fn summary_csv(rows: &[HeightComparison]) -> String {
     let mut s = String::from(
         "h_over_h0,y_m,peak_measured_m_per_s,peak_simulated_m_per_s,peak_error,\
          half_width_measured_mm,half_width_simulated_mm,half_width_error,rms_m_per_s,\
-         annulus_measured_m_per_s,annulus_simulated_m_per_s,halves_peak,halves_profile,converged\n",
+         annulus_measured_m_per_s,annulus_simulated_m_per_s,halves_peak,halves_profile,converged,halves_symmetrised\n",
     );
     for r in rows {
         let _ = writeln!(
             s,
-            "{:.2},{:.4},{},{},{},{},{},{},{},{},{},{},{},{}",
+            "{:.2},{:.4},{},{},{},{},{},{},{},{},{},{},{},{},{}",
             r.ratio,
             r.y,
             f(r.peak_measured),
@@ -893,6 +916,7 @@ pub fn summary_csv(rows: &[HeightComparison]) -> String {
             f(r.halves_peak),
             f(r.halves_profile),
             r.converged().map_or(String::new(), |c| c.to_string()),
+            f(r.halves_symmetrised),
         );
     }
     s
@@ -988,6 +1012,30 @@ mod tests {
         let exact = sigma * (2.0 * 2f64.ln()).sqrt();
         assert!((hw - exact).abs() < 0.05 * exact, "{hw} vs {exact}");
         assert_eq!(peak(&gaussian(0.8, sigma)), Some([0.0, 0.8]));
+    }
+
+    /// A spout leaning 5 mm to one side in one half and 5 mm to the other
+    /// in the next: the raw profiles differ a lot, the symmetrised ones not
+    /// at all; a spout that slows down differs in both.
+    #[test]
+    fn symmetrised_profiles_ignore_the_side_the_spout_leans_to() {
+        let at = |shift: f64, peak: f64| -> Vec<[f64; 2]> {
+            (-40..=40)
+                .map(|k| {
+                    let x = k as f64 * 2.5;
+                    [x, peak * (-0.5 * ((x - shift) / 8.0).powi(2)).exp()]
+                })
+                .collect()
+        };
+        let (left, right) = (at(-5.0, 1.0), at(5.0, 1.0));
+        let raw = relative_difference(&left, &right).expect("overlap");
+        assert!(raw > 0.5, "{raw}");
+        let sym = relative_difference(&symmetrised(&left), &symmetrised(&right)).expect("overlap");
+        assert!(sym < 1e-12, "{sym}");
+        assert_eq!(symmetrised(&left).len(), left.len());
+        let slower =
+            relative_difference(&symmetrised(&left), &symmetrised(&at(5.0, 0.8))).expect("overlap");
+        assert!((slower - 0.2 / 0.9).abs() < 1e-9, "{slower}");
     }
 
     #[test]

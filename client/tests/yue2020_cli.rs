@@ -153,6 +153,11 @@ fn the_comparison_recovers_a_known_peak_half_width_and_convergence() {
             "{row:?}"
         );
         assert_eq!(row["converged"], "false");
+        // A symmetric spout: symmetrising changes nothing.
+        assert!(
+            (num(row, "halves_symmetrised") - num(row, "halves_profile")).abs() < 1e-9,
+            "{row:?}"
+        );
         assert!(num(row, "rms_m_per_s") > 0.01);
     }
     let wall = read_summary(&out.join("summary_wall_layer.csv"));
