@@ -884,6 +884,11 @@ pub fn sweep(path: &Path, out: &Path, server: Option<&str>, threads: Option<usiz
             r.wall_s
         );
     };
+    let write = |name: &str, text: String| -> Result<PathBuf> {
+        let file = out.join(name);
+        std::fs::write(&file, text).with_context(|| format!("writing {}", file.display()))?;
+        Ok(file)
+    };
     let mut records = Vec::with_capacity(n);
     match server {
         None => {
@@ -948,12 +953,10 @@ pub fn sweep(path: &Path, out: &Path, server: Option<&str>, threads: Option<usiz
                 }
                 // Keep what was collected: the rows so far (the files of
                 // those runs are in runs/ already).
-                let file = out.join("sweep.csv");
-                std::fs::write(
-                    &file,
+                let file = write(
+                    "sweep.csv",
                     sweep_csv(&cases[..records.len()], &records, spec.me_from),
-                )
-                .with_context(|| format!("writing {}", file.display()))?;
+                )?;
                 return Err(e.context(format!(
                     "the {} run(s) collected before are in {}",
                     records.len(),
@@ -962,11 +965,6 @@ pub fn sweep(path: &Path, out: &Path, server: Option<&str>, threads: Option<usiz
             }
         }
     }
-    let write = |name: &str, text: String| -> Result<PathBuf> {
-        let file = out.join(name);
-        std::fs::write(&file, text).with_context(|| format!("writing {}", file.display()))?;
-        Ok(file)
-    };
     write("sweep.csv", sweep_csv(&cases, &records, spec.me_from))?;
     let summary = summarize(&cases, &records, spec.me_from);
     write("sweep_summary.csv", summary_csv(&summary))?;

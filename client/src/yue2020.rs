@@ -126,24 +126,12 @@ pub fn run(args: &Yue2020Args) -> Result<()> {
         .with_context(|| format!("reading {}", result_path.display()))?;
     let value: serde_json::Value = serde_json::from_str(&text)
         .with_context(|| format!("parsing {}", result_path.display()))?;
-    let averages: Averages = serde_json::from_value(
-        value
-            .get("averages")
-            .cloned()
-            .context("the result has no `averages` (was the case run with `averaging`?)")?,
-    )
-    .context("reading the averages")?;
+    let averages = layer_averages(&value, Layer::Depth)?
+        .context("the result has no `averages` (was the case run with `averaging`?)")?;
     let measured = read_reference(&args.reference)?;
     let comparison = compare(&averages, &measured);
     // The wall layer (slab runs of this build): what the PIV camera saw.
-    let wall_layer = match value.get(Layer::Wall.member()) {
-        Some(v) if !v.is_null() => {
-            let a: Averages =
-                serde_json::from_value(v.clone()).context("reading the wall-layer averages")?;
-            Some(compare(&a, &measured))
-        }
-        _ => None,
-    };
+    let wall_layer = layer_averages(&value, Layer::Wall)?.map(|a| compare(&a, &measured));
     write_comparison(&args.out, &comparison, wall_layer.as_deref(), &value)?;
     eprintln!("{}", comparison_markdown(&comparison, Layer::Depth, &value));
     if let Some(rows) = &wall_layer {
@@ -151,6 +139,16 @@ pub fn run(args: &Yue2020Args) -> Result<()> {
     }
     eprintln!("wrote {}", args.out.display());
     Ok(())
+}
+
+/// The averages of `layer` in a result JSON (`None` if absent or null).
+fn layer_averages(result: &serde_json::Value, layer: Layer) -> Result<Option<Averages>> {
+    match result.get(layer.member()) {
+        Some(v) if !v.is_null() => serde_json::from_value(v.clone())
+            .map(Some)
+            .with_context(|| format!("reading `{}`", layer.member())),
+        _ => Ok(None),
+    }
 }
 
 /// Which simulated averages a comparison reads.
