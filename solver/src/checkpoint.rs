@@ -16,10 +16,13 @@
 //!
 //! Older formats are read by upgrading their bytes (postcard is positional:
 //! a record is its fields one after the other, `None` is one 0 byte):
-//! * format 3 lacks only the wall-layer averages, the last field of the
-//!   last record ([`crate::simulation::RunProgress::wall_layer`]): one 0
-//!   byte appended makes it format 4 (the resumed run averages the wall
-//!   layer from the resume on);
+//! * format 4 lacks only the stage times, the last field of the last
+//!   record ([`crate::simulation::RunProgress::stage_time`]): one 0 byte
+//!   appended makes it format 5 (the resumed run counts its stage times,
+//!   and reports its stage shares, from the resume on);
+//! * format 3 also lacks the wall-layer averages, the field before
+//!   ([`crate::simulation::RunProgress::wall_layer`]): a second 0 byte (the
+//!   resumed run averages the wall layer from the resume on);
 //! * format 2 also lacks `SimulationState::settle_check_speed`, right
 //!   after `settling`: a 0 byte is spliced in there. (This is the format-2
 //!   layout of every build that wrote format 2 except 2a80a1a–87b460e,
@@ -35,7 +38,7 @@ use crate::simulation::{Simulation, SimulationState};
 /// First bytes of every checkpoint.
 pub const MAGIC: &[u8; 8] = b"SPOUTCKP";
 /// Version of the layout; a checkpoint of another version is refused.
-pub const FORMAT_VERSION: u32 = 4;
+pub const FORMAT_VERSION: u32 = 5;
 /// The oldest format that [`Checkpoint::from_bytes`] upgrades.
 pub const OLDEST_READABLE: u32 = 2;
 
@@ -114,15 +117,16 @@ impl Checkpoint {
         // The whole body must be one checkpoint: a layout read at the wrong
         // offsets (another build's bytes under the same version) rarely
         // ends exactly at the end.
-        let whole = |bytes: &[u8], spliced_tail: bool| -> Result<Checkpoint, CheckpointError> {
+        // `spliced_tail`: the 0 bytes appended for the missing last fields of
+        // the run progress, left over when there is no run in progress.
+        let whole = |bytes: &[u8], spliced_tail: usize| -> Result<Checkpoint, CheckpointError> {
             let (cp, rest) = postcard::take_from_bytes::<Checkpoint>(bytes).map_err(encoding)?;
-            // Without a run in progress the spliced `wall_layer` byte is left over.
-            let expected: &[u8] = if spliced_tail && cp.state.progress.is_none() {
-                &[0]
+            let left_over = if cp.state.progress.is_none() {
+                spliced_tail
             } else {
-                &[]
+                0
             };
-            if rest != expected {
+            if rest.len() != left_over || rest.iter().any(|&b| b != 0) {
                 return Err(CheckpointError::Encoding(format!(
                     "{} bytes left over after the state: not a format-{found} layout",
                     rest.len()
@@ -131,8 +135,8 @@ impl Checkpoint {
             Ok(cp)
         };
         match found {
-            FORMAT_VERSION => whole(body, false),
-            2 | 3 => {
+            FORMAT_VERSION => whole(body, 0),
+            2..=4 => {
                 let mut upgraded = Vec::with_capacity(body.len() + 2);
                 if found == 2 {
                     // Everything up to and including `state.settling`.
@@ -153,8 +157,11 @@ impl Checkpoint {
                 } else {
                     upgraded.extend_from_slice(body);
                 }
-                upgraded.push(0); // progress.wall_layer: None
-                whole(&upgraded, true)
+                if found <= 3 {
+                    upgraded.push(0); // progress.wall_layer: None
+                }
+                upgraded.push(0); // progress.stage_time: None
+                whole(&upgraded, if found <= 3 { 2 } else { 1 })
             }
             _ => Err(CheckpointError::Version {
                 found,

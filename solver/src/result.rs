@@ -49,6 +49,56 @@ impl Series {
     }
 }
 
+/// Wall time spent in each stage, s (summed over a run's sessions).
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+pub struct StageSeconds {
+    /// DEM kick and drift, s.
+    pub integration: f64,
+    /// DEM neighbour-list rebuilds, s.
+    pub neighbours: f64,
+    /// DEM contact forces (with the fused second kick), s.
+    pub contacts: f64,
+    /// Coupling: porosity, s.
+    pub porosity: f64,
+    /// Coupling: fluid forces and their reaction, s.
+    pub fluid_forces: f64,
+    /// Gas: the whole gas step (its stages below plus its guards), s.
+    pub gas: f64,
+    /// Gas: mass fluxes and momentum predictors, s.
+    pub gas_momentum: f64,
+    /// Gas: pressure correction, s.
+    pub gas_pressure: f64,
+    /// Gas: k–ε transport, s.
+    pub gas_turbulence: f64,
+}
+
+impl std::ops::Add for StageSeconds {
+    type Output = StageSeconds;
+    fn add(self, o: StageSeconds) -> StageSeconds {
+        StageSeconds {
+            integration: self.integration + o.integration,
+            neighbours: self.neighbours + o.neighbours,
+            contacts: self.contacts + o.contacts,
+            porosity: self.porosity + o.porosity,
+            fluid_forces: self.fluid_forces + o.fluid_forces,
+            gas: self.gas + o.gas,
+            gas_momentum: self.gas_momentum + o.gas_momentum,
+            gas_pressure: self.gas_pressure + o.gas_pressure,
+            gas_turbulence: self.gas_turbulence + o.gas_turbulence,
+        }
+    }
+}
+
+/// Stage times of a run so far and the steps they cover (kept in
+/// checkpoints, so a resumed run reports its shares over all its steps).
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+pub struct StageTime {
+    /// Wall time per stage, s.
+    pub seconds: StageSeconds,
+    /// DEM steps covered.
+    pub steps: u64,
+}
+
 /// Share of the run's stage time per stage, − (they add up to 1).
 #[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
 pub struct StageShares {
@@ -105,8 +155,13 @@ pub struct Timing {
     pub dt: f64,
     /// Threads of the pool the run used.
     pub threads: usize,
-    /// Share of stage time per stage.
+    /// Share of stage time per stage, over the last `stage_steps` steps.
     pub stages: StageShares,
+    /// Steps the stage shares cover: all `steps` of the run, or fewer for a
+    /// run resumed from a checkpoint that did not keep its stage times
+    /// (format ≤ 4), whose shares cover the steps since that resume.
+    #[serde(default)]
+    pub stage_steps: u64,
     /// Share of stage time in DEM, gas and coupling.
     #[serde(default)]
     pub shares: PhaseShares,

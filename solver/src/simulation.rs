@@ -21,7 +21,8 @@ use crate::dem::placement;
 use crate::error::SimError;
 use crate::mixing::{self, LaceyIndex, MixingReport, Region};
 use crate::result::{
-    CouplingSummary, PhaseShares, RunResult, RunStatus, Series, SettleReport, StageShares, Timing,
+    CouplingSummary, PhaseShares, RunResult, RunStatus, Series, SettleReport, StageSeconds,
+    StageShares, StageTime, Timing,
 };
 use crate::scene::{ContactTable, Scene};
 
@@ -88,6 +89,16 @@ impl Observer for NoObserver {
     fn sample(&mut self, _sim: &Simulation, _sample: &Sample) -> Control {
         Control::Continue
     }
+}
+
+/// Where a session of [`Simulation::run`] started counting stage times.
+struct SessionClock {
+    dem: StageTimers,
+    coupling: CouplingTimers,
+    gas: crate::gas::GasTimers,
+    steps: u64,
+    /// The run's stage times before this session.
+    before: StageTime,
 }
 
 /// Wall time spent in each stage.
@@ -769,19 +780,18 @@ impl Simulation {
                     run_wall_before_s: 0.0,
                     run_wall_s: 0.0,
                     wall_layer,
+                    stage_time: Some(StageTime::default()),
                 };
                 (pr, cancelled_while_settling, false)
             }
         };
         let run_started = Instant::now();
-        let timers_before = self.timers;
+        let clock = self.session_clock(pr.stage_time);
         let dt = self.scene.dt;
         let total_steps = (self.scene.duration / dt).round() as u64;
         // Sample k is taken at the first step within dt/2 of k·interval, so
         // sample times never drift from the nominal grid.
         let interval = self.scene.sample_interval;
-        let coupling_before = self.coupling_timers();
-        let gas_before = self.gas_timers();
         let stop_at_equilibrium = self.scene.stop_at_equilibrium;
         let mut status = RunStatus::Completed;
 
@@ -790,7 +800,7 @@ impl Simulation {
         } else if !resumed {
             let first = self.sample_now(&wall, &pr);
             pr.record(&first, self, None, stop_at_equilibrium);
-            if self.offer(observer, &mut pr, &first, &wall, &run_started) == Control::Stop {
+            if self.offer(observer, &mut pr, &first, &wall, &run_started, &clock) == Control::Stop {
                 status = RunStatus::Stopped;
             }
         }
@@ -806,7 +816,7 @@ impl Simulation {
                 let s = self.sample_now(&wall, &pr);
                 let t0 = Instant::now();
                 let at_equilibrium = pr.record(&s, self, Some(t0), stop_at_equilibrium);
-                if self.offer(observer, &mut pr, &s, &wall, &run_started) == Control::Stop {
+                if self.offer(observer, &mut pr, &s, &wall, &run_started, &clock) == Control::Stop {
                     status = RunStatus::Stopped;
                 } else if at_equilibrium {
                     status = RunStatus::Equilibrium;
@@ -827,25 +837,13 @@ impl Simulation {
         });
         let run_wall = pr.run_wall_s;
         let particle_steps = (self.steps - pr.steps_before) * self.particles.len() as u64;
-        // Stage shares: this session's steps (timers are wall time, not state).
-        let timers = StageTimers {
-            integration: self.timers.integration - timers_before.integration,
-            neighbours: self.timers.neighbours - timers_before.neighbours,
-            contacts: self.timers.contacts - timers_before.contacts,
-            pair_forces: self.timers.pair_forces - timers_before.pair_forces,
-        };
-        let ct = self.coupling_timers();
-        let gt = self.gas_timers();
-        let secs = |d: Duration| d.as_secs_f64();
-        let porosity = secs(ct.porosity - coupling_before.porosity);
-        let fluid_forces = secs(ct.forces - coupling_before.forces);
-        let gas_momentum = secs(gt.momentum - gas_before.momentum);
-        let gas_pressure = secs(gt.pressure - gas_before.pressure);
-        let gas_turbulence = secs(gt.turbulence - gas_before.turbulence);
-        let dem = secs(timers.integration + timers.neighbours + timers.contacts);
-        let gas_total = secs(ct.gas - coupling_before.gas);
-        let coupling_total = porosity + fluid_forces;
-        let staged = (dem + gas_total + coupling_total).max(f64::MIN_POSITIVE);
+        // Stage shares over every step the stage times cover (all sessions).
+        let stage_time = self.stage_time(&clock);
+        pr.stage_time = Some(stage_time);
+        let sec = stage_time.seconds;
+        let dem = sec.integration + sec.neighbours + sec.contacts;
+        let coupling_total = sec.porosity + sec.fluid_forces;
+        let staged = (dem + sec.gas + coupling_total).max(f64::MIN_POSITIVE);
         // The gas solver's own stages add up to its step (the rest: guards).
         let simulated = self.time();
         let scene = &self.scene;
@@ -899,19 +897,20 @@ impl Simulation {
                 dt,
                 threads: rayon::current_num_threads(),
                 stages: StageShares {
-                    integration: secs(timers.integration) / staged,
-                    neighbours: secs(timers.neighbours) / staged,
-                    contacts: secs(timers.contacts) / staged,
-                    porosity: porosity / staged,
-                    fluid_forces: fluid_forces / staged,
-                    gas_momentum: gas_momentum / staged,
-                    gas_pressure: gas_pressure / staged,
-                    gas_turbulence: gas_turbulence / staged,
+                    integration: sec.integration / staged,
+                    neighbours: sec.neighbours / staged,
+                    contacts: sec.contacts / staged,
+                    porosity: sec.porosity / staged,
+                    fluid_forces: sec.fluid_forces / staged,
+                    gas_momentum: sec.gas_momentum / staged,
+                    gas_pressure: sec.gas_pressure / staged,
+                    gas_turbulence: sec.gas_turbulence / staged,
                 },
+                stage_steps: stage_time.steps,
                 averaging_wall_s: pr.averaging_wall_s,
                 shares: PhaseShares {
                     dem: dem / staged,
-                    gas: gas_total / staged,
+                    gas: sec.gas / staged,
                     coupling: coupling_total / staged,
                 },
             },
@@ -931,6 +930,40 @@ impl Simulation {
         // on from the current state.
         self.progress = (!cancelled_while_settling).then_some(pr);
         Ok(result)
+    }
+
+    /// The stage timers now, to count this session's stage times from:
+    /// on top of `before` (the run's earlier sessions; none for a new run
+    /// or one resumed from a checkpoint that did not keep them).
+    fn session_clock(&self, before: Option<StageTime>) -> SessionClock {
+        SessionClock {
+            dem: self.timers,
+            coupling: self.coupling_timers(),
+            gas: self.gas_timers(),
+            steps: self.steps,
+            before: before.unwrap_or_default(),
+        }
+    }
+
+    /// The run's stage times so far: `clock.before` plus this session's.
+    fn stage_time(&self, clock: &SessionClock) -> StageTime {
+        let (ct, gt) = (self.coupling_timers(), self.gas_timers());
+        let secs = |now: Duration, then: Duration| (now - then).as_secs_f64();
+        let session = StageSeconds {
+            integration: secs(self.timers.integration, clock.dem.integration),
+            neighbours: secs(self.timers.neighbours, clock.dem.neighbours),
+            contacts: secs(self.timers.contacts, clock.dem.contacts),
+            porosity: secs(ct.porosity, clock.coupling.porosity),
+            fluid_forces: secs(ct.forces, clock.coupling.forces),
+            gas: secs(ct.gas, clock.coupling.gas),
+            gas_momentum: secs(gt.momentum, clock.gas.momentum),
+            gas_pressure: secs(gt.pressure, clock.gas.pressure),
+            gas_turbulence: secs(gt.turbulence, clock.gas.turbulence),
+        };
+        StageTime {
+            seconds: clock.before.seconds + session,
+            steps: clock.before.steps + (self.steps - clock.steps),
+        }
     }
 
     /// The wall-layer accumulator of a run with `averaging` in slab mode.
@@ -954,9 +987,11 @@ impl Simulation {
         sample: &Sample,
         wall: &Instant,
         run_started: &Instant,
+        clock: &SessionClock,
     ) -> Control {
         pr.wall_s = pr.wall_before_s + wall.elapsed().as_secs_f64();
         pr.run_wall_s = pr.run_wall_before_s + run_started.elapsed().as_secs_f64();
+        pr.stage_time = Some(self.stage_time(clock));
         self.progress = Some(std::mem::replace(pr, RunProgress::placeholder()));
         let control = observer.sample(self, sample);
         if let Some(back) = self.progress.take() {
@@ -1059,6 +1094,11 @@ pub struct RunProgress {
     /// checkpoint of format ≤ 3 reads with it `None` (see
     /// [`crate::checkpoint`]).
     pub wall_layer: Option<(crate::averaging::WallLayer, crate::averaging::FieldAverages)>,
+    /// Wall time per stage over the run's steps so far, all sessions (as of
+    /// the last sample). `None` in a checkpoint of format ≤ 4, which did not
+    /// keep it: the resumed run counts its stage times from the resume on.
+    /// Last in the record, like `wall_layer`, for the same reason.
+    pub stage_time: Option<StageTime>,
 }
 
 impl RunProgress {
@@ -1078,6 +1118,7 @@ impl RunProgress {
             run_wall_before_s: 0.0,
             run_wall_s: 0.0,
             wall_layer: None,
+            stage_time: None,
         }
     }
 

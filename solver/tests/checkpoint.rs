@@ -189,6 +189,19 @@ fn a_resumed_run_is_the_run_that_never_stopped() {
         "taken at {}",
         cp.time
     );
+    // The checkpoint keeps the stage times of the steps before it, so the
+    // resumed run's stage shares cover all its steps, like the straight run's.
+    let at_checkpoint = cp
+        .state
+        .progress
+        .as_ref()
+        .and_then(|p| p.stage_time)
+        .expect("stage times kept");
+    assert!(at_checkpoint.steps > 0 && at_checkpoint.seconds.contacts > 0.0);
+    assert_eq!(
+        at_checkpoint.steps,
+        cp.state.steps - cp.state.progress.as_ref().map_or(0, |p| p.steps_before)
+    );
     let mut resumed = cp.resume(scene.clone()).expect("resumes");
     let r_resumed = resumed.run(&mut NoObserver).expect("runs on");
     assert_same(
@@ -198,6 +211,15 @@ fn a_resumed_run_is_the_run_that_never_stopped() {
         &r_resumed,
         "resumed at a sample",
     );
+    assert_eq!(r_straight.timing.stage_steps, r_straight.timing.steps);
+    assert_eq!(r_resumed.timing.stage_steps, r_resumed.timing.steps);
+    let total = resumed
+        .progress()
+        .and_then(|p| p.stage_time)
+        .expect("stage times");
+    assert_eq!(total.steps, r_resumed.timing.steps);
+    assert!(total.seconds.contacts > at_checkpoint.seconds.contacts);
+    assert!(total.seconds.gas > at_checkpoint.seconds.gas);
 
     // Cancelled between samples (the Ctrl-C path), checkpointed after
     // `run` returned, resumed.
@@ -222,11 +244,14 @@ fn a_resumed_run_is_the_run_that_never_stopped() {
 }
 
 /// The bytes an older build wrote for `cp`: the layout of checkpoint
-/// format 3 (no wall-layer averages at the end of the run progress) or 2
-/// (also no `settle_check_speed`), written field by field as tuples, so
-/// the test does not borrow the upgrade's own splicing.
+/// format 4 (no stage times at the end of the run progress), 3 (also no
+/// wall-layer averages) or 2 (also no `settle_check_speed`), written field
+/// by field as tuples, so the test does not borrow the upgrade's own
+/// splicing.
 fn older_format(cp: &Checkpoint, format: u32) -> Vec<u8> {
     let s = &cp.state;
+    // The run progress of format 3 (a nested tuple encodes as its fields
+    // one after the other, so format 4 is this plus the wall layer).
     let progress = s.progress.as_ref().map(|p| {
         (
             &p.settle,
@@ -245,29 +270,48 @@ fn older_format(cp: &Checkpoint, format: u32) -> Vec<u8> {
         )
     });
     let head = (&cp.case_json, &cp.comparable_json, cp.time);
-    let body = if format == 3 {
-        let state = (
-            &s.particles,
-            &s.neighbours,
-            s.settled,
-            &s.settling,
-            s.settle_check_speed,
-            s.steps,
-            &s.coupling,
-            progress,
-        );
-        postcard::to_allocvec(&(head, state))
-    } else {
-        let state = (
-            &s.particles,
-            &s.neighbours,
-            s.settled,
-            &s.settling,
-            s.steps,
-            &s.coupling,
-            progress,
-        );
-        postcard::to_allocvec(&(head, state))
+    let body = match format {
+        4 => {
+            let progress = progress
+                .zip(s.progress.as_ref())
+                .map(|(p3, p)| (p3, &p.wall_layer));
+            let state = (
+                &s.particles,
+                &s.neighbours,
+                s.settled,
+                &s.settling,
+                s.settle_check_speed,
+                s.steps,
+                &s.coupling,
+                progress,
+            );
+            postcard::to_allocvec(&(head, state))
+        }
+        3 => {
+            let state = (
+                &s.particles,
+                &s.neighbours,
+                s.settled,
+                &s.settling,
+                s.settle_check_speed,
+                s.steps,
+                &s.coupling,
+                progress,
+            );
+            postcard::to_allocvec(&(head, state))
+        }
+        _ => {
+            let state = (
+                &s.particles,
+                &s.neighbours,
+                s.settled,
+                &s.settling,
+                s.steps,
+                &s.coupling,
+                progress,
+            );
+            postcard::to_allocvec(&(head, state))
+        }
     }
     .expect("encodes");
     let mut out = spout_solver::checkpoint::MAGIC.to_vec();
@@ -276,12 +320,14 @@ fn older_format(cp: &Checkpoint, format: u32) -> Vec<u8> {
     out
 }
 
-/// Checkpoints of formats 2 and 3 (before the wall layer was averaged)
-/// still resume, bit for bit: the particles, the gas and the depth
-/// averages end as in the run that never stopped; the wall layer is
-/// averaged from the resume on (its first sample is the first after it).
+/// Checkpoints of formats 2 and 3 (before the wall layer was averaged) and
+/// 4 (before the stage times were kept) still resume, bit for bit: the
+/// particles, the gas and the depth averages end as in the run that never
+/// stopped; what the format lacked is counted from the resume on: the wall
+/// layer (its first sample is the first after the resume) and the stage
+/// times (the shares say how many steps they cover).
 #[test]
-fn older_checkpoints_resume_and_average_the_wall_layer_from_the_resume() {
+fn older_checkpoints_resume_and_count_what_they_lacked_from_the_resume() {
     let scene = common::scene(case(DURATION));
     let mut settled = Simulation::new(scene.clone());
     settled.settle().expect("settles");
@@ -301,17 +347,26 @@ fn older_checkpoints_resume_and_average_the_wall_layer_from_the_resume() {
     taker.run(&mut obs).expect("runs");
     let cp = Checkpoint::from_bytes(&obs.bytes.expect("taken")).expect("decodes");
     let resumed_at = cp.time;
-    for format in [2, 3] {
+    let steps_at_checkpoint =
+        cp.state.steps - cp.state.progress.as_ref().map_or(0, |p| p.steps_before);
+    for format in [2, 3, 4] {
         let bytes = older_format(&cp, format);
         let old = Checkpoint::from_bytes(&bytes).unwrap_or_else(|e| panic!("format {format}: {e}"));
-        assert!(
-            old.state
-                .progress
-                .as_ref()
-                .is_some_and(|p| p.wall_layer.is_none())
-        );
+        let progress = old.state.progress.as_ref().expect("a run in progress");
+        assert_eq!(progress.wall_layer.is_none(), format < 4);
+        assert!(progress.stage_time.is_none());
         let mut resumed = old.resume(scene.clone()).expect("resumes");
         let mut r = resumed.run(&mut NoObserver).expect("runs on");
+        assert_eq!(
+            r.timing.stage_steps,
+            r.timing.steps - steps_at_checkpoint,
+            "format {format}: stage shares over the steps since the resume"
+        );
+        assert!(steps_at_checkpoint > 0);
+        if format == 4 {
+            assert_same(&straight, &r_straight, &resumed, &r, "format 4");
+            continue;
+        }
         let w = r
             .wall_layer_averages
             .take()
@@ -335,7 +390,7 @@ fn older_checkpoints_resume_and_average_the_wall_layer_from_the_resume() {
     // before the run, as `spout study yue2020` writes them) upgrades too.
     let before_run = Checkpoint::of(&settled).expect("state");
     assert!(before_run.state.progress.is_none());
-    for format in [2, 3] {
+    for format in [2, 3, 4] {
         let old = Checkpoint::from_bytes(&older_format(&before_run, format))
             .unwrap_or_else(|e| panic!("format {format} before the run: {e}"));
         let mut sim = old.resume(scene.clone()).expect("resumes");
@@ -348,6 +403,7 @@ fn older_checkpoints_resume_and_average_the_wall_layer_from_the_resume() {
             &format!("format {format}, before the run"),
         );
         assert_eq!(r.wall_layer_averages, r_straight.wall_layer_averages);
+        assert_eq!(r.timing.stage_steps, r.timing.steps, "format {format}");
     }
     // Bytes left over (a layout read at the wrong offsets) are refused.
     let mut longer = cp.to_bytes().expect("encodes");
@@ -356,18 +412,23 @@ fn older_checkpoints_resume_and_average_the_wall_layer_from_the_resume() {
         Checkpoint::from_bytes(&longer),
         Err(CheckpointError::Encoding(m)) if m.contains("2 bytes left over")
     ));
-    let mut longer = older_format(&cp, 3);
-    longer.extend_from_slice(&[7, 7]);
-    assert!(matches!(
-        Checkpoint::from_bytes(&longer),
-        Err(CheckpointError::Encoding(_))
-    ));
+    for format in [3, 4] {
+        let mut longer = older_format(&cp, format);
+        longer.extend_from_slice(&[7, 7]);
+        assert!(
+            matches!(
+                Checkpoint::from_bytes(&longer),
+                Err(CheckpointError::Encoding(_))
+            ),
+            "format {format}"
+        );
+    }
     // Other formats are refused with both numbers.
     let mut future = older_format(&cp, 3);
     future[8..12].copy_from_slice(&9u32.to_le_bytes());
     match Checkpoint::from_bytes(&future) {
         Err(e @ CheckpointError::Version { found: 9, .. }) => {
-            assert!(e.to_string().contains("reads 2 to 4"), "{e}")
+            assert!(e.to_string().contains("reads 2 to 5"), "{e}")
         }
         other => panic!("expected a version error, got {:?}", other.err()),
     }
