@@ -47,6 +47,7 @@ use spout_server::artifacts::{self, ChartSeries, chart_svg};
 use spout_solver::averaging::{Averages, Field, HalfAverages};
 use spout_solver::checkpoint::Checkpoint;
 use spout_solver::result::RunStatus;
+use spout_solver::simulation::MAX_SETTLE_SPEED;
 use spout_solver::{Case, Control, Observer, Sample, Simulation};
 
 /// Heights of the measured profiles, H/H0.
@@ -77,7 +78,7 @@ pub struct Yue2020Args {
     #[arg(long)]
     pub average_from: Option<f64>,
     /// Settling ends once every particle is slower than this, m/s (default:
-    /// the solver's 1e-3). The 175,800-bead bed's bulk is at rest after
+    /// the solver's 1e-3; at most 0.098, half the damped fall speed). The 175,800-bead bed's bulk is at rest after
     /// about 0.75 s of settling, but single beads keep rolling down the
     /// uneven surface at 3–4 cm/s (the contact law has no rolling
     /// resistance); the spout that starts next moves them anyway.
@@ -371,10 +372,7 @@ fn simulate(args: &Yue2020Args) -> Result<bool> {
         .validate()
         .map_err(|e| anyhow::anyhow!("{}: {e}", args.case.display()))?;
     if let Some(v) = args.settle_speed {
-        if !(v.is_finite() && v > 0.0) {
-            bail!("--settle-speed must be a positive speed in m/s, got {v}");
-        }
-        scene.settle_speed = v;
+        scene.settle_speed = settle_speed(v)?;
     }
     std::fs::create_dir_all(&args.run_dir)
         .with_context(|| format!("creating {}", args.run_dir.display()))?;
@@ -990,9 +988,38 @@ fn write_comparison(
     Ok(())
 }
 
+/// Checks `--settle-speed`: a positive speed below the solver's
+/// [`MAX_SETTLE_SPEED`] (above it, a bed still falling at the damped fall
+/// speed could pass for a settled one).
+fn settle_speed(v: f64) -> Result<f64> {
+    if !(v.is_finite() && v > 0.0) {
+        bail!("--settle-speed must be a positive speed in m/s, got {v}");
+    }
+    if v > MAX_SETTLE_SPEED {
+        bail!(
+            "--settle-speed {v} m/s is above {MAX_SETTLE_SPEED:.3} m/s, half the speed at which \
+             the damped settling bed falls: a bed still falling could pass for one at rest"
+        );
+    }
+    Ok(v)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_settle_speed_must_tell_a_settled_bed_from_a_falling_one() {
+        // The study's own setting passes; the damped fall speed g·τ and
+        // non-speeds are refused, naming the limit.
+        assert_eq!(settle_speed(0.05).expect("below the limit"), 0.05);
+        assert!((MAX_SETTLE_SPEED - 0.0981).abs() < 1e-9);
+        let e = settle_speed(0.196).expect_err("the fall speed").to_string();
+        assert!(e.contains("0.098 m/s"), "{e}");
+        for bad in [0.0, -0.01, f64::NAN, f64::INFINITY] {
+            assert!(settle_speed(bad).is_err(), "{bad}");
+        }
+    }
 
     fn gaussian(peak: f64, sigma: f64) -> Vec<[f64; 2]> {
         (-40..=40)

@@ -33,6 +33,10 @@ const SETTLE_DT_FRACTION: f64 = 1.0 / 25.0;
 /// Time constant of the background damping while settling, s: particles fall
 /// at up to g·τ ≈ 0.2 m/s and any rolling dies out within a few τ.
 const SETTLE_DAMPING_TIME: f64 = 0.02;
+/// Largest `Scene::settle_speed` that still tells a settled bed from a
+/// falling one, m/s: half the damped fall speed g·τ (g = 9.81 m/s²), so
+/// that a bed still falling at full speed is never taken for one at rest.
+pub const MAX_SETTLE_SPEED: f64 = 0.5 * 9.81 * SETTLE_DAMPING_TIME;
 /// Steps between checks of the settling criterion.
 const SETTLE_CHECK_EVERY: u64 = 200;
 /// Steps between polls of the observer's cancel flag.
