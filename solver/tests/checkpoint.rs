@@ -269,49 +269,16 @@ fn older_format(cp: &Checkpoint, format: u32) -> Vec<u8> {
             p.run_wall_s,
         )
     });
+    let with_wall_layer = progress
+        .zip(s.progress.as_ref())
+        .map(|(p3, p)| (p3, &p.wall_layer));
     let head = (&cp.case_json, &cp.comparable_json, cp.time);
+    let front = (&s.particles, &s.neighbours, s.settled, &s.settling);
+    let (check, tail) = (s.settle_check_speed, (s.steps, &s.coupling));
     let body = match format {
-        4 => {
-            let progress = progress
-                .zip(s.progress.as_ref())
-                .map(|(p3, p)| (p3, &p.wall_layer));
-            let state = (
-                &s.particles,
-                &s.neighbours,
-                s.settled,
-                &s.settling,
-                s.settle_check_speed,
-                s.steps,
-                &s.coupling,
-                progress,
-            );
-            postcard::to_allocvec(&(head, state))
-        }
-        3 => {
-            let state = (
-                &s.particles,
-                &s.neighbours,
-                s.settled,
-                &s.settling,
-                s.settle_check_speed,
-                s.steps,
-                &s.coupling,
-                progress,
-            );
-            postcard::to_allocvec(&(head, state))
-        }
-        _ => {
-            let state = (
-                &s.particles,
-                &s.neighbours,
-                s.settled,
-                &s.settling,
-                s.steps,
-                &s.coupling,
-                progress,
-            );
-            postcard::to_allocvec(&(head, state))
-        }
+        4 => postcard::to_allocvec(&(head, front, check, tail, with_wall_layer)),
+        3 => postcard::to_allocvec(&(head, front, check, tail, progress)),
+        _ => postcard::to_allocvec(&(head, front, tail, progress)),
     }
     .expect("encodes");
     let mut out = spout_solver::checkpoint::MAGIC.to_vec();
