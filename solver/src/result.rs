@@ -159,7 +159,9 @@ pub struct Timing {
     pub stages: StageShares,
     /// Steps the stage shares cover: all `steps` of the run, or fewer for a
     /// run resumed from a checkpoint that did not keep its stage times
-    /// (format ≤ 4), whose shares cover the steps since that resume.
+    /// (format ≤ 4), whose shares cover the steps since that resume. 0 in a
+    /// result written before this field existed (its shares cover the
+    /// steps of its last session).
     #[serde(default)]
     pub stage_steps: u64,
     /// Share of stage time in DEM, gas and coupling.

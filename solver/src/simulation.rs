@@ -517,7 +517,8 @@ impl Simulation {
     /// −I ω/τ (τ = 0.02 s), until no particle moves faster than
     /// `scene.settle_speed` and the largest speed is no longer rising (so a
     /// bed let go from rest is not taken for a settled one; this holds for
-    /// a `settle_speed` below the damped fall speed g·τ ≈ 0.2 m/s), or
+    /// a `settle_speed` below the damped fall speed g·τ ≈ 0.2 m/s, and
+    /// [`MAX_SETTLE_SPEED`] keeps a margin of 2 below it), or
     /// `scene.settle_max_time` has passed.
     pub fn settle(&mut self) -> Result<SettleReport, SimError> {
         self.settle_until_cancelled(&mut || false)

@@ -231,6 +231,15 @@ fn a_resumed_run_is_the_run_that_never_stopped() {
         })
         .expect("runs");
     assert_eq!(r_first.status, spout_solver::result::RunStatus::Cancelled);
+    // Cancelled between samples: the steps after the last sample count too.
+    let last_sample = r_first.bed_height.series.last().expect("samples")[0];
+    assert!(last_sample < first.time() - 0.5 * first.scene().dt);
+    let kept = first
+        .progress()
+        .and_then(|p| p.stage_time)
+        .expect("stage times");
+    assert_eq!(kept.steps, r_first.timing.steps);
+    assert_eq!(r_first.timing.stage_steps, r_first.timing.steps);
     assert!(first.time() < 0.5 * DURATION && first.time() > 0.3 * DURATION);
     let mut second = round_trip(&first, &scene);
     let r_second = second.run(&mut NoObserver).expect("runs on");
@@ -241,6 +250,7 @@ fn a_resumed_run_is_the_run_that_never_stopped() {
         &r_second,
         "resumed after cancel",
     );
+    assert_eq!(r_second.timing.stage_steps, r_second.timing.steps);
 }
 
 /// The bytes an older build wrote for `cp`: the layout of checkpoint
