@@ -15,7 +15,9 @@
 //!    the measured profiles — one overlay chart per height, a CSV, and a
 //!    markdown table of peak spout speed, spout half-width at half peak,
 //!    RMS difference, annulus speed (|x| > 40 mm) and the convergence check
-//!    (the two halves of the averaging window).
+//!    (the two halves of the averaging window); from the running averages
+//!    the run writes (`RUN_DIR/running_profiles.csv`), the peak spout speed
+//!    of each growing window against the whole window's (`running_peak.*`).
 //!
 //! Definitions (applied identically to the measured and the simulated
 //! profile; x from the bed's centre line):
@@ -43,8 +45,8 @@ use std::time::Instant;
 
 use anyhow::{Context, Result, bail};
 use clap::Args;
-use spout_server::artifacts::{self, ChartSeries, chart_svg};
-use spout_solver::averaging::{Averages, Field, HalfAverages};
+use spout_server::artifacts::{self, ChartSeries, Guide, chart_svg, chart_svg_with_guides};
+use spout_solver::averaging::{Averages, Field, FieldAverages, HalfAverages};
 use spout_solver::checkpoint::Checkpoint;
 use spout_solver::result::RunStatus;
 use spout_solver::simulation::MAX_SETTLE_SPEED;
@@ -134,6 +136,19 @@ pub fn run(args: &Yue2020Args) -> Result<()> {
     // The wall layer (slab runs of this build): what the PIV camera saw.
     let wall_layer = layer_averages(&value, Layer::Wall)?.map(|a| compare(&a, &measured));
     write_comparison(&args.out, &comparison, wall_layer.as_deref(), &value)?;
+    // The running averages the run wrote next to its result (this build on).
+    let running_path = result_path.with_file_name(RUNNING_PROFILES);
+    if running_path.exists() {
+        let text = std::fs::read_to_string(&running_path)
+            .with_context(|| format!("reading {}", running_path.display()))?;
+        let peaks = running_peaks(&parse_running_profiles(&text)?);
+        std::fs::write(args.out.join("running_peak.csv"), running_peaks_csv(&peaks))?;
+        std::fs::write(
+            args.out.join("running_peak.svg"),
+            running_peak_svg(&peaks, Layer::Depth),
+        )?;
+        eprintln!("{}", running_summary(&peaks));
+    }
     eprintln!("{}", comparison_markdown(&comparison, Layer::Depth, &value));
     if let Some(rows) = &wall_layer {
         eprintln!("{}", comparison_markdown(rows, Layer::Wall, &value));
@@ -150,6 +165,257 @@ fn layer_averages(result: &serde_json::Value, layer: Layer) -> Result<Option<Ave
             .with_context(|| format!("reading `{}`", layer.member())),
         _ => Ok(None),
     }
+}
+
+/// File of the running profiles in the run directory.
+pub const RUNNING_PROFILES: &str = "running_profiles.csv";
+
+/// The simulated profile at one height of one running average (the window
+/// from its start to `end`, [`FieldAverages::running`]).
+#[derive(Debug, Clone, PartialEq)]
+pub struct RunningProfile {
+    pub layer: Layer,
+    /// First and last sample of the window, s.
+    pub start: f64,
+    pub end: f64,
+    pub samples: u64,
+    /// H/H0 of the height.
+    pub ratio: f64,
+    /// `[x mm, speed m/s]`.
+    pub points: Vec<[f64; 2]>,
+}
+
+/// The profiles at every height of every running average of `averages`.
+pub fn running_profiles(layer: Layer, averages: &FieldAverages) -> Vec<RunningProfile> {
+    let a = averages.finish();
+    averages
+        .running()
+        .iter()
+        .flat_map(|w| {
+            let a = &a;
+            HEIGHTS.iter().map(move |&ratio| RunningProfile {
+                layer,
+                start: w.time[0],
+                end: w.time[1],
+                samples: w.samples,
+                ratio,
+                points: half_profile(a, w, ratio * H0),
+            })
+        })
+        .collect()
+}
+
+/// One row per point: `layer,window_start_s,window_end_s,samples,h_over_h0,x_mm,speed_m_per_s`
+/// (a profile without points, a height no particle reached, is one row
+/// with the last two fields empty).
+pub fn running_profiles_csv(rows: &[RunningProfile]) -> String {
+    let mut out =
+        String::from("layer,window_start_s,window_end_s,samples,h_over_h0,x_mm,speed_m_per_s\n");
+    for r in rows {
+        let head = format!(
+            "{},{},{},{},{}",
+            r.layer.name(),
+            r.start,
+            r.end,
+            r.samples,
+            r.ratio
+        );
+        if r.points.is_empty() {
+            let _ = writeln!(out, "{head},,");
+        }
+        for p in &r.points {
+            let _ = writeln!(out, "{head},{},{}", p[0], p[1]);
+        }
+    }
+    out
+}
+
+/// Reads [`running_profiles_csv`] back.
+pub fn parse_running_profiles(text: &str) -> Result<Vec<RunningProfile>> {
+    let mut rows: Vec<RunningProfile> = Vec::new();
+    for (n, line) in text.lines().enumerate().skip(1) {
+        let f: Vec<&str> = line.split(',').collect();
+        let bad = || anyhow::anyhow!("{RUNNING_PROFILES} line {}: {line:?}", n + 1);
+        if f.len() != 7 {
+            return Err(bad());
+        }
+        let layer = match f[0] {
+            "depth" => Layer::Depth,
+            "wall_layer" => Layer::Wall,
+            _ => return Err(bad()),
+        };
+        let num = |k: usize| f[k].parse::<f64>().map_err(|_| bad());
+        let (start, end, ratio) = (num(1)?, num(2)?, num(4)?);
+        let samples = f[3].parse::<u64>().map_err(|_| bad())?;
+        let point = match (f[5], f[6]) {
+            ("", "") => None,
+            _ => Some([num(5)?, num(6)?]),
+        };
+        match rows.last_mut() {
+            Some(r) if r.layer == layer && r.end == end && r.ratio == ratio => {
+                r.points.extend(point)
+            }
+            _ => rows.push(RunningProfile {
+                layer,
+                start,
+                end,
+                samples,
+                ratio,
+                points: point.into_iter().collect(),
+            }),
+        }
+    }
+    Ok(rows)
+}
+
+/// The peak of one running profile, and relative to the whole window's.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RunningPeak {
+    pub layer: Layer,
+    pub end: f64,
+    pub samples: u64,
+    pub ratio: f64,
+    /// Peak spout speed of the running average, m/s.
+    pub peak: Option<f64>,
+    /// `peak / (the whole window's peak) − 1`, −.
+    pub relative: Option<f64>,
+    /// The window's share of the whole window's samples, −.
+    pub share: f64,
+}
+
+/// [`peak`] of every running profile, against the last (whole) window of
+/// its layer and height.
+pub fn running_peaks(rows: &[RunningProfile]) -> Vec<RunningPeak> {
+    let whole = |r: &RunningProfile| {
+        rows.iter()
+            .filter(|q| q.layer == r.layer && q.ratio == r.ratio)
+            .max_by_key(|q| q.samples)
+    };
+    rows.iter()
+        .map(|r| {
+            let last = whole(r);
+            let value = peak(&r.points).map(|p| p[1]);
+            let final_peak = last.and_then(|q| peak(&q.points)).map(|p| p[1]);
+            RunningPeak {
+                layer: r.layer,
+                end: r.end,
+                samples: r.samples,
+                ratio: r.ratio,
+                peak: value,
+                relative: relative(value, final_peak),
+                share: last.map_or(0.0, |q| r.samples as f64 / q.samples as f64),
+            }
+        })
+        .collect()
+}
+
+/// `layer,window_end_s,samples,share,h_over_h0,peak_m_per_s,relative_to_whole_window`.
+pub fn running_peaks_csv(peaks: &[RunningPeak]) -> String {
+    let mut out = String::from(
+        "layer,window_end_s,samples,share,h_over_h0,peak_m_per_s,relative_to_whole_window\n",
+    );
+    for p in peaks {
+        let f = |v: Option<f64>| v.map_or(String::new(), |v| format!("{v}"));
+        let _ = writeln!(
+            out,
+            "{},{},{},{},{},{},{}",
+            p.layer.name(),
+            p.end,
+            p.samples,
+            p.share,
+            p.ratio,
+            f(p.peak),
+            f(p.relative)
+        );
+    }
+    out
+}
+
+/// Largest |relative| change of the running peak over the windows that hold
+/// at least half of the samples, per height of `layer`: how far the mean
+/// still moved while the second half of the window came in.
+pub fn running_drift(peaks: &[RunningPeak], layer: Layer) -> Vec<(f64, Option<f64>)> {
+    HEIGHTS
+        .iter()
+        .map(|&ratio| {
+            let changes: Option<Vec<f64>> = peaks
+                .iter()
+                .filter(|p| p.layer == layer && p.ratio == ratio && p.share >= 0.5)
+                .map(|p| p.relative.map(f64::abs))
+                .collect();
+            // No windows (a layer not averaged), or one without a peak: unknown.
+            let drift = changes
+                .filter(|c| !c.is_empty())
+                .map(|c| c.into_iter().fold(0.0, f64::max));
+            (ratio, drift)
+        })
+        .collect()
+}
+
+fn running_summary(peaks: &[RunningPeak]) -> String {
+    let mut out = String::from(
+        "running averages: largest change of the peak spout speed over the windows holding at least half of the samples:",
+    );
+    for layer in [Layer::Depth, Layer::Wall] {
+        let drift = running_drift(peaks, layer);
+        if drift.iter().all(|d| d.1.is_none()) {
+            continue;
+        }
+        let _ = write!(out, "\n  {}:", layer.name());
+        for (ratio, d) in drift {
+            let _ = write!(out, " H/H0 {ratio:.2} {}", pct(d));
+        }
+    }
+    out
+}
+
+/// The running peak of each height against the window's end, as a share
+/// of the whole window's peak, with the ±10% band of the halves check.
+pub fn running_peak_svg(peaks: &[RunningPeak], layer: Layer) -> String {
+    const COLOURS: [&str; 6] = [
+        "#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd", "#8c564b",
+    ];
+    let lines: Vec<Vec<[f64; 2]>> = HEIGHTS
+        .iter()
+        .map(|&ratio| {
+            peaks
+                .iter()
+                .filter(|p| p.layer == layer && p.ratio == ratio)
+                .filter_map(|p| p.relative.map(|r| [p.end, 1.0 + r]))
+                .collect()
+        })
+        .collect();
+    let series: Vec<ChartSeries<'_>> = lines
+        .iter()
+        .zip(COLOURS)
+        .map(|(points, colour)| ChartSeries {
+            points,
+            colour,
+            markers: false,
+        })
+        .collect();
+    let guides = [
+        Guide {
+            y: 1.1,
+            colour: "#7f7f7f",
+            label: "+10%",
+        },
+        Guide {
+            y: 0.9,
+            colour: "#7f7f7f",
+            label: "-10%",
+        },
+    ];
+    chart_svg_with_guides(
+        &format!(
+            "Running average ({}): peak spout speed / whole-window peak; H/H0 0.15 blue, 0.30 orange, 0.45 green, 0.60 red, 0.75 purple, 0.80 brown",
+            layer.name()
+        ),
+        "end of the averaging window (s)",
+        "peak of the running average / final peak (-)",
+        &series,
+        &guides,
+    )
 }
 
 /// Which simulated averages a comparison reads.
@@ -175,6 +441,14 @@ impl Layer {
         match self {
             Layer::Depth => "depth average (every particle)",
             Layer::Wall => "wall layer (centres within one diameter of the front or back face)",
+        }
+    }
+
+    /// Its name in CSV files.
+    pub fn name(self) -> &'static str {
+        match self {
+            Layer::Depth => "depth",
+            Layer::Wall => "wall_layer",
         }
     }
 
@@ -453,6 +727,20 @@ fn simulate(args: &Yue2020Args) -> Result<bool> {
     let state = artifacts::FinalState::capture(&sim);
     artifacts::write_all(&args.run_dir, &json, &result, &state)
         .with_context(|| format!("writing results to {}", args.run_dir.display()))?;
+    if let Some(progress) = sim.progress() {
+        let layers = [
+            progress.averages.as_ref().map(|a| (Layer::Depth, a)),
+            progress.wall_layer.as_ref().map(|(_, a)| (Layer::Wall, a)),
+        ];
+        let rows: Vec<RunningProfile> = layers
+            .into_iter()
+            .flatten()
+            .flat_map(|(layer, a)| running_profiles(layer, a))
+            .collect();
+        let path = args.run_dir.join(RUNNING_PROFILES);
+        std::fs::write(&path, running_profiles_csv(&rows))
+            .with_context(|| format!("writing {}", path.display()))?;
+    }
     eprintln!(
         "done: {:.3} s simulated, {:.0} s wall over all sessions ({:.2e} particle-steps/s); wrote {}",
         result.simulated_time,
@@ -1007,6 +1295,68 @@ fn settle_speed(v: f64) -> Result<f64> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn running_peaks_measure_how_far_the_mean_still_moves() {
+        // Depth layer, height 0.30: windows of 25/50/75/100 samples whose
+        // peaks are 1.3, 1.15, 0.95 and 1.0 m/s; every other height steady.
+        let peaks = [1.3, 1.15, 0.95, 1.0];
+        let mut rows = Vec::new();
+        for (k, p) in peaks.iter().enumerate() {
+            for &ratio in &HEIGHTS {
+                let value = if ratio == 0.30 { *p } else { 0.8 };
+                rows.push(RunningProfile {
+                    layer: Layer::Depth,
+                    start: 0.6,
+                    end: 0.6 + 0.5 * (k + 1) as f64,
+                    samples: 25 * (k as u64 + 1),
+                    ratio,
+                    points: gaussian(value, 8.0),
+                });
+            }
+        }
+        // The CSV reads back to the same rows, a profile without points too.
+        rows.push(RunningProfile {
+            layer: Layer::Wall,
+            start: 0.6,
+            end: 2.6,
+            samples: 100,
+            ratio: 0.80,
+            points: Vec::new(),
+        });
+        let back = parse_running_profiles(&running_profiles_csv(&rows)).expect("parses");
+        assert_eq!(back, rows);
+        assert!(parse_running_profiles("header\nbogus,1,2,3,4,5,6").is_err());
+        let running = running_peaks(&back);
+        let at = |ratio: f64| -> Vec<f64> {
+            running
+                .iter()
+                .filter(|p| p.layer == Layer::Depth && p.ratio == ratio)
+                .map(|p| p.relative.expect("a peak"))
+                .collect()
+        };
+        let r = at(0.30);
+        for (got, want) in r.iter().zip([0.3, 0.15, -0.05, 0.0]) {
+            assert!((got - want).abs() < 1e-9, "{r:?}");
+        }
+        assert!(at(0.80).iter().all(|v| v.abs() < 1e-12));
+        // Over the windows with at least half the samples (50, 75, 100):
+        // the largest change is the 50-sample window's +15%.
+        let drift = running_drift(&running, Layer::Depth);
+        assert_eq!(drift.len(), HEIGHTS.len());
+        assert!(
+            (drift[1].1.expect("measured") - 0.15).abs() < 1e-9,
+            "{drift:?}"
+        );
+        assert_eq!(drift[0].1, Some(0.0));
+        assert!(
+            running_drift(&running, Layer::Wall)
+                .iter()
+                .all(|d| d.1.is_none())
+        );
+        let svg = running_peak_svg(&running, Layer::Depth);
+        assert!(svg.starts_with("<svg") && svg.contains("+10%"));
+    }
 
     #[test]
     fn the_settle_speed_must_tell_a_settled_bed_from_a_falling_one() {

@@ -281,5 +281,36 @@ fn a_tiny_run_checkpoints_refuses_to_clobber_and_resumes() {
     );
     assert!(dir.join("out/summary.csv").exists());
     assert!(dir.join("out/summary_wall_layer.csv").exists());
+    // The running averages: for both layers and every height, windows from
+    // the start of averaging growing to the whole window (its last row per
+    // height is the whole window, relative change 0).
+    let running = std::fs::read_to_string(dir.join("out/running_peak.csv")).expect("running");
+    let rows: Vec<Vec<&str>> = running
+        .lines()
+        .skip(1)
+        .map(|l| l.split(',').collect())
+        .collect();
+    for layer in ["depth", "wall_layer"] {
+        let of_layer: Vec<_> = rows.iter().filter(|r| r[0] == layer).collect();
+        assert!(of_layer.len() >= 6 * 8, "{layer}: {} rows", of_layer.len());
+        let whole = of_layer
+            .iter()
+            .filter(|r| r[2] == samples(&second).to_string())
+            .count();
+        assert_eq!(whole, 6, "{layer}: one whole-window row per height");
+        assert!(
+            of_layer
+                .iter()
+                .filter(|r| r[2] == samples(&second).to_string())
+                .all(|r| r[6].is_empty() || r[6].parse::<f64>() == Ok(0.0)),
+            "{layer}"
+        );
+    }
+    assert!(run_dir.join("running_profiles.csv").exists());
+    assert!(
+        std::fs::read_to_string(dir.join("out/running_peak.svg"))
+            .expect("chart")
+            .contains("<polyline")
+    );
     let _ = std::fs::remove_dir_all(&dir);
 }

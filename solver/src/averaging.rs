@@ -458,54 +458,54 @@ impl FieldAverages {
         }
     }
 
+    /// The solids fraction and particle speed over the samples of `chunks`
+    /// (a non-empty range of open chunks).
+    fn over_chunks(&self, chunks: std::ops::Range<usize>) -> HalfAverages {
+        let n = self.geometry.nx * self.geometry.ny;
+        let measure = self.cell_measure();
+        let mut weight = vec![0.0; n];
+        let mut speed = vec![0.0; n];
+        for k in chunks.clone() {
+            for c in 0..n {
+                weight[c] += self.chunk_weight[k * n + c];
+                speed[c] += self.chunk_speed[k * n + c];
+            }
+        }
+        let samples: u64 = chunks.clone().map(|k| self.chunk_samples[k]).sum();
+        HalfAverages {
+            samples,
+            time: [
+                self.chunk_time[chunks.start][0],
+                self.chunk_time[chunks.end - 1][1],
+            ],
+            solids_fraction: solids_fraction(&weight, samples, measure),
+            particle_speed: weighted_mean(&speed, &weight),
+        }
+    }
+
+    /// The running averages: for each time chunk, the solids fraction and
+    /// particle speed over the samples from the start of the window to the
+    /// end of that chunk (8 to [`CHUNKS`] windows, the last one the whole
+    /// window). How the mean still moves as the window grows shows whether
+    /// it has converged, beyond the two halves of [`Averages::halves`].
+    pub fn running(&self) -> Vec<HalfAverages> {
+        (1..=self.chunks_open)
+            .map(|k| self.over_chunks(0..k))
+            .collect()
+    }
+
     /// The averages of the samples taken so far (the accumulator may go on).
     pub fn finish(&self) -> Averages {
         let g = self.geometry;
-        let n = g.nx * g.ny;
         let (dx, dy) = (g.width / g.nx as f64, g.height / g.ny as f64);
         let measure = self.cell_measure();
-        let fraction = |weight: &[f64], samples: u64| -> Vec<f64> {
-            weight
-                .iter()
-                .map(|w| {
-                    if samples == 0 {
-                        0.0
-                    } else {
-                        w / (samples as f64 * measure)
-                    }
-                })
-                .collect()
-        };
-        let mean = |sum: &[f64], weight: &[f64]| -> Vec<Option<f64>> {
-            sum.iter()
-                .zip(weight)
-                .map(|(s, w)| (*w > 0.0).then(|| s / w))
-                .collect()
-        };
+        let fraction = |weight: &[f64], samples: u64| solids_fraction(weight, samples, measure);
+        let mean = weighted_mean;
         let gas_mean = |sum: &[f64]| -> Option<Vec<f64>> {
             (self.gas_samples > 0)
                 .then(|| sum.iter().map(|s| s / self.gas_samples as f64).collect())
         };
-        let half = |chunks: std::ops::Range<usize>| -> HalfAverages {
-            let mut weight = vec![0.0; n];
-            let mut speed = vec![0.0; n];
-            for k in chunks.clone() {
-                for c in 0..n {
-                    weight[c] += self.chunk_weight[k * n + c];
-                    speed[c] += self.chunk_speed[k * n + c];
-                }
-            }
-            let samples = chunks.clone().map(|k| self.chunk_samples[k]).sum();
-            HalfAverages {
-                samples,
-                time: [
-                    self.chunk_time[chunks.start][0],
-                    self.chunk_time[chunks.end - 1][1],
-                ],
-                solids_fraction: fraction(&weight, samples),
-                particle_speed: mean(&speed, &weight),
-            }
-        };
+        let half = |chunks| self.over_chunks(chunks);
         let halves = (self.chunks_open >= 2).then(|| {
             let total = self.samples as i128;
             let mut best = (i128::MAX, 1);
@@ -547,7 +547,31 @@ impl FieldAverages {
     }
 }
 
-/// The solids fraction and particle speed of one half of the samples.
+/// Solids fraction per cell from its summed solids measure over `samples`
+/// samples, − (0 without samples).
+fn solids_fraction(weight: &[f64], samples: u64, measure: f64) -> Vec<f64> {
+    weight
+        .iter()
+        .map(|w| {
+            if samples == 0 {
+                0.0
+            } else {
+                w / (samples as f64 * measure)
+            }
+        })
+        .collect()
+}
+
+/// Σ w·q / Σ w per cell (`None` where no solids were seen).
+fn weighted_mean(sum: &[f64], weight: &[f64]) -> Vec<Option<f64>> {
+    sum.iter()
+        .zip(weight)
+        .map(|(s, w)| (*w > 0.0).then(|| s / w))
+        .collect()
+}
+
+/// The solids fraction and particle speed of one half of the samples (or
+/// of any run of consecutive time chunks: [`FieldAverages::running`]).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct HalfAverages {
     /// Samples in this half.

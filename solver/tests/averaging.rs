@@ -448,6 +448,41 @@ fn halves_split_the_samples_in_two_and_measure_the_change() {
 }
 
 #[test]
+fn running_averages_grow_from_the_start_of_the_window_to_the_whole_of_it() {
+    // Speed k m/s at sample k = 1..=40 (several merges): the running mean
+    // up to sample m is (m + 1)/2, and the last window is the whole one.
+    let mut acc = accumulator(Dimension::Slab);
+    for k in 1..=40u32 {
+        let p = particles(&[(0.1, 0.1, 0.01, Vector3::new(k as f64, 0.0, 0.0))]);
+        acc.add_sample(k as f64, &p, None);
+    }
+    let running = acc.running();
+    assert!(running.len() >= CHUNKS / 2 && running.len() <= CHUNKS);
+    let mut before = 0;
+    for w in &running {
+        assert_eq!(w.time[0], 1.0, "every window starts at the first sample");
+        assert_eq!(w.time[1], w.samples as f64, "and ends at its last");
+        assert!(w.samples > before);
+        before = w.samples;
+        let m = w.samples as f64;
+        let v = w.particle_speed[0].expect("solids in the cell");
+        assert!(close(v, 0.5 * (m + 1.0), 1e-12), "{m} samples: {v}");
+        // One particle of r = 0.01 m in every sample of a 0.25 × 0.25 × 0.1 m cell.
+        let fraction = 4.0 / 3.0 * PI * 1e-6 / (0.25 * 0.25 * D);
+        assert!(close(w.solids_fraction[0], fraction, 1e-12));
+        assert_eq!(w.particle_speed[1], None);
+    }
+    let all = acc.finish();
+    let last = running.last().expect("windows");
+    assert_eq!(last.samples, all.samples);
+    assert!(close(
+        last.particle_speed[0].unwrap(),
+        all.particle_speed[0].unwrap(),
+        1e-12
+    ));
+}
+
+#[test]
 fn halves_stay_balanced_over_many_merges_and_a_steady_bed_converges() {
     let p = lattice(0.05, 0.01);
     let mut acc = accumulator(Dimension::Slab);
