@@ -174,10 +174,13 @@ pub const RUNNING_PROFILES: &str = "running_profiles.csv";
 /// from its start to `end`, [`FieldAverages::running`]).
 #[derive(Debug, Clone, PartialEq)]
 pub struct RunningProfile {
+    /// Which particles were averaged.
     pub layer: Layer,
-    /// First and last sample of the window, s.
+    /// First sample of the window, s.
     pub start: f64,
+    /// Last sample of the window, s.
     pub end: f64,
+    /// Samples in the window.
     pub samples: u64,
     /// H/H0 of the height.
     pub ratio: f64,
@@ -271,9 +274,13 @@ pub fn parse_running_profiles(text: &str) -> Result<Vec<RunningProfile>> {
 /// The peak of one running profile, and relative to the whole window's.
 #[derive(Debug, Clone, PartialEq)]
 pub struct RunningPeak {
+    /// Which particles were averaged.
     pub layer: Layer,
+    /// Last sample of the window, s.
     pub end: f64,
+    /// Samples in the window.
     pub samples: u64,
+    /// H/H0 of the height, −.
     pub ratio: f64,
     /// Peak spout speed of the running average, m/s.
     pub peak: Option<f64>,
