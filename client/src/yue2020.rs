@@ -80,10 +80,11 @@ pub struct Yue2020Args {
     #[arg(long)]
     pub average_from: Option<f64>,
     /// Settling ends once every particle is slower than this, m/s (default:
-    /// the solver's 1e-3; at most 0.098, half the damped fall speed). The 175,800-bead bed's bulk is at rest after
-    /// about 0.75 s of settling, but single beads keep rolling down the
-    /// uneven surface at 3–4 cm/s (the contact law has no rolling
-    /// resistance); the spout that starts next moves them anyway.
+    /// the solver's 1e-3; at most 0.098, half the damped fall speed). The
+    /// 175,800-bead bed's bulk is at rest after about 0.75 s of settling,
+    /// but single beads keep rolling down the uneven surface at 3–4 cm/s
+    /// (the contact law has no rolling resistance); the spout that starts
+    /// next moves them anyway.
     #[arg(long)]
     pub settle_speed: Option<f64>,
     /// Solver threads (default: all cores).
@@ -188,14 +189,18 @@ pub struct RunningProfile {
     pub points: Vec<[f64; 2]>,
 }
 
-/// The profiles at every height of every running average of `averages`.
-pub fn running_profiles(layer: Layer, averages: &FieldAverages) -> Vec<RunningProfile> {
-    let a = averages.finish();
+/// The profiles at every height of every running average of `averages`
+/// (`finished`: its [`FieldAverages::finish`], for the grid).
+pub fn running_profiles(
+    layer: Layer,
+    averages: &FieldAverages,
+    finished: &Averages,
+) -> Vec<RunningProfile> {
+    let a = finished;
     averages
         .running()
         .iter()
         .flat_map(|w| {
-            let a = &a;
             HEIGHTS.iter().map(move |&ratio| RunningProfile {
                 layer,
                 start: w.time[0],
@@ -242,11 +247,10 @@ pub fn parse_running_profiles(text: &str) -> Result<Vec<RunningProfile>> {
         if f.len() != 7 {
             return Err(bad());
         }
-        let layer = match f[0] {
-            "depth" => Layer::Depth,
-            "wall_layer" => Layer::Wall,
-            _ => return Err(bad()),
-        };
+        let layer = [Layer::Depth, Layer::Wall]
+            .into_iter()
+            .find(|l| l.name() == f[0])
+            .ok_or_else(bad)?;
         let num = |k: usize| f[k].parse::<f64>().map_err(|_| bad());
         let (start, end, ratio) = (num(1)?, num(2)?, num(4)?);
         let samples = f[3].parse::<u64>().map_err(|_| bad())?;
@@ -735,14 +739,23 @@ fn simulate(args: &Yue2020Args) -> Result<bool> {
     artifacts::write_all(&args.run_dir, &json, &result, &state)
         .with_context(|| format!("writing results to {}", args.run_dir.display()))?;
     if let Some(progress) = sim.progress() {
+        // The result holds each layer's finished averages (their grid).
         let layers = [
-            progress.averages.as_ref().map(|a| (Layer::Depth, a)),
-            progress.wall_layer.as_ref().map(|(_, a)| (Layer::Wall, a)),
+            progress
+                .averages
+                .as_ref()
+                .zip(result.averages.as_ref())
+                .map(|(a, f)| (Layer::Depth, a, f)),
+            progress
+                .wall_layer
+                .as_ref()
+                .zip(result.wall_layer_averages.as_ref())
+                .map(|((_, a), f)| (Layer::Wall, a, f)),
         ];
         let rows: Vec<RunningProfile> = layers
             .into_iter()
             .flatten()
-            .flat_map(|(layer, a)| running_profiles(layer, a))
+            .flat_map(|(layer, a, f)| running_profiles(layer, a, f))
             .collect();
         let path = args.run_dir.join(RUNNING_PROFILES);
         std::fs::write(&path, running_profiles_csv(&rows))

@@ -499,8 +499,6 @@ impl FieldAverages {
         let g = self.geometry;
         let (dx, dy) = (g.width / g.nx as f64, g.height / g.ny as f64);
         let measure = self.cell_measure();
-        let fraction = |weight: &[f64], samples: u64| solids_fraction(weight, samples, measure);
-        let mean = weighted_mean;
         let gas_mean = |sum: &[f64]| -> Option<Vec<f64>> {
             (self.gas_samples > 0)
                 .then(|| sum.iter().map(|s| s / self.gas_samples as f64).collect())
@@ -536,10 +534,10 @@ impl FieldAverages {
             samples: self.samples,
             gas_samples: self.gas_samples,
             outside: self.outside,
-            solids_fraction: fraction(&self.weight, self.samples),
-            particle_vx: mean(&self.vx, &self.weight),
-            particle_vy: mean(&self.vy, &self.weight),
-            particle_speed: mean(&self.speed, &self.weight),
+            solids_fraction: solids_fraction(&self.weight, self.samples, measure),
+            particle_vx: weighted_mean(&self.vx, &self.weight),
+            particle_vy: weighted_mean(&self.vy, &self.weight),
+            particle_speed: weighted_mean(&self.speed, &self.weight),
             gas_vx: gas_mean(&self.gas_u),
             gas_vy: gas_mean(&self.gas_v),
             halves,

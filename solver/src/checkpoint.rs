@@ -157,11 +157,11 @@ impl Checkpoint {
                 } else {
                     upgraded.extend_from_slice(body);
                 }
-                if found <= 3 {
-                    upgraded.push(0); // progress.wall_layer: None
-                }
-                upgraded.push(0); // progress.stage_time: None
-                whole(&upgraded, if found <= 3 { 2 } else { 1 })
+                // progress.stage_time: None, and before it (format ≤ 3)
+                // progress.wall_layer: None.
+                let missing = if found <= 3 { 2 } else { 1 };
+                upgraded.resize(upgraded.len() + missing, 0);
+                whole(&upgraded, missing)
             }
             _ => Err(CheckpointError::Version {
                 found,
