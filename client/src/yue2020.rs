@@ -10,6 +10,9 @@
 //!    leaves a torn file); `--resume` continues it bit for bit
 //!    ([`spout_solver::checkpoint`]). The finished run writes
 //!    `RUN_DIR/result.json` (with the time averages) and the usual artifacts.
+//!    The bed as settling left it is kept in `RUN_DIR/settled.bin`: a
+//!    variant of the case (drag law, grid, turbulence, …) starts from it
+//!    with `--settled-from` instead of settling again, from the same packing.
 //! 2. **the comparison** (`--compare-only` reads an existing result.json):
 //!    the time-averaged particle speed across x at H/H0 = 0.15 … 0.80 against
 //!    the measured profiles — one overlay chart per height, a CSV, and a
@@ -67,6 +70,9 @@ pub const HALF_WIDTH_TOLERANCE: f64 = 0.25;
 pub const ANNULUS_LIMIT: f64 = 0.1;
 pub const HALVES_TOLERANCE: f64 = 0.10;
 
+/// File in RUN_DIR holding the bed as settling left it (a checkpoint).
+pub const SETTLED_BED: &str = "settled.bin";
+
 #[derive(Args)]
 pub struct Yue2020Args {
     /// The case (the experiment's set-up; see docs/validation.md).
@@ -103,6 +109,15 @@ pub struct Yue2020Args {
     /// Wall seconds between checkpoints.
     #[arg(long, default_value_t = 300.0)]
     pub checkpoint_every: f64,
+    /// Start from the settled bed of another run instead of settling: its
+    /// RUN_DIR/settled.bin (written when its settling ended). The cases
+    /// must settle alike (box, species, initial layout, contact law,
+    /// dimension, DEM step, seed); they may differ in gas, drag, grid,
+    /// turbulence, lift, averaging and duration. Give the same
+    /// --settle-speed for a run that is bit for bit the one that settles
+    /// itself.
+    #[arg(long, conflicts_with = "resume")]
+    pub settled_from: Option<PathBuf>,
     /// Only compare: read RUN_DIR/result.json (or --result) and write the comparison.
     #[arg(long)]
     pub compare_only: bool,
@@ -681,6 +696,17 @@ fn simulate(args: &Yue2020Args) -> Result<bool> {
             scene.duration
         );
         cp.resume(scene)?
+    } else if let Some(path) = &args.settled_from {
+        let bytes = std::fs::read(path).with_context(|| format!("reading {}", path.display()))?;
+        let cp = Checkpoint::from_bytes(&bytes)
+            .with_context(|| format!("reading {}", path.display()))?;
+        eprintln!(
+            "starting from the settled bed of {}; then {:.3} s of bed time",
+            path.display(),
+            scene.duration
+        );
+        cp.start_from_settled(scene)
+            .with_context(|| format!("starting from {}", path.display()))?
     } else {
         if args.resume {
             eprintln!("no checkpoint at {}: starting afresh", checkpoint.display());
@@ -707,8 +733,17 @@ fn simulate(args: &Yue2020Args) -> Result<bool> {
     if args.resume && sim.progress().is_some() {
         observer.last_checkpoint = Some(Instant::now());
     }
-    if !sim.is_settled() && !settle_in_chunks(&mut sim, &mut observer, &pool)? {
-        return Ok(false);
+    if !sim.is_settled() {
+        if !settle_in_chunks(&mut sim, &mut observer, &pool)? {
+            return Ok(false);
+        }
+        // The bed as settling left it, for other runs' --settled-from.
+        let settled = args.run_dir.join(SETTLED_BED);
+        let bytes = Checkpoint::of(&sim)
+            .and_then(|cp| cp.to_bytes())
+            .context("the settled bed")?;
+        write_atomic(&settled, &bytes).with_context(|| format!("writing {}", settled.display()))?;
+        eprintln!("settled bed kept in {}", settled.display());
     }
     let result = pool.install(|| sim.run(&mut observer));
     let result = match result {

@@ -312,5 +312,49 @@ fn a_tiny_run_checkpoints_refuses_to_clobber_and_resumes() {
             .expect("chart")
             .contains("<polyline")
     );
+
+    // A variant (another drag law) starts from the settled bed the first
+    // run kept, without settling; a case that settles otherwise is refused.
+    let settled = run_dir.join("settled.bin");
+    assert!(settled.exists(), "the settled bed is kept");
+    let variant_run = |case: &serde_json::Value, name: &str| {
+        let path = dir.join(format!("{name}.json"));
+        std::fs::write(&path, case.to_string()).expect("write");
+        spout(&[
+            "study",
+            "yue2020",
+            "--case",
+            path.to_str().expect("utf-8"),
+            "--run-dir",
+            dir.join(name).to_str().expect("utf-8"),
+            "--out",
+            dir.join(format!("{name}-out")).to_str().expect("utf-8"),
+            "--reference",
+            reference.to_str().expect("utf-8"),
+            "--threads",
+            "1",
+            "--settled-from",
+            settled.to_str().expect("utf-8"),
+        ])
+    };
+    let mut variant = case.clone();
+    variant["physics"]["drag"] = json!("di_felice");
+    let o = variant_run(&variant, "variant");
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let log = String::from_utf8_lossy(&o.stderr);
+    assert!(log.contains("settled bed of"), "{log}");
+    let v: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(dir.join("variant/result.json")).expect("result"),
+    )
+    .expect("json");
+    assert_eq!(v["settling"]["steps"], first["settling"]["steps"]);
+    assert!((v["simulated_time"].as_f64().expect("t") - 0.01).abs() < 1e-4);
+    assert_ne!(v["pressure_drop"], first["pressure_drop"], "another run");
+    let mut reseeded = case.clone();
+    reseeded["run"]["seed"] = json!(3);
+    let o = variant_run(&reseeded, "reseeded");
+    assert!(!o.status.success());
+    let log = String::from_utf8_lossy(&o.stderr);
+    assert!(log.contains("settle differently"), "{log}");
     let _ = std::fs::remove_dir_all(&dir);
 }

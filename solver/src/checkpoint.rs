@@ -53,6 +53,8 @@ pub enum CheckpointError {
     Encoding(String),
     #[error("the case differs from the checkpoint's case: {0}")]
     CaseMismatch(String),
+    #[error("not a settled bed: {0}")]
+    NotSettled(String),
     #[error(transparent)]
     State(#[from] crate::SimError),
 }
@@ -79,6 +81,28 @@ fn comparable(case: &Case) -> Result<String, CheckpointError> {
     let mut c = case.clone();
     c.run.duration = 0.0;
     serde_json::to_string(&c).map_err(|e| CheckpointError::Encoding(e.to_string()))
+}
+
+/// What settling depends on, picked from a case's JSON text: the box
+/// (width, height, depth), the species, the initial layout, the contact
+/// law, the dimension, the DEM time step (`null` is a default that follows
+/// from the species and the contact law) and the seed. Gas, drag, grid,
+/// turbulence, lift, averaging and the run's length act only after
+/// settling (the bed settles under gravity alone). Both sides are read
+/// from text written by the same serializer, so equal values compare
+/// equal whatever the float parser does with their last bit.
+fn settling_inputs(case_json: &str) -> Result<serde_json::Value, CheckpointError> {
+    let c: serde_json::Value = serde_json::from_str(case_json)
+        .map_err(|e| CheckpointError::Encoding(format!("the case's JSON: {e}")))?;
+    Ok(serde_json::json!({
+        "box": [c["bed"]["width"], c["bed"]["height"], c["bed"]["depth"]],
+        "species": c["species"],
+        "initial": c["initial"],
+        "contact": c["contact"],
+        "dimension": c["physics"]["dimension"],
+        "dt_dem": c["numerics"]["dt_dem"],
+        "seed": c["run"]["seed"],
+    }))
 }
 
 impl Checkpoint {
@@ -186,6 +210,42 @@ impl Checkpoint {
                 "checkpoint …{}… vs case …{}…",
                 a.get(lo..(at + 40).min(a.len())).unwrap_or(a),
                 b.get(lo..(at + 40).min(b.len())).unwrap_or(&b)
+            )));
+        }
+        Ok(Simulation::from_state(scene, self.state)?)
+    }
+
+    /// Starts a run of `scene` from this checkpoint's settled bed: the
+    /// particles, their wall and pair springs and the neighbour list, as
+    /// they were when settling ended. For variants of a case that differ
+    /// only in what acts after settling (gas, drag law, grid, turbulence,
+    /// lift, averaging, run length): each starts from the very packing the
+    /// others start from, and the run is bit for bit the one the variant
+    /// would have run after settling itself (settling depends only on what
+    /// [`settling_inputs`] compares). Refused with
+    /// [`CheckpointError::NotSettled`] unless the checkpoint was written
+    /// after settling and before the run began, and with
+    /// [`CheckpointError::CaseMismatch`] unless both cases settle alike.
+    pub fn start_from_settled(self, scene: Scene) -> Result<Simulation, CheckpointError> {
+        let s = &self.state;
+        if !s.settled {
+            return Err(CheckpointError::NotSettled(format!(
+                "the checkpoint at t = {} s was written while the bed was still settling",
+                self.time
+            )));
+        }
+        if s.progress.is_some() || s.coupling.is_some() {
+            return Err(CheckpointError::NotSettled(format!(
+                "the checkpoint at t = {} s was written during a run, not when settling ended",
+                self.time
+            )));
+        }
+        let ours = serde_json::to_string(&scene.case)
+            .map_err(|e| CheckpointError::Encoding(e.to_string()))?;
+        let (a, b) = (settling_inputs(&self.case_json)?, settling_inputs(&ours)?);
+        if a != b {
+            return Err(CheckpointError::CaseMismatch(format!(
+                "the cases settle differently: checkpoint {a} vs case {b}"
             )));
         }
         Ok(Simulation::from_state(scene, self.state)?)

@@ -449,6 +449,71 @@ fn a_checkpoint_refuses_another_case_and_foreign_bytes() {
     ));
 }
 
+/// A variant of the case (another drag law, a finer gas grid, averaging
+/// from elsewhere) started from the first case's settled bed is, bit for
+/// bit, the variant that settled on its own: settling does not see what
+/// changed. A case that settles differently (another seed), a checkpoint
+/// taken during a run and one taken while settling are refused.
+#[test]
+fn a_variant_starts_from_the_settled_bed_of_another_case() {
+    let scene = common::scene(case(DURATION));
+    let mut settled = Simulation::new(scene.clone());
+    settled.settle().expect("settles");
+    let bytes = Checkpoint::of(&settled)
+        .expect("state")
+        .to_bytes()
+        .expect("encodes");
+
+    let mut variant = case(DURATION);
+    variant["physics"]["drag"] = json!("di_felice");
+    variant["numerics"] = json!({"cells": [6, 24]});
+    variant["averaging"]["start"] = json!(0.02);
+    let vscene = common::scene(variant);
+    let mut own = Simulation::new(vscene.clone());
+    let r_own = own.run(&mut NoObserver).expect("runs");
+    let mut from = Checkpoint::from_bytes(&bytes)
+        .expect("decodes")
+        .start_from_settled(vscene.clone())
+        .expect("the variant settles as the case does");
+    let r_from = from.run(&mut NoObserver).expect("runs");
+    assert_same(&own, &r_own, &from, &r_from, "variant from a settled bed");
+    assert_eq!(
+        (r_own.settling.steps, r_own.settling.time),
+        (r_from.settling.steps, r_from.settling.time)
+    );
+    // The variant really is another run than the case's own.
+    let r_case = round_trip(&settled, &scene)
+        .run(&mut NoObserver)
+        .expect("runs");
+    assert_ne!(r_case.pressure_drop, r_from.pressure_drop);
+
+    let mut reseeded = case(DURATION);
+    reseeded["run"]["seed"] = json!(4);
+    match Checkpoint::from_bytes(&bytes)
+        .expect("decodes")
+        .start_from_settled(common::scene(reseeded))
+    {
+        Err(CheckpointError::CaseMismatch(m)) => assert!(m.contains("seed"), "{m}"),
+        other => panic!("expected a case mismatch, got {:?}", other.err()),
+    }
+    let mut taker = round_trip(&settled, &scene);
+    let mut obs = TakeAt {
+        at: 0.5 * DURATION,
+        bytes: None,
+    };
+    let _ = taker.run(&mut obs).expect("runs");
+    let during = Checkpoint::from_bytes(&obs.bytes.expect("taken")).expect("decodes");
+    assert!(matches!(
+        during.start_from_settled(vscene.clone()),
+        Err(CheckpointError::NotSettled(_))
+    ));
+    let unsettled = Checkpoint::of(&Simulation::new(scene)).expect("state");
+    assert!(matches!(
+        unsettled.start_from_settled(vscene),
+        Err(CheckpointError::NotSettled(_))
+    ));
+}
+
 /// Cancels after `polls` polls (during settling, for a fresh simulation).
 struct CancelAfter {
     polls: u32,
