@@ -128,9 +128,19 @@ pub struct Yue2020Args {
     /// Folder of the measured profiles (velocity_hNNN.csv).
     #[arg(long, default_value = "../shared/reference/yue2020_spouted_bed")]
     pub reference: PathBuf,
+    /// Compare several runs side by side instead (no run): NAME=RESULT,
+    /// RESULT a result.json; repeat for each variant, the first is the
+    /// base. Writes OUT/variants.csv, variants.md and charts of the peak
+    /// spout speed and half-width against height (variants_peak.svg,
+    /// variants_half_width.svg).
+    #[arg(long = "variant", value_name = "NAME=RESULT")]
+    pub variants: Vec<String>,
 }
 
 pub fn run(args: &Yue2020Args) -> Result<()> {
+    if !args.variants.is_empty() {
+        return compare_variants(args);
+    }
     if !args.compare_only {
         let finished = simulate(args)?;
         if !finished {
@@ -1329,6 +1339,233 @@ fn write_comparison(
         )?;
     }
     Ok(())
+}
+
+// ------------------------------------------------------------ variants
+
+/// One run of a sensitivity study, compared at every height.
+#[derive(Debug, Clone)]
+pub struct Variant {
+    pub name: String,
+    /// The depth-averaged comparison, one row per height of [`HEIGHTS`].
+    pub rows: Vec<HeightComparison>,
+    /// First and last sample of the averaging window, s.
+    pub window: [Option<f64>; 2],
+    /// Wall time of the run (settling included), s.
+    pub wall_s: Option<f64>,
+}
+
+/// Splits `NAME=PATH`.
+fn variant_arg(arg: &str) -> Result<(String, PathBuf)> {
+    match arg.split_once('=') {
+        Some((name, path)) if !name.is_empty() && !path.is_empty() => {
+            Ok((name.to_string(), PathBuf::from(path)))
+        }
+        _ => bail!("--variant takes NAME=RESULT (a result.json), got {arg:?}"),
+    }
+}
+
+fn compare_variants(args: &Yue2020Args) -> Result<()> {
+    let named: Vec<(String, PathBuf)> = args
+        .variants
+        .iter()
+        .map(|a| variant_arg(a))
+        .collect::<Result<_>>()?;
+    let measured = read_reference(&args.reference)?;
+    let mut variants = Vec::new();
+    for (name, path) in named {
+        let text = std::fs::read_to_string(&path)
+            .with_context(|| format!("reading {}", path.display()))?;
+        let value: serde_json::Value =
+            serde_json::from_str(&text).with_context(|| format!("parsing {}", path.display()))?;
+        let averages = layer_averages(&value, Layer::Depth)?
+            .with_context(|| format!("{}: no `averages`", path.display()))?;
+        variants.push(Variant {
+            name,
+            window: [averages.first, averages.end],
+            wall_s: value["timing"]["wall_s"].as_f64(),
+            rows: compare(&averages, &measured),
+        });
+    }
+    let out = &args.out;
+    std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
+    std::fs::write(out.join("variants.csv"), variants_csv(&variants))?;
+    let table = variants_markdown(&variants);
+    std::fs::write(out.join("variants.md"), &table)?;
+    std::fs::write(
+        out.join("variants_peak.svg"),
+        variants_svg(&variants, &measured, Quantity::Peak),
+    )?;
+    std::fs::write(
+        out.join("variants_half_width.svg"),
+        variants_svg(&variants, &measured, Quantity::HalfWidth),
+    )?;
+    eprintln!("{table}");
+    eprintln!("wrote {}", out.display());
+    Ok(())
+}
+
+/// One row per variant and height.
+pub fn variants_csv(variants: &[Variant]) -> String {
+    let mut s = String::from(
+        "variant,h_over_h0,peak_measured_m_per_s,peak_simulated_m_per_s,peak_error,\
+         half_width_measured_mm,half_width_simulated_mm,half_width_error,rms_m_per_s,\
+         annulus_simulated_m_per_s\n",
+    );
+    for v in variants {
+        for r in &v.rows {
+            let f = |x: Option<f64>| x.map_or(String::new(), |x| format!("{x:.6}"));
+            let _ = writeln!(
+                s,
+                "{},{:.2},{},{},{},{},{},{},{},{}",
+                v.name,
+                r.ratio,
+                f(r.peak_measured),
+                f(r.peak_simulated),
+                f(r.peak_error()),
+                f(r.half_width_measured),
+                f(r.half_width_simulated),
+                f(r.half_width_error()),
+                f(r.rms),
+                f(r.annulus_simulated)
+            );
+        }
+    }
+    s
+}
+
+/// Peak and half-width errors per variant (rows) and height (columns),
+/// with each variant's change of the peak against the first (the base).
+pub fn variants_markdown(variants: &[Variant]) -> String {
+    let mut s = String::new();
+    let heights: Vec<String> = HEIGHTS.iter().map(|h| format!("{h:.2}")).collect();
+    let _ = writeln!(
+        s,
+        "Peak spout speed error against the measurement, per H/H0 (depth average):\n"
+    );
+    let _ = writeln!(
+        s,
+        "| variant | window (s) | wall (s) | {} |",
+        heights.join(" | ")
+    );
+    let _ = writeln!(s, "|---|---|---|{}", "---|".repeat(HEIGHTS.len()));
+    for v in variants {
+        let cells: Vec<String> = v.rows.iter().map(|r| pct(r.peak_error())).collect();
+        let _ = writeln!(
+            s,
+            "| {} | {}–{} | {} | {} |",
+            v.name,
+            opt(v.window[0], 2),
+            opt(v.window[1], 2),
+            opt(v.wall_s, 0),
+            cells.join(" | ")
+        );
+    }
+    let _ = writeln!(s, "\nSpout half-width error, per H/H0:\n");
+    let _ = writeln!(s, "| variant | {} |", heights.join(" | "));
+    let _ = writeln!(s, "|---|{}", "---|".repeat(HEIGHTS.len()));
+    for v in variants {
+        let cells: Vec<String> = v.rows.iter().map(|r| pct(r.half_width_error())).collect();
+        let _ = writeln!(s, "| {} | {} |", v.name, cells.join(" | "));
+    }
+    if let Some(base) = variants.first() {
+        let _ = writeln!(
+            s,
+            "\nPeak spout speed against the first variant ({}), per H/H0:\n",
+            base.name
+        );
+        let _ = writeln!(s, "| variant | {} |", heights.join(" | "));
+        let _ = writeln!(s, "|---|{}", "---|".repeat(HEIGHTS.len()));
+        for v in &variants[1..] {
+            let cells: Vec<String> = v
+                .rows
+                .iter()
+                .zip(&base.rows)
+                .map(|(r, b)| pct(relative(r.peak_simulated, b.peak_simulated)))
+                .collect();
+            let _ = writeln!(s, "| {} | {} |", v.name, cells.join(" | "));
+        }
+    }
+    s
+}
+
+/// What a variants chart shows against height.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Quantity {
+    /// Peak spout speed, m/s.
+    Peak,
+    /// Spout half-width at half peak, mm.
+    HalfWidth,
+}
+
+/// Colours of the variants' lines, in order (the measurement is black).
+const VARIANT_COLOURS: [&str; 6] = [
+    "#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd", "#8c564b",
+];
+
+/// The measured points (black) and one line per variant against H/H0.
+pub fn variants_svg(variants: &[Variant], measured: &[Profile], quantity: Quantity) -> String {
+    let pick = |r: &HeightComparison| match quantity {
+        Quantity::Peak => (r.peak_measured, r.peak_simulated),
+        Quantity::HalfWidth => (r.half_width_measured, r.half_width_simulated),
+    };
+    let reference: Vec<[f64; 2]> = HEIGHTS
+        .iter()
+        .zip(measured)
+        .filter_map(|(&h, p)| {
+            match quantity {
+                Quantity::Peak => peak(&p.points).map(|pk| pk[1]),
+                Quantity::HalfWidth => half_width(&p.points),
+            }
+            .map(|y| [h, y])
+        })
+        .collect();
+    let lines: Vec<Vec<[f64; 2]>> = variants
+        .iter()
+        .map(|v| {
+            v.rows
+                .iter()
+                .filter_map(|r| pick(r).1.map(|y| [r.ratio, y]))
+                .collect()
+        })
+        .collect();
+    let mut series = vec![ChartSeries {
+        points: &reference,
+        colour: "#000000",
+        markers: true,
+    }];
+    series.extend(
+        lines
+            .iter()
+            .zip(VARIANT_COLOURS.iter().cycle())
+            .map(|(points, colour)| ChartSeries {
+                points,
+                colour,
+                markers: false,
+            }),
+    );
+    let legend: Vec<String> = variants
+        .iter()
+        .zip(
+            ["blue", "orange", "green", "red", "purple", "brown"]
+                .iter()
+                .cycle(),
+        )
+        .map(|(v, c)| format!("{c} {}", v.name))
+        .collect();
+    let (what, unit) = match quantity {
+        Quantity::Peak => ("peak spout speed", "m/s"),
+        Quantity::HalfWidth => ("spout half-width at half peak", "mm"),
+    };
+    chart_svg(
+        &format!(
+            "{what}: black points Yue et al. 2020; {}",
+            legend.join(", ")
+        ),
+        "H/H0 (-)",
+        &format!("{what} ({unit})"),
+        &series,
+    )
 }
 
 /// Checks `--settle-speed`: a positive speed below the solver's

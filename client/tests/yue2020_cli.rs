@@ -190,6 +190,53 @@ fn the_comparison_recovers_a_known_peak_half_width_and_convergence() {
     assert!(table.contains("depth average"));
     let table = std::fs::read_to_string(out.join("comparison_wall_layer.md")).expect("table");
     assert!(table.contains("wall layer"), "{table}");
+
+    // Variants side by side: the same spout, and one at 3/4 of its speed.
+    let slower = dir.join("slower.json");
+    std::fs::write(
+        &slower,
+        json!({"simulated_time": 1.0, "averages": averages_scaled(0.75)}).to_string(),
+    )
+    .expect("write");
+    let variants = dir.join("variants");
+    let o = spout(&[
+        "study",
+        "yue2020",
+        "--reference",
+        reference.to_str().expect("utf-8"),
+        "--out",
+        variants.to_str().expect("utf-8"),
+        "--variant",
+        &format!("base={}", result.display()),
+        "--variant",
+        &format!("slower={}", slower.display()),
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let rows = read_summary(&variants.join("variants.csv"));
+    assert_eq!(rows.len(), 12);
+    for row in &rows {
+        let expected = if row["variant"] == "base" { 1.0 } else { 0.75 } * peak_sim;
+        assert!(
+            (num(row, "peak_simulated_m_per_s") - expected).abs() < 1e-5,
+            "{row:?}"
+        );
+        assert!((num(row, "peak_error") - (expected / 0.60 - 1.0)).abs() < 1e-5);
+    }
+    let table = std::fs::read_to_string(variants.join("variants.md")).expect("table");
+    let against_base = table.lines().last().expect("a row");
+    assert_eq!(against_base.matches("-25%").count(), 6, "{table}");
+    for chart in ["variants_peak.svg", "variants_half_width.svg"] {
+        let svg = std::fs::read_to_string(variants.join(chart)).expect("chart");
+        assert_eq!(svg.matches("<polyline").count(), 2, "{chart}");
+        assert_eq!(
+            svg.matches("<circle").count(),
+            6,
+            "{chart}: one point per height"
+        );
+    }
+    let o = spout(&["study", "yue2020", "--variant", "no-equals-sign"]);
+    assert!(!o.status.success());
+    assert!(String::from_utf8_lossy(&o.stderr).contains("NAME=RESULT"));
     let _ = std::fs::remove_dir_all(&dir);
 }
 
