@@ -1394,11 +1394,11 @@ fn compare_variants(args: &Yue2020Args) -> Result<()> {
     std::fs::write(out.join("variants.md"), &table)?;
     std::fs::write(
         out.join("variants_peak.svg"),
-        variants_svg(&variants, &measured, Quantity::Peak),
+        variants_svg(&variants, Quantity::Peak),
     )?;
     std::fs::write(
         out.join("variants_half_width.svg"),
-        variants_svg(&variants, &measured, Quantity::HalfWidth),
+        variants_svg(&variants, Quantity::HalfWidth),
     )?;
     eprintln!("{table}");
     eprintln!("wrote {}", out.display());
@@ -1504,22 +1504,21 @@ const VARIANT_COLOURS: [&str; 6] = [
 ];
 
 /// The measured points (black) and one line per variant against H/H0.
-pub fn variants_svg(variants: &[Variant], measured: &[Profile], quantity: Quantity) -> String {
+pub fn variants_svg(variants: &[Variant], quantity: Quantity) -> String {
+    // (measured, simulated) at one height.
     let pick = |r: &HeightComparison| match quantity {
         Quantity::Peak => (r.peak_measured, r.peak_simulated),
         Quantity::HalfWidth => (r.half_width_measured, r.half_width_simulated),
     };
-    let reference: Vec<[f64; 2]> = HEIGHTS
-        .iter()
-        .zip(measured)
-        .filter_map(|(&h, p)| {
-            match quantity {
-                Quantity::Peak => peak(&p.points).map(|pk| pk[1]),
-                Quantity::HalfWidth => half_width(&p.points),
-            }
-            .map(|y| [h, y])
+    let reference: Vec<[f64; 2]> = variants
+        .first()
+        .map(|v| {
+            v.rows
+                .iter()
+                .filter_map(|r| pick(r).0.map(|y| [r.ratio, y]))
+                .collect()
         })
-        .collect();
+        .unwrap_or_default();
     let lines: Vec<Vec<[f64; 2]>> = variants
         .iter()
         .map(|v| {

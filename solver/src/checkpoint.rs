@@ -221,8 +221,10 @@ impl Checkpoint {
     /// only in what acts after settling (gas, drag law, grid, turbulence,
     /// lift, averaging, run length): each starts from the very packing the
     /// others start from, and the run is bit for bit the one the variant
-    /// would have run after settling itself (settling depends only on what
-    /// [`settling_inputs`] compares). Refused with
+    /// would have run after settling itself (settling depends only on the
+    /// box, the species, the initial layout, the contact law, the
+    /// dimension, the DEM step and the seed, which are compared, and on the
+    /// scene's settle speed, which the caller keeps). Refused with
     /// [`CheckpointError::NotSettled`] unless the checkpoint was written
     /// after settling and before the run began, and with
     /// [`CheckpointError::CaseMismatch`] unless both cases settle alike.
