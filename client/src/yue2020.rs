@@ -1358,10 +1358,14 @@ pub struct Variant {
 /// Splits `NAME=PATH`.
 fn variant_arg(arg: &str) -> Result<(String, PathBuf)> {
     match arg.split_once('=') {
-        Some((name, path)) if !name.is_empty() && !path.is_empty() => {
+        Some((name, path))
+            if !name.is_empty() && !path.is_empty() && !name.contains([',', '\n', '|']) =>
+        {
             Ok((name.to_string(), PathBuf::from(path)))
         }
-        _ => bail!("--variant takes NAME=RESULT (a result.json), got {arg:?}"),
+        _ => bail!(
+            "--variant takes NAME=RESULT (a result.json; NAME without commas or bars), got {arg:?}"
+        ),
     }
 }
 
@@ -1405,30 +1409,19 @@ fn compare_variants(args: &Yue2020Args) -> Result<()> {
     Ok(())
 }
 
-/// One row per variant and height.
+/// One row per variant and height: the variant's name, then the columns
+/// of [`summary_csv`].
 pub fn variants_csv(variants: &[Variant]) -> String {
-    let mut s = String::from(
-        "variant,h_over_h0,peak_measured_m_per_s,peak_simulated_m_per_s,peak_error,\
-         half_width_measured_mm,half_width_simulated_mm,half_width_error,rms_m_per_s,\
-         annulus_simulated_m_per_s\n",
-    );
-    for v in variants {
-        for r in &v.rows {
-            let f = |x: Option<f64>| x.map_or(String::new(), |x| format!("{x:.6}"));
-            let _ = writeln!(
-                s,
-                "{},{:.2},{},{},{},{},{},{},{},{}",
-                v.name,
-                r.ratio,
-                f(r.peak_measured),
-                f(r.peak_simulated),
-                f(r.peak_error()),
-                f(r.half_width_measured),
-                f(r.half_width_simulated),
-                f(r.half_width_error()),
-                f(r.rms),
-                f(r.annulus_simulated)
-            );
+    let mut s = String::new();
+    for (k, v) in variants.iter().enumerate() {
+        let table = summary_csv(&v.rows);
+        let mut lines = table.lines();
+        // Every table's header is taken off; the first one is written.
+        if let (0, Some(header)) = (k, lines.next()) {
+            let _ = writeln!(s, "variant,{header}");
+        }
+        for line in lines {
+            let _ = writeln!(s, "{},{line}", v.name);
         }
     }
     s
