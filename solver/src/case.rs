@@ -481,6 +481,19 @@ impl Checks {
         }
     }
 
+    /// Requires `value` to be one of `names` (`what` names the kind of
+    /// thing in the message, e.g. "drag law").
+    pub fn one_of(&mut self, field: &str, what: &str, value: &str, names: &[&str]) {
+        if !names.contains(&value) {
+            self.errors.push(FieldError::new(
+                field,
+                format!("unknown {what} {value:?}; choose one of {names:?}"),
+                value.to_string(),
+                format!("{names:?}"),
+            ));
+        }
+    }
+
     pub fn push(
         &mut self,
         field: &str,

@@ -579,30 +579,13 @@ impl Scene {
                     None
                 }
             };
-            if drag::by_name(&case.physics.drag).is_none() {
-                c.push(
-                    "physics.drag",
-                    format!(
-                        "unknown drag law {:?}; choose one of {:?}",
-                        case.physics.drag,
-                        drag::NAMES
-                    ),
-                    &case.physics.drag,
-                    format!("{:?}", drag::NAMES),
-                );
-            }
-            if lift::magnus_by_name(&case.physics.magnus_law).is_none() {
-                c.push(
-                    "physics.magnus_law",
-                    format!(
-                        "unknown Magnus lift law {:?}; choose one of {:?}",
-                        case.physics.magnus_law,
-                        lift::MAGNUS_NAMES
-                    ),
-                    &case.physics.magnus_law,
-                    format!("{:?}", lift::MAGNUS_NAMES),
-                );
-            }
+            c.one_of("physics.drag", "drag law", &case.physics.drag, drag::NAMES);
+            c.one_of(
+                "physics.magnus_law",
+                "Magnus lift law",
+                &case.physics.magnus_law,
+                lift::MAGNUS_NAMES,
+            );
             let min_cell = MIN_CELL_DIAMETERS * d_max;
             let [nx, ny] = case.numerics.cells.unwrap_or_else(|| {
                 let jet = match bed.inlet.kind {
