@@ -7,11 +7,17 @@
 //! bed, AR ≈ 0.6), gas at u/u_mf = 2.5 of the mixture, k–ε, Gidaspow drag,
 //! 1.5 s after settling. Why this case: at 2.5 u_mf the jet carries
 //! particles from the bottom through the fountain onto the annulus, so equal
-//! species (a tracer pair) mix fully within the run (late M ≈ 0.99 at every
-//! seed); a heavy jetsam (ρ* = 3) is thrown up by the spout at first too
-//! but sinks back through the annulus and settles at a late M of 0.56–0.63
-//! (seeds 1–3, default gas grid 8 × 40 that resolves the jet): density
-//! segregation visible within the run. ρ* = 1.5 lies between (0.87–0.99).
+//! species (a tracer pair) mix fully within the run (late M 0.93–0.99 at
+//! every seed); a heavy jetsam (ρ* = 3) is thrown up by the spout at first
+//! too but sinks back through the annulus and settles at a late M of
+//! 0.44–0.76 (seeds 1–5, default gas grid 8 × 60 that resolves the jet):
+//! density segregation visible within the run. ρ* = 1.5 lies between
+//! (0.85–0.99). The freeboard is tall (0.45 m for a 0.04 m bed): in a
+//! 0.3 m box a bead of the fountain once left through the open top after
+//! a change of round-off (the run then ends with an error), and five seeds
+//! rather than three keep the spreads from resting on two degrees of
+//! freedom (with seeds 1–3 in the 0.3 m box, ρ* = 3 gave 0.56–0.63, here
+//! 0.44–0.76: the seed noise is larger than three seeds showed).
 //! (On the older 3 d grid of 6 × 33, which spread the jet over two faces
 //! at 60% of its speed, the figures were 0.35–0.66 and 0.63–0.75 when last
 //! measured, at 0bca500: the weaker spout mixed less.) Disk mode and the
@@ -46,13 +52,13 @@ use spout_solver::Simulation;
 use spout_solver::simulation::NoObserver;
 
 /// Seeds per density ratio.
-const SEEDS: [u64; 3] = [1, 2, 3];
+const SEEDS: [u64; 5] = [1, 2, 3, 4, 5];
 
 /// The disk spouted bed with jetsam density `rho_star` × 1000 kg/m³.
 fn bed(rho_star: f64, seed: u64) -> serde_json::Value {
     json!({
         "name": format!("rho* {rho_star} seed {seed}"),
-        "bed": {"width": 0.06, "height": 0.3, "depth": 0.003,
+        "bed": {"width": 0.06, "height": 0.45, "depth": 0.003,
                 "inlet": {"kind": "jet", "width": 0.012, "ramp": 0.05}},
         "species": [{"name": "flotsam", "diameter": 0.003, "density": 1000.0, "count": 150},
                     {"name": "jetsam", "diameter": 0.003, "density": 1000.0 * rho_star, "count": 150}],
