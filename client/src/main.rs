@@ -6,6 +6,7 @@ mod bench_coupled;
 mod fidelity;
 mod perf_report;
 mod porosity_map;
+mod profile_blur;
 mod remote;
 mod scaling;
 mod stability;

@@ -46,6 +46,7 @@ use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Instant;
 
+use crate::profile_blur;
 use anyhow::{Context, Result, bail};
 use clap::Args;
 use spout_server::artifacts::{self, ChartSeries, Guide, chart_svg, chart_svg_with_guides};
@@ -171,6 +172,9 @@ pub fn run(args: &Yue2020Args) -> Result<()> {
         eprintln!("{}", running_summary(&peaks));
     }
     eprintln!("{}", comparison_markdown(&comparison, Layer::Depth, &value));
+    if let Some(d) = diagnose(&comparison) {
+        eprintln!("{}", diagnosis_markdown(&d));
+    }
     if let Some(rows) = &wall_layer {
         eprintln!("{}", comparison_markdown(rows, Layer::Wall, &value));
     }
@@ -1232,6 +1236,181 @@ pub fn comparison_markdown(
     s
 }
 
+/// The blur diagnosis of one layer's comparison ([`crate::profile_blur`]):
+/// is the simulated spout the measured motion, only concentrated?
+#[derive(Debug, Clone, PartialEq)]
+pub struct BlurDiagnosis {
+    /// The σ of the Gaussian blur that best fits the measured profiles at
+    /// the target heights (H/H0 ≥ 0.30), mm.
+    pub sigma_mm: f64,
+    /// One row per height, in the comparison's order.
+    pub rows: Vec<BlurRow>,
+    /// The lowest and the highest σ of the search grid (mm) at which the
+    /// blurred profiles meet both the peak and the half-width targets at
+    /// every target height; `None` if no σ does.
+    pub sigma_meeting_targets: Option<[f64; 2]>,
+}
+
+/// Whether `simulated` blurred by `sigma` meets the peak and half-width
+/// targets against the measured figures of `r`.
+fn blurred_meets_targets(r: &HeightComparison, sigma: f64) -> bool {
+    let blurred = profile_blur::gaussian_blur(&r.simulated, sigma);
+    let peak_error = relative(peak(&blurred).map(|p| p[1]), r.peak_measured);
+    let half_width_error = relative(half_width(&blurred), r.half_width_measured);
+    matches!(
+        (peak_error, half_width_error),
+        (Some(p), Some(h)) if p.abs() <= PEAK_TOLERANCE && h.abs() <= HALF_WIDTH_TOLERANCE
+    )
+}
+
+/// One height of a [`BlurDiagnosis`].
+#[derive(Debug, Clone, PartialEq)]
+pub struct BlurRow {
+    /// H/H0, −.
+    pub ratio: f64,
+    /// ∫ v dx over |x| ≤ [`SPOUT_REGION_MM`], m²/s.
+    pub integral_measured: Option<f64>,
+    pub integral_simulated: Option<f64>,
+    /// The simulated profile blurred by `sigma_mm`.
+    pub blurred: Vec<[f64; 2]>,
+    /// Its peak speed (m/s) and half-width at half peak (mm).
+    pub peak_blurred: Option<f64>,
+    pub half_width_blurred: Option<f64>,
+    /// (blurred − measured) / measured, −.
+    pub peak_error: Option<f64>,
+    pub half_width_error: Option<f64>,
+}
+
+/// The speed integrals and the one blur that best explains the measured
+/// profiles at the target heights; `None` without a target height to fit.
+pub fn diagnose(rows: &[HeightComparison]) -> Option<BlurDiagnosis> {
+    let targets: Vec<profile_blur::ProfilePair<'_>> = rows
+        .iter()
+        .filter(|r| r.ratio >= 0.30 - 1e-9)
+        .map(|r| (r.simulated.as_slice(), r.measured.as_slice()))
+        .collect();
+    let sigma_mm = profile_blur::fit_blur(&targets)?;
+    let meeting: Vec<f64> = profile_blur::sigma_grid()
+        .filter(|&sigma| {
+            rows.iter()
+                .filter(|r| r.ratio >= 0.30 - 1e-9)
+                .all(|r| blurred_meets_targets(r, sigma))
+        })
+        .collect();
+    let sigma_meeting_targets = match (meeting.first(), meeting.last()) {
+        (Some(&lo), Some(&hi)) => Some([lo, hi]),
+        _ => None,
+    };
+    let rows = rows
+        .iter()
+        .map(|r| {
+            let blurred = profile_blur::gaussian_blur(&r.simulated, sigma_mm);
+            let peak_blurred = peak(&blurred).map(|p| p[1]);
+            let half_width_blurred = half_width(&blurred);
+            BlurRow {
+                ratio: r.ratio,
+                integral_measured: profile_blur::speed_integral(&r.measured, SPOUT_REGION_MM),
+                integral_simulated: profile_blur::speed_integral(&r.simulated, SPOUT_REGION_MM),
+                peak_error: relative(peak_blurred, r.peak_measured),
+                half_width_error: relative(half_width_blurred, r.half_width_measured),
+                blurred,
+                peak_blurred,
+                half_width_blurred,
+            }
+        })
+        .collect();
+    Some(BlurDiagnosis {
+        sigma_mm,
+        rows,
+        sigma_meeting_targets,
+    })
+}
+
+impl BlurRow {
+    /// (simulated − measured) / measured speed integral, −.
+    pub fn integral_error(&self) -> Option<f64> {
+        relative(self.integral_simulated, self.integral_measured)
+    }
+}
+
+/// The diagnosis as a markdown section (it follows the comparison table).
+pub fn diagnosis_markdown(d: &BlurDiagnosis) -> String {
+    let mut s = String::new();
+    let _ = writeln!(
+        s,
+        "\nDiagnosis (not a target): the speed integral ∫ v dx over |x| ≤ {SPOUT_REGION_MM} mm, \
+         which a sideways swing of the spout or a finite measuring window leaves unchanged, and \
+         the simulated profile blurred by the one Gaussian (σ = {:.2} mm) that fits the measured \
+         profiles at H/H0 ≥ 0.30 best (least squares; docs/validation.md). {}\n",
+        d.sigma_mm,
+        match d.sigma_meeting_targets {
+            Some([lo, hi]) => format!(
+                "Blurs of σ = {lo:.2} to {hi:.2} mm put the peak and the half-width within \
+                 target at every height ≥ 0.30."
+            ),
+            None => "No blur of σ ≤ 20 mm puts the peak and the half-width within target at \
+                     every height ≥ 0.30."
+                .to_string(),
+        }
+    );
+    let _ = writeln!(
+        s,
+        "| H/H0 | speed integral meas. (m²/s) | sim. (m²/s) | error | blurred peak (m/s) | \
+         peak error | within 20% | blurred half-width (mm) | error | within 25% |"
+    );
+    let _ = writeln!(s, "|{}", "---|".repeat(10));
+    for r in &d.rows {
+        let target = r.ratio >= 0.30 - 1e-9;
+        let _ = writeln!(
+            s,
+            "| {:.2} | {} | {} | {} | {} | {} | {} | {} | {} | {} |",
+            r.ratio,
+            opt(r.integral_measured, 4),
+            opt(r.integral_simulated, 4),
+            pct(r.integral_error()),
+            opt(r.peak_blurred, 3),
+            pct(r.peak_error),
+            if target {
+                verdict(r.peak_error.map(|e| e.abs() <= PEAK_TOLERANCE))
+            } else {
+                "(not a target)"
+            },
+            opt(r.half_width_blurred, 1),
+            pct(r.half_width_error),
+            verdict(r.half_width_error.map(|e| e.abs() <= HALF_WIDTH_TOLERANCE)),
+        );
+    }
+    s
+}
+
+/// One row per height of the diagnosis (empty = undefined).
+pub fn diagnosis_csv(d: &BlurDiagnosis) -> String {
+    let f = |v: Option<f64>| v.map_or(String::new(), |v| format!("{v:.6}"));
+    let mut s = String::from(
+        "h_over_h0,integral_measured_m2_per_s,integral_simulated_m2_per_s,integral_error,\
+         blur_sigma_mm,peak_blurred_m_per_s,peak_blurred_error,half_width_blurred_mm,\
+         half_width_blurred_error,sigma_meeting_targets_low_mm,sigma_meeting_targets_high_mm\n",
+    );
+    for r in &d.rows {
+        let _ = writeln!(
+            s,
+            "{:.2},{},{},{},{:.2},{},{},{},{},{},{}",
+            r.ratio,
+            f(r.integral_measured),
+            f(r.integral_simulated),
+            f(r.integral_error()),
+            d.sigma_mm,
+            f(r.peak_blurred),
+            f(r.peak_error),
+            f(r.half_width_blurred),
+            f(r.half_width_error),
+            f(d.sigma_meeting_targets.map(|r| r[0])),
+            f(d.sigma_meeting_targets.map(|r| r[1])),
+        );
+    }
+    s
+}
+
 /// `ratio,y_m,x_mm,kind,speed_m_per_s` rows: every measured and simulated point.
 pub fn comparison_csv(rows: &[HeightComparison]) -> String {
     let mut s = String::from("h_over_h0,y_m,x_mm,source,speed_m_per_s\n");
@@ -1283,7 +1462,13 @@ pub fn summary_csv(rows: &[HeightComparison]) -> String {
 
 /// Overlay chart of one height: measured points, the simulated depth
 /// average (blue line) and, if given, the simulated wall layer (green).
-pub fn height_svg(r: &HeightComparison, wall_layer: Option<&HeightComparison>) -> String {
+/// `blurred`: the depth average blurred by the diagnosis' σ (mm), drawn
+/// in orange.
+pub fn height_svg(
+    r: &HeightComparison,
+    wall_layer: Option<&HeightComparison>,
+    blurred: Option<(&[[f64; 2]], f64)>,
+) -> String {
     let mut series = vec![
         ChartSeries {
             points: &r.measured,
@@ -1296,6 +1481,16 @@ pub fn height_svg(r: &HeightComparison, wall_layer: Option<&HeightComparison>) -
             markers: false,
         },
     ];
+    if let Some((points, _)) = blurred {
+        series.push(ChartSeries {
+            points,
+            colour: "#ff7f0e",
+            markers: false,
+        });
+    }
+    let blur_note = blurred.map_or(String::new(), |(_, sigma)| {
+        format!("; orange: depth average blurred by σ = {sigma:.2} mm")
+    });
     let title = match wall_layer {
         Some(w) => {
             series.push(ChartSeries {
@@ -1304,12 +1499,12 @@ pub fn height_svg(r: &HeightComparison, wall_layer: Option<&HeightComparison>) -
                 markers: false,
             });
             format!(
-                "H/H0 = {:.2}: particle speed (red points: Yue et al. 2020 PIV; Spout: blue depth average, green wall layer)",
+                "H/H0 = {:.2}: particle speed (red points: Yue et al. 2020 PIV; Spout: blue depth average, green wall layer{blur_note})",
                 r.ratio
             )
         }
         None => format!(
-            "H/H0 = {:.2}: particle speed across the bed (points: Yue et al. 2020 PIV; line: Spout)",
+            "H/H0 = {:.2}: particle speed across the bed (points: Yue et al. 2020 PIV; line: Spout{blur_note})",
             r.ratio
         ),
     };
@@ -1329,23 +1524,33 @@ fn write_comparison(
 ) -> Result<()> {
     std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
     let layers = std::iter::once((Layer::Depth, rows)).chain(wall_layer.map(|w| (Layer::Wall, w)));
+    let mut depth_diagnosis = None;
     for (layer, rows) in layers {
         let suffix = layer.suffix();
+        let diagnosis = diagnose(rows);
         std::fs::write(
             out.join(format!("comparison{suffix}.csv")),
             comparison_csv(rows),
         )?;
-        std::fs::write(
-            out.join(format!("comparison{suffix}.md")),
-            comparison_markdown(rows, layer, result),
-        )?;
+        let mut table = comparison_markdown(rows, layer, result);
+        if let Some(d) = &diagnosis {
+            table.push_str(&diagnosis_markdown(d));
+            std::fs::write(out.join(format!("diagnosis{suffix}.csv")), diagnosis_csv(d))?;
+        }
+        std::fs::write(out.join(format!("comparison{suffix}.md")), table)?;
         std::fs::write(out.join(format!("summary{suffix}.csv")), summary_csv(rows))?;
+        if layer == Layer::Depth {
+            depth_diagnosis = diagnosis;
+        }
     }
     for (k, r) in rows.iter().enumerate() {
         let name = format!("profile_h{:03}.svg", (r.ratio * 100.0).round() as u32);
+        let blurred = depth_diagnosis
+            .as_ref()
+            .and_then(|d| d.rows.get(k).map(|b| (b.blurred.as_slice(), d.sigma_mm)));
         std::fs::write(
             out.join(name),
-            height_svg(r, wall_layer.and_then(|w| w.get(k))),
+            height_svg(r, wall_layer.and_then(|w| w.get(k)), blurred),
         )?;
     }
     Ok(())
@@ -1465,6 +1670,51 @@ pub fn variants_markdown(variants: &[Variant]) -> String {
     for v in variants {
         let cells: Vec<String> = v.rows.iter().map(|r| pct(r.half_width_error())).collect();
         let _ = writeln!(s, "| {} | {} |", v.name, cells.join(" | "));
+    }
+    let _ = writeln!(
+        s,
+        "\nDiagnosis (not a target): speed integral ∫ v dx over |x| ≤ {SPOUT_REGION_MM} mm \
+         against the measurement, per H/H0, and the σ of the Gaussian blur that fits the \
+         measured profiles at H/H0 ≥ 0.30 best, with the blurred profiles' peak and \
+         half-width errors at those heights:\n"
+    );
+    let targets: Vec<String> = HEIGHTS
+        .iter()
+        .filter(|h| **h >= 0.30 - 1e-9)
+        .map(|h| format!("{h:.2}"))
+        .collect();
+    let _ = writeln!(
+        s,
+        "| variant | {} | σ (mm) | blurred peak {} | blurred half-width {} | σ meeting both targets (mm) |",
+        heights.join(" | "),
+        targets.join(" / "),
+        targets.join(" / ")
+    );
+    let _ = writeln!(s, "|---|{}---|---|---|---|", "---|".repeat(HEIGHTS.len()));
+    for v in variants {
+        let Some(d) = diagnose(&v.rows) else {
+            continue;
+        };
+        let integral: Vec<String> = d.rows.iter().map(|r| pct(r.integral_error())).collect();
+        let at_targets = |f: fn(&BlurRow) -> Option<f64>| -> String {
+            d.rows
+                .iter()
+                .filter(|r| r.ratio >= 0.30 - 1e-9)
+                .map(|r| pct(f(r)))
+                .collect::<Vec<_>>()
+                .join(" / ")
+        };
+        let _ = writeln!(
+            s,
+            "| {} | {} | {:.2} | {} | {} | {} |",
+            v.name,
+            integral.join(" | "),
+            d.sigma_mm,
+            at_targets(|r| r.peak_error),
+            at_targets(|r| r.half_width_error),
+            d.sigma_meeting_targets
+                .map_or("none".to_string(), |[lo, hi]| format!("{lo:.2}–{hi:.2}"))
+        );
     }
     if let Some(base) = variants.first() {
         let _ = writeln!(
@@ -1700,6 +1950,91 @@ mod tests {
         let slower =
             relative_difference(&symmetrised(&left), &symmetrised(&at(5.0, 0.8))).expect("overlap");
         assert!((slower - 0.2 / 0.9).abs() < 1e-9, "{slower}");
+    }
+
+    /// A comparison row of `simulated` against `measured` (the figures
+    /// the diagnosis reads).
+    fn row(ratio: f64, simulated: Vec<[f64; 2]>, measured: Vec<[f64; 2]>) -> HeightComparison {
+        HeightComparison {
+            ratio,
+            y: ratio * H0,
+            peak_measured: peak(&measured).map(|p| p[1]),
+            peak_simulated: peak(&simulated).map(|p| p[1]),
+            half_width_measured: half_width(&measured),
+            half_width_simulated: half_width(&simulated),
+            rms: None,
+            annulus_measured: None,
+            annulus_simulated: None,
+            halves_peak: None,
+            halves_profile: None,
+            halves_symmetrised: None,
+            measured,
+            simulated,
+        }
+    }
+
+    /// A simulated spout 1.3–1.6× too fast and too narrow whose measurement is
+    /// the same profile blurred by 6 mm: the diagnosis finds σ = 6 mm, the
+    /// blurred peaks and half-widths within 3%, the speed integrals within
+    /// 3%; a spout with half the motion keeps a −50% integral whatever the blur.
+    #[test]
+    fn the_diagnosis_tells_a_concentrated_spout_from_a_slow_one() {
+        let on_cells = |peak: f64, s: f64| -> Vec<[f64; 2]> {
+            (0..56)
+                .map(|i| {
+                    let x = -137.5 + 5.0 * i as f64;
+                    [x, peak * (-0.5 * (x / s).powi(2)).exp()]
+                })
+                .collect()
+        };
+        let measure = |sim: &[[f64; 2]]| -> Vec<[f64; 2]> {
+            let b = profile_blur::gaussian_blur(sim, 6.0);
+            (0..=40)
+                .map(|i| {
+                    let x = -136.0 + 6.8 * i as f64;
+                    let k = b.partition_point(|p| p[0] < x).min(b.len() - 1);
+                    [x, b[k][1]]
+                })
+                .collect()
+        };
+        let sims: Vec<Vec<[f64; 2]>> = [(0.93, 5.5), (1.15, 5.0), (1.09, 6.0), (1.0, 7.0)]
+            .iter()
+            .map(|&(p, s)| on_cells(p, s))
+            .collect();
+        let rows: Vec<HeightComparison> = HEIGHTS[1..5]
+            .iter()
+            .zip(&sims)
+            .map(|(&h, sim)| row(h, sim.clone(), measure(sim)))
+            .collect();
+        assert!(rows.iter().all(|r| r.peak_error().expect("peaks") > 0.25));
+        let d = diagnose(&rows).expect("target heights");
+        assert!((d.sigma_mm - 6.0).abs() <= 0.5, "σ = {}", d.sigma_mm);
+        let [lo, hi] = d.sigma_meeting_targets.expect("σ = 6 mm meets them");
+        assert!(lo < 6.0 && 6.0 < hi && lo > 0.0, "{lo}–{hi}");
+        for r in &d.rows {
+            for e in [r.peak_error, r.half_width_error, r.integral_error()] {
+                assert!(e.expect("defined").abs() < 0.03, "{r:?}");
+            }
+        }
+        let table = diagnosis_markdown(&d);
+        assert!(
+            table.contains("| 0.30 |") && table.contains("σ = "),
+            "{table}"
+        );
+        let half: Vec<HeightComparison> = rows
+            .iter()
+            .map(|r| {
+                let slow = r.simulated.iter().map(|p| [p[0], 0.5 * p[1]]).collect();
+                row(r.ratio, slow, r.measured.clone())
+            })
+            .collect();
+        let d = diagnose(&half).expect("target heights");
+        assert_eq!(d.sigma_meeting_targets, None);
+        for r in &d.rows {
+            let e = r.integral_error().expect("defined");
+            assert!((e + 0.5).abs() < 0.03, "{e}");
+        }
+        assert!(diagnose(&rows[..0]).is_none());
     }
 
     #[test]
