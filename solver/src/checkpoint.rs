@@ -105,6 +105,22 @@ fn settling_inputs(case_json: &str) -> Result<serde_json::Value, CheckpointError
     }))
 }
 
+/// Whether two comparable case texts are the same case once both are read
+/// back as a [`Case`], which fills in the default of every field the text
+/// lacks: a checkpoint written before a case field existed (e.g.
+/// `physics.magnus_law`, 2026-12-17) then matches a case that leaves the
+/// field at its default, which is the behaviour that build had. Both sides
+/// go through the same parser and serializer, so equal values compare
+/// equal.
+fn same_after_defaults(a: &str, b: &str) -> Result<bool, CheckpointError> {
+    let read = |text: &str| -> Result<String, CheckpointError> {
+        let case: Case = serde_json::from_str(text)
+            .map_err(|e| CheckpointError::Encoding(format!("the case's JSON: {e}")))?;
+        comparable(&case)
+    };
+    Ok(read(a)? == read(b)?)
+}
+
 impl Checkpoint {
     /// The checkpoint of `sim` now.
     pub fn of(sim: &Simulation) -> Result<Checkpoint, CheckpointError> {
@@ -199,7 +215,7 @@ impl Checkpoint {
     /// resumed run can be given a longer duration).
     pub fn resume(self, scene: Scene) -> Result<Simulation, CheckpointError> {
         let (a, b) = (self.comparable_json.as_str(), comparable(&scene.case)?);
-        if a != b {
+        if a != b && !same_after_defaults(a, &b)? {
             let at = a
                 .bytes()
                 .zip(b.bytes())

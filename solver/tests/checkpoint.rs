@@ -437,6 +437,25 @@ fn a_checkpoint_refuses_another_case_and_foreign_bytes() {
         Err(CheckpointError::CaseMismatch(_)) => {}
         other => panic!("expected a case mismatch, got {:?}", other.err()),
     }
+    // A checkpoint of a build that had no `physics.magnus_law` yet (its
+    // case text lacks the field) resumes a case that leaves the field at
+    // its default, the behaviour that build had; a case that sets another
+    // law is refused.
+    let mut older = Checkpoint::from_bytes(&bytes).expect("decodes");
+    let field = "\"magnus_law\":\"oesterle_bui_dinh\",";
+    assert!(
+        older.comparable_json.contains(field),
+        "{}",
+        older.comparable_json
+    );
+    older.comparable_json = older.comparable_json.replace(field, "");
+    assert!(older.clone().resume(common::scene(case(0.02))).is_ok());
+    let mut loth = case(0.01);
+    loth["physics"]["magnus_law"] = json!("loth");
+    match older.resume(common::scene(loth)) {
+        Err(CheckpointError::CaseMismatch(_)) => {}
+        other => panic!("expected a case mismatch, got {:?}", other.err()),
+    }
     assert!(matches!(
         Checkpoint::from_bytes(b"not a checkpoint at all"),
         Err(CheckpointError::Magic)
