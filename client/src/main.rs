@@ -9,6 +9,7 @@ mod porosity_map;
 mod profile_blur;
 mod remote;
 mod scaling;
+mod spout_centre;
 mod stability;
 mod study;
 mod sweep;

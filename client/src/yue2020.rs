@@ -47,6 +47,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Instant;
 
 use crate::profile_blur;
+use crate::spout_centre::{self, SPOUT_CENTRE};
 use anyhow::{Context, Result, bail};
 use clap::Args;
 use spout_server::artifacts::{self, ChartSeries, Guide, chart_svg, chart_svg_with_guides};
@@ -158,6 +159,23 @@ pub fn run(args: &Yue2020Args) -> Result<()> {
     // The wall layer (slab runs of this build): what the PIV camera saw.
     let wall_layer = layer_averages(&value, Layer::Wall)?.map(|a| compare(&a, &measured));
     write_comparison(&args.out, &comparison, wall_layer.as_deref(), &value)?;
+    // The spout's centre per sample, if the run recorded it (this build on).
+    let centre_path = result_path.with_file_name(SPOUT_CENTRE);
+    if centre_path.exists() {
+        let text = std::fs::read_to_string(&centre_path)
+            .with_context(|| format!("reading {}", centre_path.display()))?;
+        let swings = spout_centre::swings(&spout_centre::parse(&text)?);
+        std::fs::write(
+            args.out.join("spout_swing.csv"),
+            spout_centre::swing_csv(&swings),
+        )?;
+        let table = spout_centre::swing_markdown(&swings);
+        let md = args.out.join("comparison.md");
+        let mut text = std::fs::read_to_string(&md)?;
+        text.push_str(&table);
+        std::fs::write(&md, text)?;
+        eprintln!("{table}");
+    }
     // The running averages the run wrote next to its result (this build on).
     let running_path = result_path.with_file_name(RUNNING_PROFILES);
     if running_path.exists() {
@@ -597,10 +615,73 @@ struct RunObserver {
     first_sample: Option<(Instant, f64)>,
     stop: Arc<AtomicBool>,
     error: Option<anyhow::Error>,
+    /// The spout's centre at each sample of the averaging window, appended
+    /// to RUN_DIR/spout_centre.csv.
+    centre_log: Option<CentreLog>,
+}
+
+/// Where and from when [`RunObserver`] records the spout's centre.
+struct CentreLog {
+    file: std::io::BufWriter<std::fs::File>,
+    /// Samples before this are not recorded, s (the averaging start).
+    start: f64,
+}
+
+impl CentreLog {
+    /// Opens RUN_DIR/spout_centre.csv for a case with averaging: appending
+    /// when the run continues (`resumed`: the simulation has run steps
+    /// since settling), else afresh.
+    fn open(run_dir: &Path, start: f64, resumed: bool) -> Result<CentreLog> {
+        let path = run_dir.join(SPOUT_CENTRE);
+        let fresh = !resumed || !path.exists();
+        let file = std::fs::OpenOptions::new()
+            .create(true)
+            .write(true)
+            .append(!fresh)
+            .truncate(fresh)
+            .open(&path)
+            .with_context(|| format!("opening {}", path.display()))?;
+        let mut file = std::io::BufWriter::new(file);
+        if fresh {
+            writeln!(file, "{}", spout_centre::HEADER)?;
+        }
+        Ok(CentreLog { file, start })
+    }
+
+    fn record(&mut self, sim: &Simulation, t: f64) -> std::io::Result<()> {
+        if t < self.start {
+            return Ok(());
+        }
+        let p = sim.particles();
+        let width = sim.scene().width;
+        let centres: Vec<(f64, Option<f64>)> = HEIGHTS
+            .iter()
+            .map(|&ratio| {
+                let c = spout_centre::centre(
+                    &p.position,
+                    &p.velocity,
+                    width,
+                    ratio * H0,
+                    spout_centre::BAND_M,
+                    SPOUT_REGION_MM,
+                );
+                (ratio, c)
+            })
+            .collect();
+        self.file
+            .write_all(spout_centre::lines(t, &centres).as_bytes())
+    }
 }
 
 impl RunObserver {
     fn write(&mut self, sim: &Simulation) {
+        // The centre log reaches at least as far as the checkpoint.
+        if let Some(log) = self.centre_log.as_mut()
+            && let Err(e) = log.file.flush()
+        {
+            eprintln!("spout centre log: {e}");
+            self.error = Some(anyhow::Error::from(e).context("writing the spout centre log"));
+        }
         let started = Instant::now();
         let written = Checkpoint::of(sim)
             .map_err(anyhow::Error::from)
@@ -636,6 +717,12 @@ impl Observer for RunObserver {
 
     fn sample(&mut self, sim: &Simulation, s: &Sample) -> Control {
         let (at0, t0) = *self.first_sample.get_or_insert((Instant::now(), s.t));
+        if let Some(log) = self.centre_log.as_mut()
+            && let Err(e) = log.record(sim, s.t)
+        {
+            self.error = Some(anyhow::Error::from(e).context("writing the spout centre log"));
+            return Control::Stop;
+        }
         let due = self
             .last_checkpoint
             .is_none_or(|at| at.elapsed().as_secs_f64() >= self.every_s);
@@ -751,6 +838,14 @@ fn simulate(args: &Yue2020Args) -> Result<bool> {
         first_sample: None,
         stop: stop_flag(),
         error: None,
+        centre_log: match &sim.scene().averaging {
+            Some(a) => Some(CentreLog::open(
+                &args.run_dir,
+                a.start,
+                sim.progress().is_some(),
+            )?),
+            None => None,
+        },
     };
     // A resumed run's first sample comes a sample interval later: the
     // checkpoint it came from is fresh, so count from now.

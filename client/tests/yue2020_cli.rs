@@ -181,8 +181,8 @@ fn the_comparison_recovers_a_known_peak_half_width_and_convergence() {
         );
         assert_eq!(
             svg.matches("<polyline").count(),
-            2,
-            "profile_h{h}.svg: depth average and wall layer"
+            3,
+            "profile_h{h}.svg: depth average, wall layer and the blurred depth average"
         );
     }
     let table = std::fs::read_to_string(out.join("comparison.md")).expect("table");
@@ -328,6 +328,32 @@ fn a_tiny_run_checkpoints_refuses_to_clobber_and_resumes() {
     );
     assert!(dir.join("out/summary.csv").exists());
     assert!(dir.join("out/summary_wall_layer.csv").exists());
+    // The spout's centre per sample: both sessions' samples (the first
+    // session's were kept on resume), six heights each, every (t, height)
+    // once after the reader drops the re-recorded ones; the swing table.
+    let centres = std::fs::read_to_string(run_dir.join("spout_centre.csv")).expect("centres");
+    let mut keys: Vec<(i64, String)> = centres
+        .lines()
+        .skip(1)
+        .map(|l| {
+            let f: Vec<&str> = l.split(',').collect();
+            assert_eq!(f.len(), 3, "{l}");
+            let t: f64 = f[0].parse().expect("time");
+            ((t * 1e6).round() as i64, f[1].to_string())
+        })
+        .collect();
+    keys.sort();
+    keys.dedup();
+    let times: std::collections::BTreeSet<i64> = keys.iter().map(|k| k.0).collect();
+    assert_eq!(keys.len(), 6 * times.len(), "six heights per sample");
+    assert_eq!(times.first(), Some(&0), "the first session's samples kept");
+    let last = *times.last().expect("samples");
+    assert!(
+        (last - 20_000).abs() <= 100,
+        "to the extended end: {last} µs"
+    );
+    assert_eq!(times.len(), 11, "samples every 2 ms over 0.02 s: {times:?}");
+    assert!(dir.join("out/spout_swing.csv").exists());
     // The running averages: for both layers and every height, windows from
     // the start of averaging growing to the whole window (its last row per
     // height is the whole window, relative change 0).
