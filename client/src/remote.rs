@@ -279,6 +279,11 @@ pub(crate) struct Api {
     http: reqwest::Client,
     /// For [`Api::get_patiently`]: a stall limit instead of a total one.
     patient: reqwest::Client,
+    /// Whether the server has answered this client at all: until it has,
+    /// an unreachable server is more likely a wrong `--server` than a
+    /// restart, and [`Api::get_patiently`] gives up after
+    /// [`FIRST_CONTACT_FOR`] instead of [`UNREACHABLE_FOR`].
+    answered: std::sync::atomic::AtomicBool,
 }
 
 impl Api {
@@ -302,11 +307,14 @@ impl Api {
             base,
             http,
             patient,
+            answered: std::sync::atomic::AtomicBool::new(false),
         })
     }
 
     /// A non-2xx answer as an error naming the server's code and field.
     async fn check(&self, response: reqwest::Response) -> Result<reqwest::Response> {
+        self.answered
+            .store(true, std::sync::atomic::Ordering::Relaxed);
         let status = response.status();
         if status.is_success() {
             return Ok(response);
@@ -502,19 +510,29 @@ impl Api {
                 Ok(body) => return Ok(body.to_vec()),
                 Err(e) => e,
             };
+            let patience = if self.answered.load(std::sync::atomic::Ordering::Relaxed) {
+                UNREACHABLE_FOR
+            } else {
+                FIRST_CONTACT_FOR
+            };
             let since = *unreachable_since.get_or_insert_with(|| {
                 eprintln!(
                     "the Spout server at {} does not answer ({e}); asking again for up to {} s",
                     self.base,
-                    UNREACHABLE_FOR.as_secs()
+                    patience.as_secs()
                 );
                 std::time::Instant::now()
             });
-            if since.elapsed() >= UNREACHABLE_FOR {
+            if since.elapsed() >= patience {
+                let hint = if patience == FIRST_CONTACT_FOR {
+                    " (it never answered: is it running, and is --server right?)"
+                } else {
+                    ""
+                };
                 return Err(anyhow::Error::new(e).context(format!(
-                    "the Spout server at {} stayed unreachable for {} s (GET {path})",
+                    "the Spout server at {} stayed unreachable for {} s (GET {path}){hint}",
                     self.base,
-                    UNREACHABLE_FOR.as_secs()
+                    patience.as_secs()
                 )));
             }
             tokio::time::sleep(RETRY).await;
@@ -571,8 +589,12 @@ impl Api {
 
 /// Longest pause between two reads of one answer of [`Api::get_patiently`].
 const STALL_TIMEOUT: Duration = Duration::from_secs(30);
-/// How long [`Api::get_patiently`] keeps asking an unreachable server.
+/// How long [`Api::get_patiently`] keeps asking an unreachable server
+/// that has answered this client before (a restart).
 const UNREACHABLE_FOR: Duration = Duration::from_secs(60);
+/// The same for a server that never answered (a wrong `--server`, or one
+/// not started yet).
+const FIRST_CONTACT_FOR: Duration = Duration::from_secs(5);
 /// Pause between its attempts.
 const RETRY: Duration = Duration::from_millis(500);
 
@@ -684,6 +706,27 @@ mod tests {
         let _ = std::fs::remove_dir_all(&out);
         let job = api.wait("x").await.expect("waits");
         assert_eq!(job["status"], "succeeded");
+    }
+
+    /// Nothing listens at the port and never did: the GET gives up after
+    /// the first-contact patience (5 s), not the minute a restart gets,
+    /// and says what to check.
+    #[tokio::test]
+    async fn a_server_that_never_answered_is_given_up_on_soon() {
+        let port = {
+            let l = std::net::TcpListener::bind("127.0.0.1:0").expect("bind");
+            l.local_addr().expect("addr").port()
+        };
+        let api = Api::new(&format!("http://127.0.0.1:{port}")).expect("url");
+        let started = std::time::Instant::now();
+        let e = api
+            .get_patiently("/v1/jobs/x")
+            .await
+            .expect_err("nothing there");
+        let waited = started.elapsed();
+        assert!(waited >= FIRST_CONTACT_FOR, "{waited:?}");
+        assert!(waited < UNREACHABLE_FOR / 2, "{waited:?}");
+        assert!(format!("{e:#}").contains("--server"), "{e:#}");
     }
 
     /// An answer with an error status is final: no retry.
