@@ -71,6 +71,13 @@ pub const PEAK_TOLERANCE: f64 = 0.20;
 pub const HALF_WIDTH_TOLERANCE: f64 = 0.25;
 pub const ANNULUS_LIMIT: f64 = 0.1;
 pub const HALVES_TOLERANCE: f64 = 0.10;
+/// The peak target applies at heights H/H0 ≥ this (issue 7).
+pub const LOWEST_TARGET_HEIGHT: f64 = 0.30;
+
+/// Whether the peak target applies at H/H0 = `ratio`.
+pub fn is_target_height(ratio: f64) -> bool {
+    ratio >= LOWEST_TARGET_HEIGHT - 1e-9
+}
 
 /// File in RUN_DIR holding the bed as settling left it (a checkpoint).
 pub const SETTLED_BED: &str = "settled.bin";
@@ -158,22 +165,30 @@ pub fn run(args: &Yue2020Args) -> Result<()> {
     let comparison = compare(&averages, &measured);
     // The wall layer (slab runs of this build): what the PIV camera saw.
     let wall_layer = layer_averages(&value, Layer::Wall)?.map(|a| compare(&a, &measured));
-    write_comparison(&args.out, &comparison, wall_layer.as_deref(), &value)?;
     // The spout's centre per sample, if the run recorded it (this build on).
     let centre_path = result_path.with_file_name(SPOUT_CENTRE);
-    if centre_path.exists() {
+    let swings = if centre_path.exists() {
         let text = std::fs::read_to_string(&centre_path)
             .with_context(|| format!("reading {}", centre_path.display()))?;
-        let swings = spout_centre::swings(&spout_centre::parse(&text)?);
+        Some(spout_centre::swings(&spout_centre::parse(&text)?))
+    } else {
+        None
+    };
+    let swing_table = swings.as_deref().map(spout_centre::swing_markdown);
+    write_comparison(
+        &args.out,
+        &comparison,
+        wall_layer.as_deref(),
+        &value,
+        swing_table.as_deref(),
+    )?;
+    if let Some(swings) = &swings {
         std::fs::write(
             args.out.join("spout_swing.csv"),
-            spout_centre::swing_csv(&swings),
+            spout_centre::swing_csv(swings),
         )?;
-        let table = spout_centre::swing_markdown(&swings);
-        let md = args.out.join("comparison.md");
-        let mut text = std::fs::read_to_string(&md)?;
-        text.push_str(&table);
-        std::fs::write(&md, text)?;
+    }
+    if let Some(table) = &swing_table {
         eprintln!("{table}");
     }
     // The running averages the run wrote next to its result (this build on).
@@ -1293,7 +1308,7 @@ pub fn comparison_markdown(
     );
     let _ = writeln!(s, "|{}", "---|".repeat(18));
     for r in rows {
-        let peak_ok = if r.ratio >= 0.30 - 1e-9 {
+        let peak_ok = if is_target_height(r.ratio) {
             r.peak_error().map(|e| e.abs() <= PEAK_TOLERANCE)
         } else {
             None
@@ -1306,7 +1321,7 @@ pub fn comparison_markdown(
             opt(r.peak_measured, 3),
             opt(r.peak_simulated, 3),
             pct(r.peak_error()),
-            if r.ratio < 0.30 - 1e-9 {
+            if !is_target_height(r.ratio) {
                 "(not a target)"
             } else {
                 verdict(peak_ok)
@@ -1381,14 +1396,14 @@ pub struct BlurRow {
 pub fn diagnose(rows: &[HeightComparison]) -> Option<BlurDiagnosis> {
     let targets: Vec<profile_blur::ProfilePair<'_>> = rows
         .iter()
-        .filter(|r| r.ratio >= 0.30 - 1e-9)
+        .filter(|r| is_target_height(r.ratio))
         .map(|r| (r.simulated.as_slice(), r.measured.as_slice()))
         .collect();
     let sigma_mm = profile_blur::fit_blur(&targets)?;
     let meeting: Vec<f64> = profile_blur::sigma_grid()
         .filter(|&sigma| {
             rows.iter()
-                .filter(|r| r.ratio >= 0.30 - 1e-9)
+                .filter(|r| is_target_height(r.ratio))
                 .all(|r| blurred_meets_targets(r, sigma))
         })
         .collect();
@@ -1455,7 +1470,7 @@ pub fn diagnosis_markdown(d: &BlurDiagnosis) -> String {
     );
     let _ = writeln!(s, "|{}", "---|".repeat(10));
     for r in &d.rows {
-        let target = r.ratio >= 0.30 - 1e-9;
+        let target = is_target_height(r.ratio);
         let _ = writeln!(
             s,
             "| {:.2} | {} | {} | {} | {} | {} | {} | {} | {} | {} |",
@@ -1611,11 +1626,13 @@ pub fn height_svg(
     )
 }
 
+/// `swing`: a section that ends the depth average's comparison.md.
 fn write_comparison(
     out: &Path,
     rows: &[HeightComparison],
     wall_layer: Option<&[HeightComparison]>,
     result: &serde_json::Value,
+    swing: Option<&str>,
 ) -> Result<()> {
     std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
     let layers = std::iter::once((Layer::Depth, rows)).chain(wall_layer.map(|w| (Layer::Wall, w)));
@@ -1631,6 +1648,9 @@ fn write_comparison(
         if let Some(d) = &diagnosis {
             table.push_str(&diagnosis_markdown(d));
             std::fs::write(out.join(format!("diagnosis{suffix}.csv")), diagnosis_csv(d))?;
+        }
+        if let (Layer::Depth, Some(swing)) = (layer, swing) {
+            table.push_str(swing);
         }
         std::fs::write(out.join(format!("comparison{suffix}.md")), table)?;
         std::fs::write(out.join(format!("summary{suffix}.csv")), summary_csv(rows))?;
@@ -1775,7 +1795,7 @@ pub fn variants_markdown(variants: &[Variant]) -> String {
     );
     let targets: Vec<String> = HEIGHTS
         .iter()
-        .filter(|h| **h >= 0.30 - 1e-9)
+        .filter(|h| is_target_height(**h))
         .map(|h| format!("{h:.2}"))
         .collect();
     let _ = writeln!(
@@ -1794,7 +1814,7 @@ pub fn variants_markdown(variants: &[Variant]) -> String {
         let at_targets = |f: fn(&BlurRow) -> Option<f64>| -> String {
             d.rows
                 .iter()
-                .filter(|r| r.ratio >= 0.30 - 1e-9)
+                .filter(|r| is_target_height(r.ratio))
                 .map(|r| pct(f(r)))
                 .collect::<Vec<_>>()
                 .join(" / ")
