@@ -31,7 +31,19 @@ pub const BLUR_STEP_MM: f64 = 0.5;
 pub const MAX_SIGMA_MM: f64 = 20.0;
 pub const SIGMA_STEP_MM: f64 = 0.25;
 
-/// Linear interpolation of sorted `[x, v]` points (the end values beyond them).
+/// Linear interpolation of sorted `[x, v]` points at `x` (`None` outside them).
+pub fn interpolate_within(points: &[[f64; 2]], x: f64) -> Option<f64> {
+    let k = points
+        .windows(2)
+        .position(|w| w[0][0] <= x && x <= w[1][0])?;
+    let (a, b) = (points[k], points[k + 1]);
+    if b[0] == a[0] {
+        return Some(a[1]);
+    }
+    Some(a[1] + (b[1] - a[1]) * (x - a[0]) / (b[0] - a[0]))
+}
+
+/// The same, held at the end values beyond the points.
 fn interpolate(points: &[[f64; 2]], x: f64) -> f64 {
     let (first, last) = (points[0], points[points.len() - 1]);
     if x <= first[0] {
@@ -40,12 +52,7 @@ fn interpolate(points: &[[f64; 2]], x: f64) -> f64 {
     if x >= last[0] {
         return last[1];
     }
-    let k = points.partition_point(|p| p[0] <= x).saturating_sub(1);
-    let (a, b) = (points[k], points[(k + 1).min(points.len() - 1)]);
-    if b[0] == a[0] {
-        return a[1];
-    }
-    a[1] + (b[1] - a[1]) * (x - a[0]) / (b[0] - a[0])
+    interpolate_within(points, x).unwrap_or(last[1])
 }
 
 /// ∫ v dx over |x| ≤ `half_range` (mm), m²/s; `None` for fewer than two points.

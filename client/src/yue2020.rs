@@ -1033,18 +1033,6 @@ pub fn parse_profile(text: &str) -> Result<Profile> {
     Ok(Profile { points })
 }
 
-/// Linear interpolation of sorted `[x, y]` points at `x` (`None` outside).
-fn interpolate(points: &[[f64; 2]], x: f64) -> Option<f64> {
-    let k = points
-        .windows(2)
-        .position(|w| w[0][0] <= x && x <= w[1][0])?;
-    let (a, b) = (points[k], points[k + 1]);
-    if b[0] == a[0] {
-        return Some(a[1]);
-    }
-    Some(a[1] + (b[1] - a[1]) * (x - a[0]) / (b[0] - a[0]))
-}
-
 /// Peak (x, speed) within |x| ≤ [`SPOUT_REGION_MM`].
 pub fn peak(points: &[[f64; 2]]) -> Option<[f64; 2]> {
     points
@@ -1085,7 +1073,7 @@ pub fn annulus_speed(points: &[[f64; 2]]) -> Option<f64> {
 pub fn rms_difference(simulated: &[[f64; 2]], measured: &[[f64; 2]]) -> Option<f64> {
     let d: Vec<f64> = measured
         .iter()
-        .filter_map(|m| interpolate(simulated, m[0]).map(|s| s - m[1]))
+        .filter_map(|m| profile_blur::interpolate_within(simulated, m[0]).map(|s| s - m[1]))
         .collect();
     (!d.is_empty()).then(|| (d.iter().map(|x| x * x).sum::<f64>() / d.len() as f64).sqrt())
 }
