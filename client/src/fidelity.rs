@@ -347,12 +347,7 @@ fn mean_std(values: impl Iterator<Item = Option<f64>>) -> (f64, f64, usize) {
     if n == 0 {
         return (f64::NAN, f64::NAN, 0);
     }
-    let m = v.iter().sum::<f64>() / n as f64;
-    let s = if n > 1 {
-        (v.iter().map(|x| (x - m).powi(2)).sum::<f64>() / (n - 1) as f64).sqrt()
-    } else {
-        0.0
-    };
+    let (m, s) = crate::stats::mean_and_sd(&v).unwrap_or((v[0], 0.0));
     (m, s, n)
 }
 

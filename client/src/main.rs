@@ -11,6 +11,7 @@ mod remote;
 mod scaling;
 mod spout_centre;
 mod stability;
+mod stats;
 mod study;
 mod sweep;
 mod yue2020;

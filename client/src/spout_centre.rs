@@ -128,19 +128,14 @@ pub fn swings(record: &Record) -> Vec<Swing> {
         .iter()
         .filter_map(|(&hundredths, series)| {
             let c: Vec<f64> = series.values().flatten().copied().collect();
-            if c.len() < 2 {
-                return None;
-            }
-            let n = c.len() as f64;
-            let mean = c.iter().sum::<f64>() / n;
-            let var = c.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / (n - 1.0);
+            let (mean, sd) = crate::stats::mean_and_sd(&c)?;
             Some(Swing {
                 ratio: hundredths as f64 / 100.0,
                 first: *series.keys().next()? as f64 * 1e-6,
                 last: *series.keys().next_back()? as f64 * 1e-6,
                 samples: c.len(),
                 mean_mm: mean,
-                sd_mm: var.sqrt(),
+                sd_mm: sd,
             })
         })
         .collect()

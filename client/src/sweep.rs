@@ -111,12 +111,7 @@ pub fn late_mixing(series: &[[f64; 2]]) -> Option<(f64, f64)> {
         .filter(|p| p[0] >= from)
         .map(|p| p[1])
         .collect();
-    if m.len() < 2 {
-        return None;
-    }
-    let mean = m.iter().sum::<f64>() / m.len() as f64;
-    let var = m.iter().map(|x| (x - mean) * (x - mean)).sum::<f64>() / (m.len() - 1) as f64;
-    Some((mean, var.sqrt()))
+    crate::stats::mean_and_sd(&m)
 }
 
 /// One point of the sweep (before seeds).
@@ -686,9 +681,7 @@ pub fn summarize(cases: &[PlannedCase], records: &[RunRecord], from: MeFrom) -> 
             .filter_map(|(_, r)| r.pressure_drop())
             .collect();
         let me_mean = mean(&me);
-        let me_spread = me_mean.filter(|_| me.len() >= 2).map(|m| {
-            (me.iter().map(|x| (x - m) * (x - m)).sum::<f64>() / (me.len() - 1) as f64).sqrt()
-        });
+        let me_spread = crate::stats::mean_and_sd(&me).map(|(_, sd)| sd);
         rows.push(SummaryRow {
             point: first.point,
             runs: group.len(),
