@@ -2,6 +2,7 @@
 //! relative velocity. A law is one small piece behind [`ContactModel`].
 
 use nalgebra::Vector3;
+use wide::f64x4;
 
 /// Damping ratio ζ of a linear spring–dashpot that rebounds with restitution
 /// `e` (−): ζ = −ln e / √(π² + ln² e) (e.g. Tsuji et al. 1992; Schäfer et al. 1996).
@@ -63,53 +64,69 @@ pub struct ContactForce {
 /// Contacts handled side by side by [`ContactModel::force_lanes`].
 pub const LANES: usize = 4;
 
-/// [`LANES`] contacts in struct-of-arrays form: lane `l` of every array is
-/// one contact (the arguments and results of [`ContactModel::force`]).
+/// One quantity of [`LANES`] contacts (one AVX register on x86-64-v3).
+pub type Lanes = f64x4;
+
+/// The pair parameters of [`LANES`] contacts (see [`PairParams`]).
 #[derive(Debug, Clone, Copy, Default, PartialEq)]
-pub struct ContactLanes {
-    /// Pair parameters of each lane (see [`PairParams`]).
-    pub kn: [f64; LANES],
-    pub eta_n: [f64; LANES],
-    pub kt: [f64; LANES],
-    pub eta_t: [f64; LANES],
-    pub mu: [f64; LANES],
-    /// Overlap, m.
-    pub overlap: [f64; LANES],
-    /// Unit normal from *i* to *j*, by component.
-    pub normal: [[f64; LANES]; 3],
-    /// Velocity of *i*'s contact point relative to *j*'s, m/s.
-    pub v_rel: [[f64; LANES]; 3],
-    /// Tangential spring, m: read, and updated in place.
-    pub spring: [[f64; LANES]; 3],
-    /// Result: total contact force on *i*, N.
-    pub force: [[f64; LANES]; 3],
-    /// Result: its tangential part, N.
-    pub tangential: [[f64; LANES]; 3],
+pub struct LaneParams {
+    /// k_n, N/m.
+    pub kn: Lanes,
+    /// η_n, kg/s.
+    pub eta_n: Lanes,
+    /// k_t, N/m.
+    pub kt: Lanes,
+    /// η_t, kg/s.
+    pub eta_t: Lanes,
+    /// μ, −.
+    pub mu: Lanes,
 }
 
-impl ContactLanes {
-    /// Every lane with the parameters `p`, the rest zero.
+impl LaneParams {
+    /// Every lane with the parameters `p`.
     #[inline(always)]
-    pub fn with_params(p: &PairParams) -> ContactLanes {
-        ContactLanes {
-            kn: [p.kn; LANES],
-            eta_n: [p.eta_n; LANES],
-            kt: [p.kt; LANES],
-            eta_t: [p.eta_t; LANES],
-            mu: [p.mu; LANES],
-            ..ContactLanes::default()
+    pub fn uniform(p: &PairParams) -> LaneParams {
+        LaneParams {
+            kn: Lanes::splat(p.kn),
+            eta_n: Lanes::splat(p.eta_n),
+            kt: Lanes::splat(p.kt),
+            eta_t: Lanes::splat(p.eta_t),
+            mu: Lanes::splat(p.mu),
         }
     }
 
-    /// Sets the pair parameters of lane `l`.
+    /// Lane `l` with the parameters `p[l]`.
     #[inline(always)]
-    pub fn set_params(&mut self, l: usize, p: &PairParams) {
-        self.kn[l] = p.kn;
-        self.eta_n[l] = p.eta_n;
-        self.kt[l] = p.kt;
-        self.eta_t[l] = p.eta_t;
-        self.mu[l] = p.mu;
+    pub fn per_lane(p: [&PairParams; LANES]) -> LaneParams {
+        let lanes = |f: fn(&PairParams) -> f64| Lanes::new(std::array::from_fn(|l| f(p[l])));
+        LaneParams {
+            kn: lanes(|p| p.kn),
+            eta_n: lanes(|p| p.eta_n),
+            kt: lanes(|p| p.kt),
+            eta_t: lanes(|p| p.eta_t),
+            mu: lanes(|p| p.mu),
+        }
     }
+}
+
+/// [`LANES`] contacts in struct-of-arrays form: lane `l` of every vector is
+/// one contact (the arguments and results of [`ContactModel::force`]).
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct ContactLanes {
+    /// Pair parameters of each lane.
+    pub params: LaneParams,
+    /// Overlap, m.
+    pub overlap: Lanes,
+    /// Unit normal from *i* to *j*, by component.
+    pub normal: [Lanes; 3],
+    /// Velocity of *i*'s contact point relative to *j*'s, m/s.
+    pub v_rel: [Lanes; 3],
+    /// Tangential spring, m: read, and updated in place.
+    pub spring: [Lanes; 3],
+    /// Result: total contact force on *i*, N.
+    pub force: [Lanes; 3],
+    /// Result: its tangential part, N.
+    pub tangential: [Lanes; 3],
 }
 
 /// A contact law. `normal` points from body *i* to body *j*; `v_rel` is the
@@ -131,29 +148,30 @@ pub trait ContactModel: Send + Sync {
     /// override it with the same arithmetic written across lanes.
     #[inline(always)]
     fn force_lanes(&self, c: &mut ContactLanes, dt: f64) {
+        let at = |x: &Lanes, l: usize| x.as_array()[l];
+        let v = |a: &[Lanes; 3], l: usize| Vector3::new(at(&a[0], l), at(&a[1], l), at(&a[2], l));
         for l in 0..LANES {
             let p = PairParams {
-                kn: c.kn[l],
-                eta_n: c.eta_n[l],
-                kt: c.kt[l],
-                eta_t: c.eta_t[l],
-                mu: c.mu[l],
+                kn: at(&c.params.kn, l),
+                eta_n: at(&c.params.eta_n, l),
+                kt: at(&c.params.kt, l),
+                eta_t: at(&c.params.eta_t, l),
+                mu: at(&c.params.mu, l),
                 contact_time: 0.0,
             };
-            let v = |a: &[[f64; LANES]; 3]| Vector3::new(a[0][l], a[1][l], a[2][l]);
-            let mut spring = v(&c.spring);
+            let mut spring = v(&c.spring, l);
             let f = self.force(
                 &p,
-                c.overlap[l],
-                &v(&c.normal),
-                &v(&c.v_rel),
+                at(&c.overlap, l),
+                &v(&c.normal, l),
+                &v(&c.v_rel, l),
                 &mut spring,
                 dt,
             );
             for a in 0..3 {
-                c.spring[a][l] = spring[a];
-                c.force[a][l] = f.force[a];
-                c.tangential[a][l] = f.tangential[a];
+                c.spring[a].as_mut_array()[l] = spring[a];
+                c.force[a].as_mut_array()[l] = f.force[a];
+                c.tangential[a].as_mut_array()[l] = f.tangential[a];
             }
         }
     }
@@ -205,62 +223,49 @@ impl ContactModel for LinearSpringDashpot {
         }
     }
 
-    /// The same law across lanes, the Coulomb cap as a select instead of a
-    /// branch (a scale of exactly 1 where the cap is not reached), so the
-    /// compiler keeps all lanes in one vector register per quantity.
+    /// The same law across lanes, operation for operation (so each lane is
+    /// bit-identical to [`LinearSpringDashpot::force`]), the Coulomb cap as
+    /// a select instead of a branch (a scale of exactly 1 where the cap is
+    /// not reached).
     #[inline(always)]
     fn force_lanes(&self, c: &mut ContactLanes, dt: f64) {
         let [nx, ny, nz] = c.normal;
         let [vx, vy, vz] = c.v_rel;
         let [sx, sy, sz] = c.spring;
-        let mut fn_mag = [0.0; LANES];
-        let mut ft = [[0.0; LANES]; 3];
-        let mut s = [[0.0; LANES]; 3];
-        let mut ft2 = [0.0; LANES];
-        let mut limit = [0.0; LANES];
-        for l in 0..LANES {
-            // v_n = v_rel · n; F_n = k_n δ + η_n v_n (magnitude along −n).
-            let vn = vx[l] * nx[l] + vy[l] * ny[l] + vz[l] * nz[l];
-            fn_mag[l] = c.kn[l] * c.overlap[l] + c.eta_n[l] * vn;
-            // v_t = v_rel − v_n n.
-            let t = [vx[l] - nx[l] * vn, vy[l] - ny[l] * vn, vz[l] - nz[l] * vn];
-            // δ_t rotated into the tangent plane, plus v_t dt.
-            let sn = sx[l] * nx[l] + sy[l] * ny[l] + sz[l] * nz[l];
-            s[0][l] = sx[l] - nx[l] * sn + t[0] * dt;
-            s[1][l] = sy[l] - ny[l] * sn + t[1] * dt;
-            s[2][l] = sz[l] - nz[l] * sn + t[2] * dt;
-            // F_t = −k_t δ_t − η_t v_t.
-            for a in 0..3 {
-                ft[a][l] = -(s[a][l] * c.kt[l]) - t[a] * c.eta_t[l];
-            }
-            limit[l] = c.mu[l] * fn_mag[l].max(0.0);
-            ft2[l] = ft[0][l] * ft[0][l] + ft[1][l] * ft[1][l] + ft[2][l] * ft[2][l];
-        }
+        let p = &c.params;
+        let dt = Lanes::splat(dt);
+        // v_n = v_rel · n; F_n = k_n δ + η_n v_n (magnitude along −n).
+        let vn = vx * nx + vy * ny + vz * nz;
+        let fn_mag = p.kn * c.overlap + p.eta_n * vn;
+        // v_t = v_rel − v_n n.
+        let t = [vx - nx * vn, vy - ny * vn, vz - nz * vn];
+        // δ_t rotated into the tangent plane, plus v_t dt.
+        let sn = sx * nx + sy * ny + sz * nz;
+        let mut s = [
+            sx - nx * sn + t[0] * dt,
+            sy - ny * sn + t[1] * dt,
+            sz - nz * sn + t[2] * dt,
+        ];
+        // F_t = −k_t δ_t − η_t v_t.
+        let mut ft: [Lanes; 3] = std::array::from_fn(|a| -(s[a] * p.kt) - t[a] * p.eta_t);
+        let limit = p.mu * fn_mag.max(Lanes::ZERO);
+        let ft2 = ft[0] * ft[0] + ft[1] * ft[1] + ft[2] * ft[2];
         // The Coulomb cap |F_t| ≤ μ max(F_n, 0), with the spring reset to
         // −F_t/k_t: sliding contacts are the exception in a dense bed, so
-        // its divisions run only for a group that has one.
-        let capped: [bool; LANES] = std::array::from_fn(|l| ft2[l] > limit[l] * limit[l]);
-        if capped.iter().any(|&x| x) {
-            for l in 0..LANES {
-                let scale = if capped[l] && ft2[l] > 0.0 {
-                    limit[l] / ft2[l].sqrt()
-                } else {
-                    1.0
-                };
-                let reset = capped[l] && c.kt[l] > 0.0;
-                for a in 0..3 {
-                    ft[a][l] *= scale;
-                    if reset {
-                        s[a][l] = -ft[a][l] / c.kt[l];
-                    }
-                }
+        // its division and square root run only for a group that has one.
+        let capped = ft2.simd_gt(limit * limit);
+        if capped.any() {
+            let slides = capped & ft2.simd_gt(Lanes::ZERO);
+            let scale = slides.select(limit / ft2.sqrt(), Lanes::ONE);
+            let reset = capped & p.kt.simd_gt(Lanes::ZERO);
+            for a in 0..3 {
+                ft[a] *= scale;
+                s[a] = reset.select(-ft[a] / p.kt, s[a]);
             }
         }
-        for a in 0..3 {
-            c.spring[a] = s[a];
-            c.tangential[a] = ft[a];
-            c.force[a] = std::array::from_fn(|l| ft[a][l] - c.normal[a][l] * fn_mag[l]);
-        }
+        c.force = std::array::from_fn(|a| ft[a] - c.normal[a] * fn_mag);
+        c.spring = s;
+        c.tangential = ft;
     }
 }
 
@@ -285,46 +290,36 @@ mod tests {
         }
     }
 
-    /// The lane-wise law agrees with the scalar one to round-off, in the
-    /// sliding (capped) and the sticking regime.
+    /// The lane-wise law gives bit for bit what the scalar one gives, in
+    /// the sliding (capped) and the sticking regime.
     #[test]
     fn lanes_match_the_scalar_law() {
         let p = PairParams::new(5000.0, 2.0 / 7.0, 0.9, 0.3, 1e-5);
-        let mut c = ContactLanes::default();
+        let mut c = ContactLanes {
+            params: LaneParams::uniform(&p),
+            ..ContactLanes::default()
+        };
+        let mut set = |x: &mut Lanes, l: usize, v: f64| x.as_mut_array()[l] = v;
         for l in 0..LANES {
-            c.set_params(l, &p);
             let t = l as f64;
-            c.overlap[l] = 1e-5 * (1.0 + t);
+            set(&mut c.overlap, l, 1e-5 * (1.0 + t));
             let n = Vector3::new(0.3 + 0.1 * t, -0.5, 0.7 - 0.2 * t).normalize();
             for a in 0..3 {
-                c.normal[a][l] = n[a];
-                c.v_rel[a][l] = [0.01, -0.2 * t, 0.05][a];
-                c.spring[a][l] = [1e-6, 2e-6 * t, -3e-5 * (t - 1.5)][a];
+                set(&mut c.normal[a], l, n[a]);
+                set(&mut c.v_rel[a], l, [0.01, -0.2 * t, 0.05][a]);
+                set(&mut c.spring[a], l, [1e-6, 2e-6 * t, -3e-5 * (t - 1.5)][a]);
             }
         }
         let mut lanes = c;
         LinearSpringDashpot.force_lanes(&mut lanes, 1e-5);
         let mut scalar = c;
         Scalar.force_lanes(&mut scalar, 1e-5);
-        let close = |a: &[[f64; LANES]; 3], b: &[[f64; LANES]; 3]| {
-            for l in 0..LANES {
-                for k in 0..3 {
-                    let scale = a[0][l].abs() + a[1][l].abs() + a[2][l].abs();
-                    assert!((a[k][l] - b[k][l]).abs() <= 1e-14 * scale, "{a:?} vs {b:?}");
-                }
-            }
-        };
+        let at = |x: &[Lanes; 3], l: usize| Vector3::from_fn(|a, _| x[a].as_array()[l]);
         // Both regimes occur among the lanes: |F_t| = μ F_n (sliding) and below.
         let sliding = (0..LANES)
             .filter(|&l| {
-                let ft = Vector3::new(
-                    lanes.tangential[0][l],
-                    lanes.tangential[1][l],
-                    lanes.tangential[2][l],
-                );
-                let fn_mag = -(0..3)
-                    .map(|a| (lanes.force[a][l] - lanes.tangential[a][l]) * c.normal[a][l])
-                    .sum::<f64>();
+                let ft = at(&lanes.tangential, l);
+                let fn_mag = -(at(&lanes.force, l) - ft).dot(&at(&c.normal, l));
                 (ft.norm() - p.mu * fn_mag).abs() < 1e-9 * ft.norm()
             })
             .count();
@@ -332,8 +327,9 @@ mod tests {
             sliding > 0 && sliding < LANES,
             "{sliding} of {LANES} lanes slide"
         );
-        close(&lanes.force, &scalar.force);
-        close(&lanes.tangential, &scalar.tangential);
-        close(&lanes.spring, &scalar.spring);
+        let bits = |x: &[Lanes; 3]| x.map(|v| v.to_array().map(f64::to_bits));
+        assert_eq!(bits(&lanes.force), bits(&scalar.force));
+        assert_eq!(bits(&lanes.tangential), bits(&scalar.tangential));
+        assert_eq!(bits(&lanes.spring), bits(&scalar.spring));
     }
 }

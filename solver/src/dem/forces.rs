@@ -19,7 +19,7 @@
 use nalgebra::Vector3;
 use rayon::prelude::*;
 
-use crate::dem::contact::{ContactLanes, ContactModel, LANES};
+use crate::dem::contact::{ContactLanes, ContactModel, LANES, LaneParams, Lanes};
 use crate::dem::neighbours::{Accumulator, NeighbourList, ROW_BLOCK, RowBlock};
 use crate::dem::particles::{ContactBody, Particles, WALLS};
 use crate::scene::ContactTable;
@@ -89,16 +89,10 @@ fn blocks<M: ContactModel>(
     }
 }
 
-/// The 4×4 transpose: `out[c][l] = rows[l][c]` (rows of lanes → lanes of a quantity).
+/// Four rows of four into four lanes of four: `out[c]` holds `rows[l][c]` in lane `l`.
 #[inline(always)]
-fn transpose(rows: [[f64; LANES]; LANES]) -> [[f64; LANES]; LANES] {
-    std::array::from_fn(|c| std::array::from_fn(|l| rows[l][c]))
-}
-
-/// One value per lane.
-#[inline(always)]
-fn lanes(f: impl Fn(usize) -> f64) -> [f64; LANES] {
-    std::array::from_fn(f)
+fn transpose(rows: [[f64; LANES]; LANES]) -> [Lanes; LANES] {
+    Lanes::transpose(rows.map(Lanes::new))
 }
 
 /// One block of rows; `spring` holds the springs of its pairs.
@@ -117,16 +111,22 @@ fn block<M: ContactModel>(
     std::mem::swap(&mut blk.touch_pair, &mut blk.touch_prev);
     let before = std::mem::replace(&mut blk.touching, 0);
     let mut count = 0;
+    let (touch_pair, touch_row) = (&mut blk.touch_pair, &mut blk.touch_row);
     for i in r0..r1 {
-        let bi = &body[i];
-        let (xi, ri) = (bi.position, bi.radius);
+        let [xi, yi, zi, ri] = body[i].rows()[0];
         let (k0, k1) = (input.start[i] as usize, input.start[i + 1] as usize);
         for (k, &j) in (k0..k1).zip(input.neighbour[k0..k1].iter()) {
-            let bj = &body[j as usize];
-            let reach = ri + bj.radius;
-            let apart = (bj.position - xi).norm_squared() >= reach * reach;
-            blk.touch_pair[count] = k as u32;
-            blk.touch_row[count] = i as u32;
+            debug_assert!((j as usize) < body.len() && count < touch_pair.len() - 1);
+            // SAFETY: the list holds particle slots only (j < n), and
+            // `count` ≤ the block's pairs < the touch lists' length.
+            let [xj, yj, zj, rj] = unsafe { body.get_unchecked(j as usize) }.rows()[0];
+            let reach = ri + rj;
+            let (dx, dy, dz) = (xj - xi, yj - yi, zj - zi);
+            let apart = dx * dx + dy * dy + dz * dz >= reach * reach;
+            unsafe {
+                *touch_pair.get_unchecked_mut(count) = k as u32;
+                *touch_row.get_unchecked_mut(count) = i as u32;
+            }
             count += (!apart) as usize;
         }
     }
@@ -151,7 +151,9 @@ fn block<M: ContactModel>(
     }
     let mut violation = None;
     // One species: every lane has the same parameters.
-    let uniform = (input.table.pairs.len() == 1).then(|| &input.table.pairs[0]);
+    let uniform =
+        (input.table.pairs.len() == 1).then(|| LaneParams::uniform(&input.table.pairs[0]));
+    let dt = input.dt;
     let mut g = 0;
     while g < count {
         let valid = (count - g).min(LANES);
@@ -164,78 +166,91 @@ fn block<M: ContactModel>(
             row[l] = blk.touch_row[m] as usize;
             other[l] = input.neighbour[pair[l]] as usize;
         }
+        debug_assert!(other.iter().chain(&row).all(|&j| j < body.len()));
+        debug_assert!(pair.iter().all(|&k| k >= base && k - base < spring.len()));
         // Gather the two bodies of every lane: each body row is one 4-wide
         // load, and a 4×4 transpose turns four rows into per-quantity lanes.
-        let bi: [&ContactBody; LANES] = std::array::from_fn(|l| &body[row[l]]);
-        let bj: [&ContactBody; LANES] = std::array::from_fn(|l| &body[other[l]]);
-        let [xi, yi, zi, ri] = transpose(std::array::from_fn(|l| bi[l].position_radius()));
-        let [xj, yj, zj, rj] = transpose(std::array::from_fn(|l| bj[l].position_radius()));
-        let [vxi, vyi, vzi, _] = transpose(std::array::from_fn(|l| bi[l].velocity_row()));
-        let [vxj, vyj, vzj, _] = transpose(std::array::from_fn(|l| bj[l].velocity_row()));
-        let [wxi, wyi, wzi, _] = transpose(std::array::from_fn(|l| bi[l].angular_velocity_row()));
-        let [wxj, wyj, wzj, _] = transpose(std::array::from_fn(|l| bj[l].angular_velocity_row()));
-        let [sx, sy, sz, _] = transpose(std::array::from_fn(|l| {
-            let s = &spring[pair[l] - base];
+        // SAFETY: rows and partners are particle slots (< n), pairs are the block's own.
+        let bi: [&ContactBody; LANES] = row.map(|i| unsafe { body.get_unchecked(i) });
+        let bj: [&ContactBody; LANES] = other.map(|j| unsafe { body.get_unchecked(j) });
+        let [xi, yi, zi, ri] = transpose(bi.map(|b| b.rows()[0]));
+        let [xj, yj, zj, rj] = transpose(bj.map(|b| b.rows()[0]));
+        let [vxi, vyi, vzi, _] = transpose(bi.map(|b| b.rows()[1]));
+        let [vxj, vyj, vzj, _] = transpose(bj.map(|b| b.rows()[1]));
+        let [wxi, wyi, wzi, _] = transpose(bi.map(|b| b.rows()[2]));
+        let [wxj, wyj, wzj, _] = transpose(bj.map(|b| b.rows()[2]));
+        let [sx, sy, sz, _] = transpose(pair.map(|k| {
+            let s = unsafe { spring.get_unchecked(k - base) };
             [s.x, s.y, s.z, 0.0]
         }));
         // n = d/|d|, δ = r_i + r_j − |d|; v_rel = v_i − v_j + (ω_i r_i + ω_j r_j) × n.
-        let (dx, dy, dz) = (
-            lanes(|l| xj[l] - xi[l]),
-            lanes(|l| yj[l] - yi[l]),
-            lanes(|l| zj[l] - zi[l]),
-        );
-        let dist = lanes(|l| (dx[l] * dx[l] + dy[l] * dy[l] + dz[l] * dz[l]).sqrt());
-        let inv = lanes(|l| 1.0 / dist[l]);
-        let (nx, ny, nz) = (
-            lanes(|l| dx[l] * inv[l]),
-            lanes(|l| dy[l] * inv[l]),
-            lanes(|l| dz[l] * inv[l]),
-        );
+        let (dx, dy, dz) = (xj - xi, yj - yi, zj - zi);
+        let dist = (dx * dx + dy * dy + dz * dz).sqrt();
+        let inv = Lanes::ONE / dist;
+        let (nx, ny, nz) = (dx * inv, dy * inv, dz * inv);
         let (ox, oy, oz) = (
-            lanes(|l| wxi[l] * ri[l] + wxj[l] * rj[l]),
-            lanes(|l| wyi[l] * ri[l] + wyj[l] * rj[l]),
-            lanes(|l| wzi[l] * ri[l] + wzj[l] * rj[l]),
+            wxi * ri + wxj * rj,
+            wyi * ri + wyj * rj,
+            wzi * ri + wzj * rj,
         );
+        let params = match &uniform {
+            Some(params) => *params,
+            None => LaneParams::per_lane(std::array::from_fn(|l| {
+                input.table.pair(bi[l].species as u8, bj[l].species as u8)
+            })),
+        };
+        let zero = [Lanes::ZERO; 3];
         let mut c = ContactLanes {
-            overlap: lanes(|l| ri[l] + rj[l] - dist[l]),
+            params,
+            overlap: ri + rj - dist,
             normal: [nx, ny, nz],
             v_rel: [
-                lanes(|l| vxi[l] - vxj[l] + (oy[l] * nz[l] - oz[l] * ny[l])),
-                lanes(|l| vyi[l] - vyj[l] + (oz[l] * nx[l] - ox[l] * nz[l])),
-                lanes(|l| vzi[l] - vzj[l] + (ox[l] * ny[l] - oy[l] * nx[l])),
+                vxi - vxj + (oy * nz - oz * ny),
+                vyi - vyj + (oz * nx - ox * nz),
+                vzi - vzj + (ox * ny - oy * nx),
             ],
             spring: [sx, sy, sz],
-            ..match uniform {
-                Some(p) => ContactLanes::with_params(p),
-                None => {
-                    let mut c = ContactLanes::default();
-                    for l in 0..LANES {
-                        let p = input.table.pair(bi[l].species as u8, bj[l].species as u8);
-                        c.set_params(l, p);
-                    }
-                    c
-                }
-            }
+            force: zero,
+            tangential: zero,
         };
-        input.model.force_lanes(&mut c, input.dt);
-        // Sums in pair order: +F on i, −F on j; torque r (n × F_t) on both.
+        input.model.force_lanes(&mut c, dt);
+        // Torque r (n × F_t) on both bodies (n × F_t as nalgebra's cross).
+        let [fx, fy, fz] = c.force;
+        let [tx, ty, tz] = c.tangential;
+        let twist = [ny * tz - nz * ty, nz * tx - nx * tz, nx * ty - ny * tx];
+        let (ti, tj) = (twist.map(|t| t * ri), twist.map(|t| t * rj));
+        // Back to one row per lane: (F, T_i.x), (−F, T_j.x), (T_i.yz, T_j.yz), spring.
+        let on_i = Lanes::transpose([fx, fy, fz, ti[0]]).map(Lanes::to_array);
+        let on_j = Lanes::transpose([-fx, -fy, -fz, tj[0]]).map(Lanes::to_array);
+        let yz = Lanes::transpose([ti[1], ti[2], tj[1], tj[2]]).map(Lanes::to_array);
+        let new_spring = Lanes::transpose([c.spring[0], c.spring[1], c.spring[2], Lanes::ZERO])
+            .map(Lanes::to_array);
+        // Sums in pair order: +F on i, −F on j (a − b is a + (−b) exactly).
+        debug_assert!(
+            row.iter()
+                .chain(&other)
+                .all(|&j| j >= r0 && j - r0 < blk.acc.len())
+        );
         for l in 0..valid {
-            let n = Vector3::new(c.normal[0][l], c.normal[1][l], c.normal[2][l]);
-            let f = Vector3::new(c.force[0][l], c.force[1][l], c.force[2][l]);
-            let ft = Vector3::new(c.tangential[0][l], c.tangential[1][l], c.tangential[2][l]);
-            let twist = n.cross(&ft);
-            spring[pair[l] - base] = Vector3::new(c.spring[0][l], c.spring[1][l], c.spring[2][l]);
-            let ai = &mut blk.acc[row[l] - r0];
-            ai.force += f;
-            ai.torque += twist * ri[l];
-            let aj = &mut blk.acc[other[l] - r0];
-            aj.force -= f;
-            aj.torque += twist * rj[l];
-            let limit = MAX_OVERLAP * 2.0 * ri[l].min(rj[l]);
-            if c.overlap[l] > limit && violation.is_none() {
-                let ratio = c.overlap[l] / (2.0 * ri[l].min(rj[l]));
-                violation = Some((row[l] as u32, other[l] as u32, ratio));
+            let [sx, sy, sz, _] = new_spring[l];
+            // SAFETY: as for the gather; the accumulators reach every
+            // partner of the block's pairs (built so in `NeighbourList::build`).
+            unsafe {
+                *spring.get_unchecked_mut(pair[l] - base) = Vector3::new(sx, sy, sz);
+                let ai = blk.acc.get_unchecked_mut(row[l] - r0);
+                ai.add(on_i[l], [yz[l][0], yz[l][1]]);
+                let aj = blk.acc.get_unchecked_mut(other[l] - r0);
+                aj.add(on_j[l], [yz[l][2], yz[l][3]]);
             }
+        }
+        // The overlap guard, one comparison for the group.
+        let smaller = ri.min(rj);
+        let deep = c.overlap.simd_gt(Lanes::splat(MAX_OVERLAP * 2.0) * smaller);
+        let deep = deep.to_bitmask() & ((1u32 << valid) - 1);
+        if deep != 0 && violation.is_none() {
+            let l = deep.trailing_zeros() as usize;
+            let ratio = c.overlap.as_array()[l] / (2.0 * smaller.as_array()[l]);
+            violation = Some((row[l] as u32, other[l] as u32, ratio));
         }
         g += LANES;
     }

@@ -35,6 +35,17 @@ impl Accumulator {
         force: Vector3::new(0.0, 0.0, 0.0),
         torque: Vector3::new(0.0, 0.0, 0.0),
     };
+
+    /// Adds `[F_x, F_y, F_z, T_x]` and `[T_y, T_z]` (N, N·m), component by component.
+    #[inline(always)]
+    pub fn add(&mut self, force_tx: [f64; 4], tyz: [f64; 2]) {
+        self.force.x += force_tx[0];
+        self.force.y += force_tx[1];
+        self.force.z += force_tx[2];
+        self.torque.x += force_tx[3];
+        self.torque.y += tyz[0];
+        self.torque.z += tyz[1];
+    }
 }
 
 /// The pair-loop state of one block of rows `r0..r1` (the pairs whose first

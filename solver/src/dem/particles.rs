@@ -8,7 +8,8 @@ use nalgebra::Vector3;
 pub const WALLS: usize = 6;
 
 /// The state of one particle as the contact loops see it during a step,
-/// packed so that visiting a neighbour touches two cache lines, not five.
+/// packed so that visiting a neighbour touches two cache lines, not five,
+/// as three rows of four values (see [`ContactBody::rows`]).
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 #[repr(C, align(32))]
 pub struct ContactBody {
@@ -21,33 +22,45 @@ pub struct ContactBody {
     pub velocity: Vector3<f64>,
     /// Species index.
     pub species: u32,
+    /// Fills the second row (always 0; not stored in checkpoints).
+    #[serde(skip)]
+    pad_species: u32,
     /// Trial angular velocity (prediction of ω(t+dt)), rad/s.
     pub angular_velocity: Vector3<f64>,
+    /// Fills the third row (always 0; not stored in checkpoints).
+    #[serde(skip)]
+    pad_angular: f64,
 }
 
+// `rows` reads the record as twelve f64: it must have exactly this layout.
+const _: () = {
+    use std::mem::{align_of, offset_of, size_of};
+    assert!(size_of::<ContactBody>() == 96 && align_of::<ContactBody>() == 32);
+    assert!(offset_of!(ContactBody, radius) == 24);
+    assert!(offset_of!(ContactBody, velocity) == 32);
+    assert!(offset_of!(ContactBody, species) == 56);
+    assert!(offset_of!(ContactBody, pad_species) == 60);
+    assert!(offset_of!(ContactBody, angular_velocity) == 64);
+    assert!(offset_of!(ContactBody, pad_angular) == 88);
+};
+
 impl ContactBody {
+    /// The record as three aligned rows of four: `[x, y, z, r]` (m),
+    /// `[v_x, v_y, v_z, ·]` (m/s; the last value holds the species' bits,
+    /// not a number) and `[ω_x, ω_y, ω_z, 0]` (rad/s), each one 32-byte load.
+    #[inline(always)]
+    pub fn rows(&self) -> &[[f64; 4]; 3] {
+        // SAFETY: `ContactBody` is `repr(C)`, 96 bytes, aligned to 32 (more
+        // than f64 needs), and its fields fill it without padding bytes (the
+        // assertions above), so all 96 bytes are initialised; every bit
+        // pattern is a valid f64.
+        unsafe { &*(self as *const ContactBody).cast::<[[f64; 4]; 3]>() }
+    }
+
     /// `[x, y, z, radius]`, m (one aligned 32-byte row).
     #[inline(always)]
     pub fn position_radius(&self) -> [f64; 4] {
-        [
-            self.position.x,
-            self.position.y,
-            self.position.z,
-            self.radius,
-        ]
-    }
-
-    /// `[v_x, v_y, v_z, 0]`, m/s.
-    #[inline(always)]
-    pub fn velocity_row(&self) -> [f64; 4] {
-        [self.velocity.x, self.velocity.y, self.velocity.z, 0.0]
-    }
-
-    /// `[ω_x, ω_y, ω_z, 0]`, rad/s.
-    #[inline(always)]
-    pub fn angular_velocity_row(&self) -> [f64; 4] {
-        let w = &self.angular_velocity;
-        [w.x, w.y, w.z, 0.0]
+        self.rows()[0]
     }
 
     pub fn new(
@@ -62,7 +75,9 @@ impl ContactBody {
             radius,
             velocity,
             species: species as u32,
+            pad_species: 0,
             angular_velocity,
+            pad_angular: 0.0,
         }
     }
 }
