@@ -299,7 +299,7 @@ mod tests {
             params: LaneParams::uniform(&p),
             ..ContactLanes::default()
         };
-        let mut set = |x: &mut Lanes, l: usize, v: f64| x.as_mut_array()[l] = v;
+        let set = |x: &mut Lanes, l: usize, v: f64| x.as_mut_array()[l] = v;
         for l in 0..LANES {
             let t = l as f64;
             set(&mut c.overlap, l, 1e-5 * (1.0 + t));
