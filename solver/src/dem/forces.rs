@@ -317,6 +317,7 @@ pub fn assemble<M: ContactModel>(
     } = particles;
     let blocks = &list.blocks;
     let half = 0.5 * a.dt;
+    let bounds = WallBounds::new(a.walls);
     let (overlap, non_finite) = (
         force.par_chunks_mut(ROW_BLOCK),
         torque.par_chunks_mut(ROW_BLOCK),
@@ -361,6 +362,7 @@ pub fn assemble<M: ContactModel>(
                         angular_velocity: w,
                     },
                     kick.then_some(half),
+                    &bounds,
                 );
                 report.0 = worst(report.0, r.0);
                 report.1 = report.1.or(r.1);
@@ -374,6 +376,40 @@ pub fn assemble<M: ContactModel>(
     AssemblyReport {
         overlap,
         non_finite,
+    }
+}
+
+/// The wall planes as bounds per axis, m: a centre is within `r` of some
+/// wall exactly when `x_a − lo_a < r` or `hi_a − x_a < r` on some axis (the
+/// same numbers as `(x_a − offset)·sign < r` wall by wall; ∓∞ where an axis
+/// has no wall).
+struct WallBounds {
+    lo: [f64; 3],
+    hi: [f64; 3],
+}
+
+impl WallBounds {
+    fn new(walls: &[Wall]) -> WallBounds {
+        let mut b = WallBounds {
+            lo: [f64::NEG_INFINITY; 3],
+            hi: [f64::INFINITY; 3],
+        };
+        for w in walls {
+            if w.sign > 0.0 {
+                b.lo[w.axis] = b.lo[w.axis].max(w.offset);
+            } else {
+                b.hi[w.axis] = b.hi[w.axis].min(w.offset);
+            }
+        }
+        b
+    }
+
+    /// True if the centre `x` lies within `r` of a wall (branch-free).
+    #[inline(always)]
+    fn near(&self, x: &Vector3<f64>, r: f64) -> bool {
+        (0..3).fold(false, |near, a| {
+            near | (x[a] - self.lo[a] < r) | (self.hi[a] - x[a] < r)
+        })
     }
 }
 
@@ -428,6 +464,7 @@ fn particle<M: ContactModel>(
     p: ParticleIn<'_>,
     out: ParticleOut<'_>,
     half: Option<f64>,
+    bounds: &WallBounds,
 ) -> (OverlapViolation, Option<u32>) {
     let ri = p.radius;
     let mut violation = None;
@@ -437,9 +474,7 @@ fn particle<M: ContactModel>(
     let params = &a.table.walls[p.species as usize];
     // Most particles of a bed are away from every wall (and touched none
     // in the last step): one test each skips the walls for them.
-    let near = a.walls.iter().fold(false, |near, wall| {
-        near | ((xi[wall.axis] - wall.offset) * wall.sign < ri)
-    });
+    let near = bounds.near(&xi, ri);
     if near || *out.touching != 0 {
         // Walls in two passes, like the pairs: a branch-free overlap test
         // that compacts the touching walls, then the contact law on those.

@@ -51,6 +51,44 @@ pub struct Domain {
     pub closed_top: bool,
 }
 
+/// The guards on one particle's new state: non-finite values, outside the
+/// domain, escaped through the open top.
+#[inline(always)]
+fn check(
+    i: usize,
+    x: &Vector3<f64>,
+    v: &Vector3<f64>,
+    w: &Vector3<f64>,
+    f: &Vector3<f64>,
+    domain: &Domain,
+) -> Option<BadState> {
+    // One sum per particle: NaN or ±inf anywhere makes it non-finite.
+    let probe = x.sum() + v.sum() + w.sum();
+    if !probe.is_finite() {
+        let what = if !f.iter().all(|c| c.is_finite()) {
+            "force"
+        } else if !v.iter().all(|c| c.is_finite()) {
+            "velocity"
+        } else if !w.iter().all(|c| c.is_finite()) {
+            "angular velocity"
+        } else {
+            "position"
+        };
+        Some(BadState::NonFinite(i as u32, what))
+    } else if x.x < 0.0
+        || x.x > domain.width
+        || x.y < 0.0
+        || (domain.slab && (x.z < 0.0 || x.z > domain.depth))
+        || (domain.closed_top && x.y > domain.height)
+    {
+        Some(BadState::Outside(i as u32))
+    } else if x.y > domain.height {
+        Some(BadState::EscapedTop(i as u32))
+    } else {
+        None
+    }
+}
+
 /// Half kick with the current forces, then drift. Returns the largest
 /// displacement since `position_at_build` (m) and the first bad particle.
 pub fn kick_drift(
@@ -71,49 +109,46 @@ pub fn kick_drift(
         torque,
         ..
     } = particles;
+    // Chunks of a fixed size (the result does not depend on the thread
+    // count) zipped with every array the drift reads, so the loop body
+    // indexes nothing.
+    const CHUNK: usize = 1024;
     let (max2, bad) = (
-        position.par_iter_mut(),
-        velocity.par_iter_mut(),
-        angular_velocity.par_iter_mut(),
-        contact_view.par_iter_mut(),
+        position.par_chunks_mut(CHUNK),
+        velocity.par_chunks_mut(CHUNK),
+        angular_velocity.par_chunks_mut(CHUNK),
+        contact_view.par_chunks_mut(CHUNK),
+        (
+            force.par_chunks(CHUNK),
+            torque.par_chunks(CHUNK),
+            inv_mass.par_chunks(CHUNK),
+            inv_inertia.par_chunks(CHUNK),
+            position_at_build.par_chunks(CHUNK),
+        ),
     )
         .into_par_iter()
-        .with_min_len(1024)
         .enumerate()
-        .map(|(i, (x, v, w, body))| {
-            let dv = force[i] * (inv_mass[i] * half);
-            let dw = torque[i] * (inv_inertia[i] * half);
-            *v += dv;
-            *w += dw;
-            *x += *v * dt;
-            body.position = *x;
-            body.velocity = *v + dv;
-            body.angular_velocity = *w + dw;
+        .map(|(c, (x, v, w, body, (f, t, im, ii, x0)))| {
+            let mut max2 = 0.0f64;
             let mut bad = None;
-            // One sum per particle: NaN or ±inf anywhere makes it non-finite.
-            let probe = x.sum() + v.sum() + w.sum();
-            if !probe.is_finite() {
-                let what = if !force[i].iter().all(|c| c.is_finite()) {
-                    "force"
-                } else if !v.iter().all(|c| c.is_finite()) {
-                    "velocity"
-                } else if !w.iter().all(|c| c.is_finite()) {
-                    "angular velocity"
-                } else {
-                    "position"
-                };
-                bad = Some(BadState::NonFinite(i as u32, what));
-            } else if x.x < 0.0
-                || x.x > domain.width
-                || x.y < 0.0
-                || (domain.slab && (x.z < 0.0 || x.z > domain.depth))
-                || (domain.closed_top && x.y > domain.height)
+            let rows = x.iter_mut().zip(v).zip(w).zip(body);
+            let inputs = f.iter().zip(t).zip(im).zip(ii).zip(x0);
+            for (o, ((((x, v), w), body), ((((f, t), im), ii), x0))) in rows.zip(inputs).enumerate()
             {
-                bad = Some(BadState::Outside(i as u32));
-            } else if x.y > domain.height {
-                bad = Some(BadState::EscapedTop(i as u32));
+                let dv = f * (im * half);
+                let dw = t * (ii * half);
+                *v += dv;
+                *w += dw;
+                *x += *v * dt;
+                body.position = *x;
+                body.velocity = *v + dv;
+                body.angular_velocity = *w + dw;
+                max2 = max2.max((*x - x0).norm_squared());
+                if bad.is_none() {
+                    bad = check(c * CHUNK + o, x, v, w, f, domain);
+                }
             }
-            ((*x - position_at_build[i]).norm_squared(), bad)
+            (max2, bad)
         })
         .reduce(|| (0.0, None), |a, b| (a.0.max(b.0), first(a.1, b.1)));
     (max2.sqrt(), bad)
