@@ -149,11 +149,34 @@ fn block<M: ContactModel>(
     for a in blk.acc.iter_mut() {
         *a = Accumulator::ZERO;
     }
+    // One species: every lane has the same parameters (a loop of its own,
+    // so the parameters stay in registers and no lane looks them up).
+    if let [only] = input.table.pairs.as_slice() {
+        let params = LaneParams::uniform(only);
+        contacts(input, blk, spring, base, count, |_, _| params)
+    } else {
+        let table = input.table;
+        contacts(input, blk, spring, base, count, |bi, bj| {
+            LaneParams::per_lane(std::array::from_fn(|l| {
+                table.pair(bi[l].species as u8, bj[l].species as u8)
+            }))
+        })
+    }
+}
+
+/// Pass 2 of [`block`]: the contact law on its `count` touching pairs, with
+/// `params` giving the pair parameters of a group of lanes.
+#[inline(always)]
+fn contacts<M: ContactModel>(
+    input: &PairInput<'_, M>,
+    blk: &mut RowBlock,
+    spring: &mut [Vector3<f64>],
+    base: usize,
+    count: usize,
+    params: impl Fn(&[&ContactBody; LANES], &[&ContactBody; LANES]) -> LaneParams,
+) -> OverlapViolation {
+    let (r0, body, dt) = (blk.r0 as usize, input.body, input.dt);
     let mut violation = None;
-    // One species: every lane has the same parameters.
-    let uniform =
-        (input.table.pairs.len() == 1).then(|| LaneParams::uniform(&input.table.pairs[0]));
-    let dt = input.dt;
     let mut g = 0;
     while g < count {
         let valid = (count - g).min(LANES);
@@ -193,12 +216,7 @@ fn block<M: ContactModel>(
             wyi * ri + wyj * rj,
             wzi * ri + wzj * rj,
         );
-        let params = match &uniform {
-            Some(params) => *params,
-            None => LaneParams::per_lane(std::array::from_fn(|l| {
-                input.table.pair(bi[l].species as u8, bj[l].species as u8)
-            })),
-        };
+        let params = params(&bi, &bj);
         let zero = [Lanes::ZERO; 3];
         let mut c = ContactLanes {
             params,
