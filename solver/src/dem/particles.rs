@@ -57,12 +57,6 @@ impl ContactBody {
         unsafe { &*(self as *const ContactBody).cast::<[[f64; 4]; 3]>() }
     }
 
-    /// `[x, y, z, radius]`, m (one aligned 32-byte row).
-    #[inline(always)]
-    pub fn position_radius(&self) -> [f64; 4] {
-        self.rows()[0]
-    }
-
     pub fn new(
         position: Vector3<f64>,
         radius: f64,
