@@ -309,7 +309,8 @@ pub struct AssemblyReport {
 /// Sums the pair forces collected by [`pair_forces`], wall contacts, gravity
 /// and external forces into each particle's force and torque, then (if
 /// `kick`) applies the second half kick of the integrator, v += F/m·dt/2,
-/// ω += T/I·dt/2, in the same pass (one sweep over the particles instead of two).
+/// ω += T/I·dt/2, in the same pass over each block of rows (one sweep over
+/// the particles instead of two).
 pub fn assemble<M: ContactModel>(
     a: &Assembly<'_, M>,
     particles: &mut Particles,
@@ -318,12 +319,11 @@ pub fn assemble<M: ContactModel>(
 ) -> AssemblyReport {
     let Particles {
         species,
-        radius,
         mass,
         inv_mass,
         inv_inertia,
-        velocity: full_velocity,
-        angular_velocity: full_angular_velocity,
+        velocity,
+        angular_velocity,
         contact_view,
         force,
         torque,
@@ -334,58 +334,70 @@ pub fn assemble<M: ContactModel>(
         ..
     } = particles;
     let blocks = &list.blocks;
-    let half = 0.5 * a.dt;
-    let bounds = WallBounds::new(a.walls);
+    let half = kick.then_some(0.5 * a.dt);
     let (overlap, non_finite) = (
         force.par_chunks_mut(ROW_BLOCK),
         torque.par_chunks_mut(ROW_BLOCK),
         wall_force.par_chunks_mut(ROW_BLOCK),
         wall_spring.par_chunks_mut(ROW_BLOCK),
         wall_contacts.par_chunks_mut(ROW_BLOCK),
-        full_velocity.par_chunks_mut(ROW_BLOCK),
-        full_angular_velocity.par_chunks_mut(ROW_BLOCK),
+        velocity.par_chunks_mut(ROW_BLOCK),
+        angular_velocity.par_chunks_mut(ROW_BLOCK),
+        (
+            contact_view.par_chunks(ROW_BLOCK),
+            species.par_chunks(ROW_BLOCK),
+            mass.par_chunks(ROW_BLOCK),
+            inv_mass.par_chunks(ROW_BLOCK),
+            inv_inertia.par_chunks(ROW_BLOCK),
+            external_force.par_chunks(ROW_BLOCK),
+        ),
     )
         .into_par_iter()
         .enumerate()
-        .map(|(b, (f, t, wf, springs, touching, v, w))| {
+        .map(|(b, (f, t, wf, springs, touching, v, w, inputs))| {
+            let (body, species, mass, inv_mass, inv_inertia, external) = inputs;
             let own = &blocks[b];
             let r0 = b * ROW_BLOCK;
             let sources = &blocks[own.first_source as usize..b];
-            let mut report = (None, None);
-            for (o, f) in f.iter_mut().enumerate() {
-                let i = r0 + o;
-                let (fi, ti) = collect(own, sources, i);
-                let (v, w) = (&mut v[o], &mut w[o]);
-                let r = particle(
-                    a,
-                    i,
-                    fi,
-                    ti,
-                    ParticleIn {
-                        species: species[i],
-                        radius: radius[i],
-                        mass: mass[i],
-                        inv_mass: inv_mass[i],
-                        inv_inertia: inv_inertia[i],
-                        body: &contact_view[i],
-                        external: &external_force[i],
-                    },
-                    ParticleOut {
-                        force: f,
-                        torque: &mut t[o],
-                        wall_force: &mut wf[o],
-                        springs: &mut springs[o],
-                        touching: &mut touching[o],
-                        velocity: v,
-                        angular_velocity: w,
-                    },
-                    kick.then_some(half),
-                    &bounds,
-                );
-                report.0 = worst(report.0, r.0);
-                report.1 = report.1.or(r.1);
+            // 1. The pair sums of each particle.
+            for (o, (f, t)) in f.iter_mut().zip(t.iter_mut()).enumerate() {
+                (*f, *t) = collect(own, sources, r0 + o);
             }
-            report
+            // 2. Wall contacts: force into `wf`, torque added to `t`.
+            let overlap = walls(
+                a,
+                r0,
+                WallRows {
+                    body,
+                    species,
+                    torque: t,
+                    wall_force: wf,
+                    springs,
+                    touching,
+                },
+            );
+            // 3. Gravity, the external force, damping and the half kick.
+            let mut bad = None;
+            let rows = f.iter_mut().zip(t.iter_mut()).zip(wf.iter());
+            let state = v.iter_mut().zip(w.iter_mut()).zip(body);
+            let props = mass.iter().zip(inv_mass).zip(inv_inertia).zip(external);
+            for (o, (((f, t), fw), (((v, w), body), (((&m, &im), &ii), ext)))) in
+                rows.zip(state.zip(props)).enumerate()
+            {
+                *f = *f + fw + a.gravity * m + ext;
+                if a.damping > 0.0 {
+                    *f -= body.velocity * (m * a.damping);
+                    *t -= body.angular_velocity * (a.damping / ii);
+                }
+                if let Some(half) = half {
+                    *v += *f * (im * half);
+                    *w += *t * (ii * half);
+                    if bad.is_none() && !(v.sum() + w.sum()).is_finite() {
+                        bad = Some((r0 + o) as u32);
+                    }
+                }
+            }
+            (overlap, bad)
         })
         .reduce(
             || (None, None),
@@ -394,40 +406,6 @@ pub fn assemble<M: ContactModel>(
     AssemblyReport {
         overlap,
         non_finite,
-    }
-}
-
-/// The wall planes as bounds per axis, m: a centre is within `r` of some
-/// wall exactly when `x_a − lo_a < r` or `hi_a − x_a < r` on some axis (the
-/// same numbers as `(x_a − offset)·sign < r` wall by wall; ∓∞ where an axis
-/// has no wall).
-struct WallBounds {
-    lo: [f64; 3],
-    hi: [f64; 3],
-}
-
-impl WallBounds {
-    fn new(walls: &[Wall]) -> WallBounds {
-        let mut b = WallBounds {
-            lo: [f64::NEG_INFINITY; 3],
-            hi: [f64::INFINITY; 3],
-        };
-        for w in walls {
-            if w.sign > 0.0 {
-                b.lo[w.axis] = b.lo[w.axis].max(w.offset);
-            } else {
-                b.hi[w.axis] = b.hi[w.axis].min(w.offset);
-            }
-        }
-        b
-    }
-
-    /// True if the centre `x` lies within `r` of a wall (branch-free).
-    #[inline(always)]
-    fn near(&self, x: &Vector3<f64>, r: f64) -> bool {
-        (0..3).fold(false, |near, a| {
-            near | (x[a] - self.lo[a] < r) | (self.hi[a] - x[a] < r)
-        })
     }
 }
 
@@ -448,111 +426,164 @@ fn collect(own: &RowBlock, sources: &[RowBlock], i: usize) -> (Vector3<f64>, Vec
     (fi, ti)
 }
 
-/// What [`particle`] reads of one particle.
-struct ParticleIn<'a> {
-    species: u8,
-    radius: f64,
-    mass: f64,
-    inv_mass: f64,
-    inv_inertia: f64,
-    body: &'a ContactBody,
-    external: &'a Vector3<f64>,
-}
-
-/// What [`particle`] writes of one particle.
-struct ParticleOut<'a> {
-    force: &'a mut Vector3<f64>,
-    torque: &'a mut Vector3<f64>,
-    wall_force: &'a mut Vector3<f64>,
-    springs: &'a mut [Vector3<f64>; WALLS],
-    touching: &'a mut u8,
-    velocity: &'a mut Vector3<f64>,
-    angular_velocity: &'a mut Vector3<f64>,
-}
-
-/// Walls, body forces and the half kick (`Some(dt/2)`) of particle `i`
-/// whose pair force and torque are `fi`, `ti`.
-#[allow(clippy::too_many_arguments)]
+/// One value of each of [`LANES`] contacts.
 #[inline(always)]
-fn particle<M: ContactModel>(
-    a: &Assembly<'_, M>,
-    i: usize,
-    fi: Vector3<f64>,
-    mut ti: Vector3<f64>,
-    p: ParticleIn<'_>,
-    out: ParticleOut<'_>,
-    half: Option<f64>,
-    bounds: &WallBounds,
-) -> (OverlapViolation, Option<u32>) {
-    let ri = p.radius;
-    let mut violation = None;
-    let mut fw = Vector3::zeros();
-    let body = p.body;
-    let xi = body.position;
-    let params = &a.table.walls[p.species as usize];
-    // Most particles of a bed are away from every wall (and touched none
-    // in the last step): one test each skips the walls for them.
-    let near = bounds.near(&xi, ri);
-    if near || *out.touching != 0 {
-        // Walls in two passes, like the pairs: a branch-free overlap test
-        // that compacts the touching walls, then the contact law on those.
-        let mut hits = [0u8; WALLS];
-        let mut count = 0;
-        let touching = out.touching;
+fn lanes(f: impl Fn(usize) -> f64) -> Lanes {
+    Lanes::new([f(0), f(1), f(2), f(3)])
+}
+
+/// One block of rows as [`walls`] reads and writes it.
+struct WallRows<'a> {
+    body: &'a [ContactBody],
+    species: &'a [u8],
+    /// Torque so far (the pair torque), N·m: the wall torques are added.
+    torque: &'a mut [Vector3<f64>],
+    /// Result: the force of the walls, N.
+    wall_force: &'a mut [Vector3<f64>],
+    springs: &'a mut [[Vector3<f64>; WALLS]],
+    touching: &'a mut [u8],
+}
+
+/// The wall contacts of one block of rows (first row `r0`), in two passes
+/// like the pairs: a branch-free overlap test of every particle against
+/// every wall that lists the touching (particle, wall) contacts in particle
+/// then wall order, then the contact law on them [`LANES`] at a time. Each
+/// particle's wall forces and torques are summed in wall order, as a
+/// particle-by-particle loop would.
+fn walls<M: ContactModel>(a: &Assembly<'_, M>, r0: usize, rows: WallRows<'_>) -> OverlapViolation {
+    let WallRows {
+        body,
+        species,
+        torque,
+        wall_force,
+        springs,
+        touching,
+    } = rows;
+    debug_assert!(a.walls.len() <= WALLS && body.len() <= ROW_BLOCK);
+    // Pass 1: contact k is particle k / WALLS of the block, wall k % WALLS.
+    // (Left uninitialised: the first `count` entries are written before they are read.)
+    let mut hits = [std::mem::MaybeUninit::<u16>::uninit(); ROW_BLOCK * WALLS];
+    let mut count = 0;
+    let particles = body.iter().zip(touching.iter_mut()).zip(springs.iter_mut());
+    for (o, ((b, touching), springs)) in particles.enumerate() {
+        let (x, r) = (b.position, b.radius);
+        let mut now = 0u8;
         for (w, wall) in a.walls.iter().enumerate() {
             // Distance of the centre from the wall, along the inward normal.
-            let h = (xi[wall.axis] - wall.offset) * wall.sign;
-            let touch = ri > h;
-            let bit = 1u8 << w;
-            if !touch && *touching & bit != 0 {
-                // The contact just opened: forget its spring.
-                out.springs[w] = Vector3::zeros();
-            }
-            *touching = (*touching & !bit) | ((touch as u8) << w);
-            hits[count] = w as u8;
+            let touch = r > (x[wall.axis] - wall.offset) * wall.sign;
+            now |= (touch as u8) << w;
+            hits[count].write((o * WALLS + w) as u16);
             count += touch as usize;
         }
-        for &w in &hits[..count] {
-            let wall = &a.walls[w as usize];
-            let overlap = ri - (xi[wall.axis] - wall.offset) * wall.sign;
-            if overlap > MAX_OVERLAP * 2.0 * ri && violation.is_none() {
-                violation = Some((i as u32, WALL, overlap / (2.0 * ri)));
+        // A contact that has just opened forgets its spring.
+        let opened = *touching & !now;
+        if opened != 0 {
+            for (w, s) in springs.iter_mut().enumerate() {
+                if opened & (1 << w) != 0 {
+                    *s = Vector3::zeros();
+                }
             }
-            // Contact normal from the particle towards the wall.
-            let mut n = Vector3::zeros();
-            n[wall.axis] = -wall.sign;
-            let v_rel = body.velocity + (body.angular_velocity * ri).cross(&n);
-            let c = a.model.force(
-                params,
-                overlap,
-                &n,
-                &v_rel,
-                &mut out.springs[w as usize],
-                a.dt,
-            );
-            fw += c.force;
-            ti += n.cross(&c.tangential) * ri;
         }
+        *touching = now;
     }
-    *out.wall_force = fw;
-    let f = out.force;
-    let t = out.torque;
-    *f = fi + fw + a.gravity * p.mass + p.external;
-    *t = ti;
-    if a.damping > 0.0 {
-        *f -= body.velocity * (p.mass * a.damping);
-        *t -= body.angular_velocity * (a.damping / p.inv_inertia);
+    for fw in wall_force.iter_mut() {
+        *fw = Vector3::zeros();
     }
-    let mut bad = None;
-    if let Some(half) = half {
-        let (v, w) = (out.velocity, out.angular_velocity);
-        *v += *f * (p.inv_mass * half);
-        *w += *t * (p.inv_inertia * half);
-        if !(v.sum() + w.sum()).is_finite() {
-            bad = Some(i as u32);
+
+    // Pass 2: the contact law, LANES contacts at a time (the last group
+    // padded with copies of its first contact, whose results are dropped).
+    let mut violation = None;
+    let table = &a.table.walls;
+    let mut g = 0;
+    while g < count {
+        let valid = (count - g).min(LANES);
+        // SAFETY: g + l < count for l < valid, and pass 1 wrote entries 0..count.
+        let k =
+            |l: usize| unsafe { hits[g + if l < valid { l } else { 0 }].assume_init() } as usize;
+        let k = [k(0), k(1), k(2), k(3)];
+        let o = [k[0] / WALLS, k[1] / WALLS, k[2] / WALLS, k[3] / WALLS];
+        let w = [k[0] % WALLS, k[1] % WALLS, k[2] % WALLS, k[3] % WALLS];
+        let b = [&body[o[0]], &body[o[1]], &body[o[2]], &body[o[3]]];
+        let wall = [
+            &a.walls[w[0]],
+            &a.walls[w[1]],
+            &a.walls[w[2]],
+            &a.walls[w[3]],
+        ];
+        let s = [
+            springs[o[0]][w[0]],
+            springs[o[1]][w[1]],
+            springs[o[2]][w[2]],
+            springs[o[3]][w[3]],
+        ];
+        let r = lanes(|l| b[l].radius);
+        // Overlap, and the normal from the particle towards the wall.
+        let overlap = lanes(|l| {
+            let wl = wall[l];
+            b[l].radius - (b[l].position[wl.axis] - wl.offset) * wl.sign
+        });
+        let normal = |axis: usize| {
+            lanes(|l| {
+                if wall[l].axis == axis {
+                    -wall[l].sign
+                } else {
+                    0.0
+                }
+            })
+        };
+        let n = [normal(0), normal(1), normal(2)];
+        // v_rel = v + (ω r) × n (nalgebra's cross, term for term).
+        let om = |c: usize| lanes(|l| b[l].angular_velocity[c]) * r;
+        let om = [om(0), om(1), om(2)];
+        let vel = |c: usize| lanes(|l| b[l].velocity[c]);
+        let v_rel = [
+            vel(0) + (om[1] * n[2] - om[2] * n[1]),
+            vel(1) + (om[2] * n[0] - om[0] * n[2]),
+            vel(2) + (om[0] * n[1] - om[1] * n[0]),
+        ];
+        let spring = [lanes(|l| s[l].x), lanes(|l| s[l].y), lanes(|l| s[l].z)];
+        let params = if let [only] = table.as_slice() {
+            LaneParams::uniform(only)
+        } else {
+            LaneParams::per_lane(std::array::from_fn(|l| &table[species[o[l]] as usize]))
+        };
+        let zero = [Lanes::ZERO; 3];
+        let mut c = ContactLanes {
+            params,
+            overlap,
+            normal: n,
+            v_rel,
+            spring,
+            force: zero,
+            tangential: zero,
+        };
+        a.model.force_lanes(&mut c, a.dt);
+        // Torque r (n × F_t) (nalgebra's cross, term for term).
+        let [tx, ty, tz] = c.tangential;
+        let twist = [
+            (n[1] * tz - n[2] * ty) * r,
+            (n[2] * tx - n[0] * tz) * r,
+            (n[0] * ty - n[1] * tx) * r,
+        ];
+        let at = |x: &[Lanes; 3], l: usize| {
+            Vector3::new(x[0].as_array()[l], x[1].as_array()[l], x[2].as_array()[l])
+        };
+        for l in 0..valid {
+            springs[o[l]][w[l]] = at(&c.spring, l);
+            wall_force[o[l]] += at(&c.force, l);
+            torque[o[l]] += at(&twist, l);
         }
+        // The overlap guard, one comparison for the group.
+        let deep = c.overlap.simd_gt(Lanes::splat(MAX_OVERLAP * 2.0) * r);
+        let deep = deep.to_bitmask() & ((1u32 << valid) - 1);
+        if deep != 0 && violation.is_none() {
+            let l = deep.trailing_zeros() as usize;
+            let ratio = c.overlap.as_array()[l] / (2.0 * r.as_array()[l]);
+            violation = Some(((r0 + o[l]) as u32, WALL, ratio));
+        }
+        g += LANES;
     }
-    (violation, bad)
+    violation
 }
 
 /// The walls of a `width × height × depth` box: left, right, bottom, then back
