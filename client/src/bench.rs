@@ -9,6 +9,7 @@ use clap::Subcommand;
 use serde::Serialize;
 use spout_solver::dem::particles::{Particles, WALLS};
 use spout_solver::result::SettleReport;
+use spout_solver::simulation::StageTimers;
 use spout_solver::{Case, Scene, Simulation};
 
 use crate::alloc;
@@ -99,12 +100,26 @@ struct DemBench {
     stage_s: StageSeconds,
 }
 
+/// Wall seconds per stage of the DEM step between two readings of the timers.
 #[derive(Serialize)]
-struct StageSeconds {
+pub struct StageSeconds {
     integration: f64,
     neighbours: f64,
     pair_forces: f64,
     assembly: f64,
+}
+
+impl StageSeconds {
+    /// The time each stage took between the readings `t0` and `t1`.
+    pub fn between(t0: &StageTimers, t1: &StageTimers) -> StageSeconds {
+        let secs = |d: std::time::Duration| d.as_secs_f64();
+        StageSeconds {
+            integration: secs(t1.integration - t0.integration),
+            neighbours: secs(t1.neighbours - t0.neighbours),
+            pair_forces: secs(t1.pair_forces - t0.pair_forces),
+            assembly: secs((t1.contacts - t0.contacts) - (t1.pair_forces - t0.pair_forces)),
+        }
+    }
 }
 
 /// The benchmark bed: W = 0.154 m, D = 0.014 m, d = 2.5 mm, ρ = 2505 kg/m³,
@@ -191,14 +206,7 @@ pub fn run(which: BenchCommand) -> Result<()> {
                 let (wall, cpu) = runs[runs.len() / 2];
                 let n = sim.particles().len();
                 let ps = (n as u64 * steps) as f64;
-                let (t0, t1) = (timers_before, sim.timers());
-                let secs = |d: std::time::Duration| d.as_secs_f64();
-                let stage_s = StageSeconds {
-                    integration: secs(t1.integration - t0.integration),
-                    neighbours: secs(t1.neighbours - t0.neighbours),
-                    pair_forces: secs(t1.pair_forces - t0.pair_forces),
-                    assembly: secs((t1.contacts - t0.contacts) - (t1.pair_forces - t0.pair_forces)),
-                };
+                let stage_s = StageSeconds::between(&timers_before, &sim.timers());
                 Ok(DemBench {
                     particles: n,
                     steps,

@@ -20,7 +20,7 @@ use spout_solver::Simulation;
 use spout_solver::dem::particles::Particles;
 
 use crate::alloc;
-use crate::bench::{dem_case, process_cpu_seconds};
+use crate::bench::{StageSeconds, dem_case, process_cpu_seconds};
 
 /// Particles per block.
 pub const BLOCK: usize = 5_000;
@@ -54,6 +54,8 @@ struct SizeRow {
     max_speed_end: f64,
     /// ns per particle-step of every run (the row is the run of median wall time).
     runs_ns_per_particle_step: Vec<f64>,
+    /// Wall seconds per stage of this run's timed steps (which stage grows with N).
+    stage_s: StageSeconds,
 }
 
 #[derive(Serialize)]
@@ -113,6 +115,7 @@ fn time_size(
     }
     let heap = alloc::live_bytes().saturating_sub(heap_before);
     let builds_before = sim.neighbours().builds;
+    let timers_before = sim.timers();
     let cpu0 = process_cpu_seconds();
     let started = Instant::now();
     for _ in 0..steps {
@@ -139,6 +142,7 @@ fn time_size(
         contacts_per_particle: sim.neighbours().contacts() as f64 / count as f64,
         max_speed_end: sim.max_speed(),
         runs_ns_per_particle_step: Vec::new(),
+        stage_s: StageSeconds::between(&timers_before, &sim.timers()),
     })
 }
 
