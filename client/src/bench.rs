@@ -7,7 +7,7 @@ use std::time::Instant;
 use anyhow::{Context, Result};
 use clap::Subcommand;
 use serde::Serialize;
-use spout_solver::dem::particles::{Particles, WALLS};
+use spout_solver::checkpoint::Checkpoint;
 use spout_solver::result::SettleReport;
 use spout_solver::simulation::StageTimers;
 use spout_solver::{Case, Scene, Simulation};
@@ -36,10 +36,10 @@ pub enum BenchCommand {
         #[arg(long, default_value_t = 1)]
         repeats: usize,
         /// Reuse the settled bed from `target/bench-cache/` (written by the
-        /// first run with this flag) instead of settling again. For quick
-        /// comparisons only: the cache keeps the particles and wall springs
-        /// but the pair springs restart at zero, so figures differ slightly
-        /// from a freshly settled bed.
+        /// first run with this flag) instead of settling again. The cache is
+        /// a checkpoint of the bed as settling left it (particles, wall and
+        /// pair springs, neighbour list), so the timed steps are bit for
+        /// bit those of a run that settled the bed itself.
         #[arg(long)]
         settled_cache: bool,
     },
@@ -167,7 +167,7 @@ pub fn run(which: BenchCommand) -> Result<()> {
             let cached = cache.as_deref().and_then(|p| load_bed(p, &scene));
             let settle_cached = cached.is_some();
             let (mut sim, settle) = match cached {
-                Some((bed, settle)) => (Simulation::with_particles(scene, bed), settle),
+                Some(cached) => cached,
                 None => {
                     // Settling is not timed and is bit-identical for any thread
                     // count, so it runs on every core whatever --threads says.
@@ -178,7 +178,7 @@ pub fn run(which: BenchCommand) -> Result<()> {
                         .install(|| sim.settle())
                         .context("settling the benchmark bed")?;
                     if let Some(path) = cache.as_deref() {
-                        save_bed(path, sim.particles(), &settle)
+                        save_bed(path, &sim)
                             .with_context(|| format!("writing {}", path.display()))?;
                     }
                     (sim, settle)
@@ -272,7 +272,7 @@ pub fn run(which: BenchCommand) -> Result<()> {
 }
 
 /// Version of the settled-bed cache format (part of the file name).
-const CACHE_FORMAT: u32 = 1;
+const CACHE_FORMAT: u32 = 2;
 
 /// `target/bench-cache/dem-<hash of the case>.bin`, next to the binary's
 /// profile folder (`target/release/spout` → `target/bench-cache`).
@@ -289,112 +289,30 @@ fn cache_path(case: &Case) -> Option<PathBuf> {
     )
 }
 
-fn put_f64(out: &mut Vec<u8>, x: f64) {
-    out.extend_from_slice(&x.to_le_bytes());
-}
-
-/// Writes the settled particles (slot order) and the settling report.
-fn save_bed(path: &Path, p: &Particles, settle: &SettleReport) -> Result<()> {
-    let mut out = Vec::new();
-    out.extend_from_slice(&(p.len() as u64).to_le_bytes());
-    out.extend_from_slice(&settle.steps.to_le_bytes());
-    for x in [settle.time, settle.dt, settle.max_speed, settle.bed_height] {
-        put_f64(&mut out, x);
-    }
-    out.push(settle.at_rest as u8);
-    for i in 0..p.len() {
-        out.push(p.species[i]);
-        out.push(p.wall_contacts[i]);
-        for x in [p.radius[i], p.mass[i], 1.0 / p.inv_inertia[i]] {
-            put_f64(&mut out, x);
-        }
-        let vectors = [&p.position[i], &p.velocity[i], &p.angular_velocity[i]];
-        for v in vectors.into_iter().chain(p.wall_spring[i].iter()) {
-            for c in v.iter() {
-                put_f64(&mut out, *c);
-            }
-        }
-    }
+/// Writes the settled bed as a checkpoint.
+fn save_bed(path: &Path, sim: &Simulation) -> Result<()> {
+    let bytes = Checkpoint::of(sim)?.to_bytes()?;
     if let Some(dir) = path.parent() {
         std::fs::create_dir_all(dir)?;
     }
-    std::fs::write(path, out)?;
+    std::fs::write(path, bytes)?;
     Ok(())
 }
 
-/// Little-endian reader over a cache file.
-struct Reader<'a> {
-    bytes: &'a [u8],
-    at: usize,
-}
-
-impl Reader<'_> {
-    fn take<const N: usize>(&mut self) -> Option<[u8; N]> {
-        let s = self.bytes.get(self.at..self.at + N)?;
-        self.at += N;
-        s.try_into().ok()
-    }
-
-    fn u64(&mut self) -> Option<u64> {
-        Some(u64::from_le_bytes(self.take()?))
-    }
-
-    fn f64(&mut self) -> Option<f64> {
-        Some(f64::from_le_bytes(self.take()?))
-    }
-
-    fn u8(&mut self) -> Option<u8> {
-        Some(self.take::<1>()?[0])
-    }
-}
-
-/// Reads a bed written by [`save_bed`]; `None` if absent, unreadable or for
-/// another particle count.
-fn load_bed(path: &Path, scene: &Scene) -> Option<(Particles, SettleReport)> {
+/// The bed written by [`save_bed`] and its settling report (the settling
+/// wall time set to 0: none was spent in this process); `None` if the file
+/// is absent or unreadable or holds another case or an unsettled bed.
+fn load_bed(path: &Path, scene: &Scene) -> Option<(Simulation, SettleReport)> {
     let bytes = std::fs::read(path).ok()?;
-    let mut r = Reader {
-        bytes: &bytes,
-        at: 0,
-    };
-    let n = r.u64()? as usize;
-    let total: usize = scene.species.iter().map(|s| s.count).sum();
-    if total != n {
-        return None;
-    }
-    let steps = r.u64()?;
-    let (time, dt, max_speed, bed_height) = (r.f64()?, r.f64()?, r.f64()?, r.f64()?);
-    let at_rest = r.u8()? != 0;
-    let mut p = Particles::default();
-    for i in 0..n {
-        let (species, contacts) = (r.u8()?, r.u8()?);
-        let (radius, mass, inertia) = (r.f64()?, r.f64()?, r.f64()?);
-        p.push(species, radius, mass, inertia, Default::default());
-        p.wall_contacts[i] = contacts;
-        for c in 0..3 {
-            p.position[i][c] = r.f64()?;
-        }
-        for c in 0..3 {
-            p.velocity[i][c] = r.f64()?;
-        }
-        for c in 0..3 {
-            p.angular_velocity[i][c] = r.f64()?;
-        }
-        for w in 0..WALLS {
-            for c in 0..3 {
-                p.wall_spring[i][w][c] = r.f64()?;
-            }
-        }
-    }
+    let mut sim = Checkpoint::from_bytes(&bytes)
+        .ok()?
+        .start_from_settled(scene.clone())
+        .ok()?;
     let settle = SettleReport {
-        time,
-        steps,
-        dt,
-        max_speed,
-        at_rest,
-        bed_height,
         wall_s: 0.0,
+        ..sim.settle().ok()?
     };
-    Some((p, settle))
+    Some((sim, settle))
 }
 
 /// User + system CPU time of this process, s (from /proc/self/stat; 0 elsewhere).
