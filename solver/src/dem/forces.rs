@@ -628,3 +628,146 @@ pub fn box_walls(width: f64, height: f64, depth: f64, slab: bool, lid: bool) -> 
     debug_assert!(walls.len() <= WALLS);
     walls
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::dem::contact::{LinearSpringDashpot, PairParams};
+
+    /// The two-pass wall contacts of a block give, bit for bit, what the
+    /// scalar law gives wall by wall in wall order (the order the sums of a
+    /// particle-by-particle loop take): particles in a corner (three walls),
+    /// on an edge (two), on one wall, one whose contact has just opened
+    /// (its spring is reset) and two touching nothing; two species with
+    /// their own wall parameters; nine contacts, so the last group of four
+    /// lanes is padded; one overlap beyond the limit, reported.
+    #[test]
+    fn wall_pass_matches_the_scalar_law_wall_by_wall() {
+        let (width, height, depth) = (0.05, 0.1, 0.01);
+        let walls = box_walls(width, height, depth, true, false);
+        let params = [
+            PairParams::new(1000.0, 2.0 / 7.0, 0.9, 0.3, 1e-5),
+            PairParams::new(1000.0, 2.0 / 7.0, 0.5, 0.2, 3e-5),
+        ];
+        let table = ContactTable {
+            species: 2,
+            pairs: vec![params[0]; 4],
+            walls: params.to_vec(),
+        };
+        let model = LinearSpringDashpot;
+        let a = Assembly {
+            model: &model,
+            table: &table,
+            walls: &walls,
+            gravity: Vector3::zeros(),
+            dt: 1e-5,
+            damping: 0.0,
+        };
+        let r = 1e-3;
+        // Walls: 0 left, 1 right, 2 bottom, 3 back, 4 front.
+        let centres = [
+            [0.9 * r, 0.85 * r, 0.95 * r],     // left, bottom, back
+            [0.02, 0.05, depth - 0.9 * r],     // front
+            [0.02, 0.05, 0.005],               // none (touched the back wall)
+            [width - 0.97 * r, 0.03, 0.005],   // right
+            [0.03, 0.9 * r, depth - 0.99 * r], // bottom, front
+            [0.01, 0.02, 0.004],               // none
+            [0.04, 0.05, 0.7 * r],             // back, overlap 0.3 r: too deep
+            [0.03, 0.06, 0.95 * r],            // back
+        ];
+        let n = centres.len();
+        let species: Vec<u8> = (0..n).map(|i| (i % 2) as u8).collect();
+        let body: Vec<ContactBody> = (0..n)
+            .map(|i| {
+                let t = i as f64;
+                ContactBody::new(
+                    Vector3::from(centres[i]),
+                    r,
+                    Vector3::new(0.01 * t, -0.02, 0.03 - 0.01 * t),
+                    species[i],
+                    Vector3::new(1.0, t - 2.0, 0.5),
+                )
+            })
+            .collect();
+        let mut springs: Vec<[Vector3<f64>; WALLS]> = (0..n)
+            .map(|i| {
+                std::array::from_fn(|w| Vector3::new(1e-6 * (i + w) as f64, -2e-6, 3e-7 * w as f64))
+            })
+            .collect();
+        let mut touching: Vec<u8> = vec![0b00111, 0b10000, 0b01000, 0, 0b10100, 0, 0b01000, 0];
+        let pair_torque: Vec<Vector3<f64>> = (0..n)
+            .map(|i| Vector3::new(1e-7, 2e-7 * i as f64, -3e-7))
+            .collect();
+
+        // Reference: particle by particle, wall by wall, the scalar law.
+        let mut ref_springs = springs.clone();
+        let mut ref_touching = touching.clone();
+        let mut ref_force = vec![Vector3::zeros(); n];
+        let mut ref_torque = pair_torque.clone();
+        for i in 0..n {
+            let b = &body[i];
+            for (w, wall) in walls.iter().enumerate() {
+                let h = (b.position[wall.axis] - wall.offset) * wall.sign;
+                let bit = 1u8 << w;
+                if r > h {
+                    let mut normal = Vector3::zeros();
+                    normal[wall.axis] = -wall.sign;
+                    let v_rel = b.velocity + (b.angular_velocity * r).cross(&normal);
+                    let c = model.force(
+                        &params[species[i] as usize],
+                        r - h,
+                        &normal,
+                        &v_rel,
+                        &mut ref_springs[i][w],
+                        a.dt,
+                    );
+                    ref_force[i] += c.force;
+                    ref_torque[i] += normal.cross(&c.tangential) * r;
+                    ref_touching[i] |= bit;
+                } else {
+                    if ref_touching[i] & bit != 0 {
+                        ref_springs[i][w] = Vector3::zeros();
+                    }
+                    ref_touching[i] &= !bit;
+                }
+            }
+        }
+
+        let mut torque = pair_torque.clone();
+        let mut force = vec![Vector3::repeat(9.0); n];
+        let violation = super::walls(
+            &a,
+            0,
+            WallRows {
+                body: &body,
+                species: &species,
+                torque: &mut torque,
+                wall_force: &mut force,
+                springs: &mut springs,
+                touching: &mut touching,
+            },
+        );
+        assert_eq!(touching, ref_touching);
+        let contacts: u32 = touching.iter().map(|t| t.count_ones()).sum();
+        assert_eq!(contacts, 9);
+        assert_eq!(
+            springs[2][3],
+            Vector3::zeros(),
+            "the opened contact's spring"
+        );
+        let bits = |v: &[Vector3<f64>]| -> Vec<[u64; 3]> {
+            v.iter()
+                .map(|x| [x.x, x.y, x.z].map(f64::to_bits))
+                .collect()
+        };
+        assert_eq!(bits(&force), bits(&ref_force));
+        assert_eq!(bits(&torque), bits(&ref_torque));
+        let flat = |s: &[[Vector3<f64>; WALLS]]| -> Vec<Vector3<f64>> {
+            s.iter().flatten().copied().collect()
+        };
+        assert_eq!(bits(&flat(&springs)), bits(&flat(&ref_springs)));
+        let (slot, other, ratio) = violation.expect("the 0.3 r overlap is reported");
+        assert_eq!((slot, other), (6, WALL));
+        assert!((ratio - 0.15).abs() < 1e-9, "ratio {ratio}");
+    }
+}
