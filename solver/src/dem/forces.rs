@@ -432,6 +432,9 @@ fn lanes(f: impl Fn(usize) -> f64) -> Lanes {
     Lanes::new([f(0), f(1), f(2), f(3)])
 }
 
+// `lanes` and the wall pass spell out their four lanes.
+const _: () = assert!(LANES == 4);
+
 /// One block of rows as [`walls`] reads and writes it.
 struct WallRows<'a> {
     body: &'a [ContactBody],
