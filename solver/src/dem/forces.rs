@@ -89,6 +89,22 @@ fn blocks<M: ContactModel>(
     }
 }
 
+/// The overlap guard of a group of lanes, one comparison for the group: the
+/// first of the `valid` lanes whose overlap exceeds [`MAX_OVERLAP`] of the
+/// smaller diameter (`2 × smaller_radius`), with that ratio.
+#[inline(always)]
+fn too_deep(overlap: Lanes, smaller_radius: Lanes, valid: usize) -> Option<(usize, f64)> {
+    let deep = overlap.simd_gt(Lanes::splat(MAX_OVERLAP * 2.0) * smaller_radius);
+    let deep = deep.to_bitmask() & ((1u32 << valid) - 1);
+    (deep != 0).then(|| {
+        let l = deep.trailing_zeros() as usize;
+        (
+            l,
+            overlap.as_array()[l] / (2.0 * smaller_radius.as_array()[l]),
+        )
+    })
+}
+
 /// Four rows of four into four lanes of four: `out[c]` holds `rows[l][c]` in lane `l`.
 #[inline(always)]
 fn transpose(rows: [[f64; LANES]; LANES]) -> [Lanes; LANES] {
@@ -261,13 +277,9 @@ fn contacts<M: ContactModel>(
                 aj.add(on_j[l], [yz[l][2], yz[l][3]]);
             }
         }
-        // The overlap guard, one comparison for the group.
-        let smaller = ri.min(rj);
-        let deep = c.overlap.simd_gt(Lanes::splat(MAX_OVERLAP * 2.0) * smaller);
-        let deep = deep.to_bitmask() & ((1u32 << valid) - 1);
-        if deep != 0 && violation.is_none() {
-            let l = deep.trailing_zeros() as usize;
-            let ratio = c.overlap.as_array()[l] / (2.0 * smaller.as_array()[l]);
+        if violation.is_none()
+            && let Some((l, ratio)) = too_deep(c.overlap, ri.min(rj), valid)
+        {
             violation = Some((row[l] as u32, other[l] as u32, ratio));
         }
         g += LANES;
@@ -576,12 +588,9 @@ fn walls<M: ContactModel>(a: &Assembly<'_, M>, r0: usize, rows: WallRows<'_>) ->
             wall_force[o[l]] += at(&c.force, l);
             torque[o[l]] += at(&twist, l);
         }
-        // The overlap guard, one comparison for the group.
-        let deep = c.overlap.simd_gt(Lanes::splat(MAX_OVERLAP * 2.0) * r);
-        let deep = deep.to_bitmask() & ((1u32 << valid) - 1);
-        if deep != 0 && violation.is_none() {
-            let l = deep.trailing_zeros() as usize;
-            let ratio = c.overlap.as_array()[l] / (2.0 * r.as_array()[l]);
+        if violation.is_none()
+            && let Some((l, ratio)) = too_deep(c.overlap, r, valid)
+        {
             violation = Some(((r0 + o[l]) as u32, WALL, ratio));
         }
         g += LANES;
