@@ -64,6 +64,10 @@ struct CoupledBench {
     /// Gas steps timed, and wall ms per gas step (gas stage only).
     gas_steps: u64,
     ms_per_gas_step: f64,
+    /// Neighbour-list rebuilds during the timed coupled steps, and DEM
+    /// steps per rebuild.
+    neighbour_builds: u64,
+    steps_per_build: f64,
     /// Mean BiCGSTAB iterations per transport solve (u, v, k, ε) and the
     /// solves that fell back to sparse LU, over the timed steps.
     transport_iterations_per_solve: f64,
@@ -106,6 +110,7 @@ pub fn run(args: CoupledArgs) -> Result<()> {
             .map(|c| c.gas().transport_solves())
             .unwrap_or_default();
         let gas_steps0 = sim.coupling().map_or(0, |c| c.gas().steps());
+        let builds0 = sim.neighbours().builds;
         let cpu0 = crate::bench::process_cpu_seconds();
         let started = Instant::now();
         for _ in 0..steps {
@@ -120,6 +125,7 @@ pub fn run(args: CoupledArgs) -> Result<()> {
             .map(|c| c.gas().transport_solves())
             .unwrap_or_default();
         let gas_steps = sim.coupling().map_or(0, |c| c.gas().steps()) - gas_steps0;
+        let neighbour_builds = sim.neighbours().builds - builds0;
         let transport_solves = (solves1.solves - solves0.solves).max(1);
 
         // The same particles, DEM only, holding the last fluid forces.
@@ -170,6 +176,8 @@ pub fn run(args: CoupledArgs) -> Result<()> {
             settle_wall_s: settle.wall_s,
             gas_steps,
             ms_per_gas_step: (cpl1.gas - cpl0.gas).as_secs_f64() * 1e3 / gas_steps.max(1) as f64,
+            neighbour_builds,
+            steps_per_build: steps as f64 / neighbour_builds.max(1) as f64,
             transport_iterations_per_solve: (solves1.iterations - solves0.iterations) as f64
                 / transport_solves as f64,
             transport_direct_fallbacks: solves1.direct_fallbacks - solves0.direct_fallbacks,
@@ -206,11 +214,15 @@ pub fn run(args: CoupledArgs) -> Result<()> {
             100.0 * report.share_fluid_forces,
         );
         println!(
-            "  {} gas steps, {:.2} ms each; {:.1} BiCGSTAB iterations per transport solve, {} LU fallbacks",
+            "  {} gas steps, {:.2} ms each; {:.1} BiCGSTAB iterations per transport solve, {} LU fallbacks; \
+             {} neighbour rebuilds (one per {:.1} DEM steps, {:.1}% of the wall time)",
             report.gas_steps,
             report.ms_per_gas_step,
             report.transport_iterations_per_solve,
-            report.transport_direct_fallbacks
+            report.transport_direct_fallbacks,
+            report.neighbour_builds,
+            report.steps_per_build,
+            100.0 * report.share_neighbours,
         );
     }
     Ok(())

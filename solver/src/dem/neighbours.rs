@@ -82,6 +82,9 @@ struct CellGrid {
     /// [`NeighbourList::build`], which recreates it first.
     #[serde(skip)]
     stride: [usize; 3],
+    /// Slowest, middle and fastest axis of the index (not stored, as `stride`).
+    #[serde(skip)]
+    axes: [usize; 3],
 }
 
 impl CellGrid {
@@ -101,6 +104,7 @@ impl CellGrid {
             n,
             inv_size,
             stride: CellGrid::strides(n),
+            axes: CellGrid::axes(n),
         }
     }
 
@@ -112,6 +116,17 @@ impl CellGrid {
     /// one; ties go to height), then the depth, then the remaining axis
     /// fastest. A bed taller than wide keeps the order (y, z, x).
     fn strides(n: [usize; 3]) -> [usize; 3] {
+        let [slowest, middle, fastest] = CellGrid::axes(n);
+        let mut stride = [0; 3];
+        stride[fastest] = 1;
+        stride[middle] = n[fastest];
+        stride[slowest] = n[fastest] * n[middle];
+        stride
+    }
+
+    /// The axes from slowest to fastest varying for counts `n` (the order
+    /// [`CellGrid::strides`] gives the cell index).
+    fn axes(n: [usize; 3]) -> [usize; 3] {
         let slowest = if n[0] > n[1] && n[0] >= n[2] {
             0
         } else if n[2] > n[1] {
@@ -119,16 +134,11 @@ impl CellGrid {
         } else {
             1
         };
-        let (middle, fastest) = match slowest {
-            0 => (2, 1),
-            1 => (2, 0),
-            _ => (1, 0),
-        };
-        let mut stride = [0; 3];
-        stride[fastest] = 1;
-        stride[middle] = n[fastest];
-        stride[slowest] = n[fastest] * n[middle];
-        stride
+        match slowest {
+            0 => [0, 2, 1],
+            1 => [1, 2, 0],
+            _ => [2, 1, 0],
+        }
     }
 
     #[inline]
@@ -173,7 +183,9 @@ pub struct NeighbourList {
     /// Number of builds so far.
     pub builds: u64,
     grid: CellGrid,
+    /// First slot of each cell after the sort (one more entry than cells).
     cell_start: Vec<u32>,
+    /// Scratch of the sort: the cell of each particle in its slot before the sort.
     cell_of: Vec<u32>,
 }
 
@@ -232,13 +244,10 @@ impl NeighbourList {
             fill[c as usize] += 1;
         }
         particles.permute(&order);
-        let cells_sorted: Vec<u32> = order.iter().map(|&o| self.cell_of[o as usize]).collect();
-        self.cell_of = cells_sorted;
 
         // Rows, built in parallel chunks and concatenated in order.
         let grid = &self.grid;
         let cell_start = &self.cell_start;
-        let cell_of = &self.cell_of;
         let skin = self.skin;
         let pos = &particles.position;
         let rad = &particles.radius;
@@ -251,34 +260,50 @@ impl NeighbourList {
                 let mut js = Vec::with_capacity((i1 - i0) * 8);
                 for i in i0..i1 {
                     let before = js.len();
-                    let ci = cell_of[i] as usize;
                     let c = grid.coords(&pos[i]);
                     let (xi, ri) = (pos[i], rad[i]);
-                    let lo = |a: usize| c[a].saturating_sub(1);
-                    let hi = |a: usize| (c[a] + 1).min(grid.n[a] - 1);
-                    for cy in lo(1)..=hi(1) {
-                        for cz in lo(2)..=hi(2) {
-                            for cx in lo(0)..=hi(0) {
-                                let cj = grid.index([cx, cy, cz]);
-                                if cj < ci {
-                                    continue;
-                                }
-                                let first = if cj == ci {
-                                    i + 1
-                                } else {
-                                    cell_start[cj] as usize
-                                };
-                                for j in first..cell_start[cj + 1] as usize {
-                                    let cut = ri + rad[j] + skin;
-                                    if (pos[j] - xi).norm_squared() < cut * cut {
-                                        js.push(j as u32);
-                                    }
-                                }
+                    let mut scan = |j0: usize, j1: usize| {
+                        for (j, xj) in (j0..j1).zip(&pos[j0..j1]) {
+                            let cut = ri + rad[j] + skin;
+                            if (xj - xi).norm_squared() < cut * cut {
+                                js.push(j as u32);
                             }
                         }
+                    };
+                    // The cells after i's own among its 27 (i's cell is
+                    // sorted before them): along the fastest axis the
+                    // three cells of one line are consecutive, so are
+                    // their particles, and the five lines below follow
+                    // one another, which leaves each row ascending in j.
+                    let [slow, mid, fast] = grid.axes;
+                    let (f_lo, f_hi) = (
+                        c[fast].saturating_sub(1),
+                        (c[fast] + 1).min(grid.n[fast] - 1),
+                    );
+                    let line = |s: usize, m: usize| {
+                        let mut a = c;
+                        a[slow] = s;
+                        a[mid] = m;
+                        a[fast] = f_lo;
+                        let lo = grid.index(a);
+                        (lo, lo + (f_hi - f_lo))
+                    };
+                    // This line: the rest of i's cell and the next cell.
+                    let (_, hi) = line(c[slow], c[mid]);
+                    scan(i + 1, cell_start[hi + 1] as usize);
+                    // The next line of this layer, then the three lines of the next layer.
+                    if c[mid] + 1 < grid.n[mid] {
+                        let (lo, hi) = line(c[slow], c[mid] + 1);
+                        scan(cell_start[lo] as usize, cell_start[hi + 1] as usize);
                     }
-                    // Ascending j within a row: a fixed order for the force sums.
-                    js[before..].sort_unstable();
+                    if c[slow] + 1 < grid.n[slow] {
+                        let m_hi = (c[mid] + 1).min(grid.n[mid] - 1);
+                        for m in c[mid].saturating_sub(1)..=m_hi {
+                            let (lo, hi) = line(c[slow] + 1, m);
+                            scan(cell_start[lo] as usize, cell_start[hi + 1] as usize);
+                        }
+                    }
+                    debug_assert!(js[before..].windows(2).all(|w| w[0] < w[1]));
                     counts.push((js.len() - before) as u32);
                 }
                 (counts, js)
@@ -475,6 +500,11 @@ mod tests {
             let mut list = NeighbourList::new(skin);
             list.build(&mut p, extent, dim);
             assert_eq!(listed(&list, &p), expected, "extent {extent:?}");
+            // Each row ascends in j: the pair loop's sums follow that order.
+            for i in 0..p.len() {
+                let row = &list.neighbour[list.start[i] as usize..list.start[i + 1] as usize];
+                assert!(row.windows(2).all(|w| w[0] < w[1]), "row {i} of {extent:?}");
+            }
             assert!(!expected.is_empty());
         }
     }
