@@ -43,6 +43,11 @@ pub enum BenchCommand {
         #[arg(long)]
         settled_cache: bool,
     },
+    /// Neighbour-list rebuilds alone on the settled DEM bed (the bed of `bench
+    /// dem`, from the same cache): before each timed build every particle
+    /// is moved at random by up to half the skin, as far as a particle may
+    /// move between two rebuilds.
+    Neighbours(crate::bench_neighbours::NeighbourArgs),
     /// CFD–DEM: a coupled case (default examples/spouted-bed.json) timed
     /// coupled and then DEM-only on the same particles.
     Coupled(crate::bench_coupled::CoupledArgs),
@@ -146,6 +151,7 @@ pub fn run(which: BenchCommand) -> Result<()> {
     match which {
         BenchCommand::Coupled(args) => crate::bench_coupled::run(args),
         BenchCommand::Report(args) => crate::perf_report::run(args),
+        BenchCommand::Neighbours(args) => crate::bench_neighbours::run(args),
         BenchCommand::Dem {
             particles,
             steps,
@@ -164,26 +170,7 @@ pub fn run(which: BenchCommand) -> Result<()> {
                 .build()
                 .context("starting the solver threads")?;
             let heap_before = alloc::live_bytes();
-            let cached = cache.as_deref().and_then(|p| load_bed(p, &scene));
-            let settle_cached = cached.is_some();
-            let (mut sim, settle) = match cached {
-                Some(cached) => cached,
-                None => {
-                    // Settling is not timed and is bit-identical for any thread
-                    // count, so it runs on every core whatever --threads says.
-                    let mut sim = Simulation::new(scene);
-                    let settle = rayon::ThreadPoolBuilder::new()
-                        .build()
-                        .context("starting the settling threads")?
-                        .install(|| sim.settle())
-                        .context("settling the benchmark bed")?;
-                    if let Some(path) = cache.as_deref() {
-                        save_bed(path, &sim)
-                            .with_context(|| format!("writing {}", path.display()))?;
-                    }
-                    (sim, settle)
-                }
-            };
+            let (mut sim, settle, settle_cached) = settled_bed(scene, cache.as_deref())?;
             let heap = alloc::live_bytes().saturating_sub(heap_before);
             let report = pool.install(|| -> Result<DemBench> {
                 let builds_before = sim.neighbours().builds;
@@ -276,7 +263,7 @@ const CACHE_FORMAT: u32 = 2;
 
 /// `target/bench-cache/dem-<hash of the case>.bin`, next to the binary's
 /// profile folder (`target/release/spout` → `target/bench-cache`).
-fn cache_path(case: &Case) -> Option<PathBuf> {
+pub(crate) fn cache_path(case: &Case) -> Option<PathBuf> {
     let exe = std::env::current_exe().ok()?;
     let target = exe.parent()?.parent()?;
     let mut h = std::collections::hash_map::DefaultHasher::new();
@@ -287,6 +274,28 @@ fn cache_path(case: &Case) -> Option<PathBuf> {
             .join("bench-cache")
             .join(format!("dem-{:016x}.bin", h.finish())),
     )
+}
+
+/// The settled bed of `scene`: read from `cache` if it holds it, else
+/// settled here (on every core: settling is bit-identical for any thread
+/// count) and written to `cache`. Also says whether it came from the cache.
+pub(crate) fn settled_bed(
+    scene: Scene,
+    cache: Option<&Path>,
+) -> Result<(Simulation, SettleReport, bool)> {
+    if let Some((sim, settle)) = cache.and_then(|p| load_bed(p, &scene)) {
+        return Ok((sim, settle, true));
+    }
+    let mut sim = Simulation::new(scene);
+    let settle = rayon::ThreadPoolBuilder::new()
+        .build()
+        .context("starting the settling threads")?
+        .install(|| sim.settle())
+        .context("settling the benchmark bed")?;
+    if let Some(path) = cache {
+        save_bed(path, &sim).with_context(|| format!("writing {}", path.display()))?;
+    }
+    Ok((sim, settle, false))
 }
 
 /// Writes the settled bed as a checkpoint.

@@ -3,6 +3,7 @@
 mod alloc;
 mod bench;
 mod bench_coupled;
+mod bench_neighbours;
 mod fidelity;
 mod perf_report;
 mod porosity_map;

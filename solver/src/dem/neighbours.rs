@@ -8,6 +8,8 @@
 //! particles are reordered by cell, which keeps neighbours close in memory,
 //! and the tangential spring of every surviving contact is carried over.
 
+use std::time::{Duration, Instant};
+
 use nalgebra::Vector3;
 use rayon::prelude::*;
 
@@ -69,6 +71,20 @@ pub struct RowBlock {
     /// Force and torque the block's pairs put on particles `r0..r0 + acc.len()`
     /// (the block's own rows, then the second members beyond them).
     pub acc: Vec<Accumulator>,
+}
+
+/// Wall time spent in each phase of [`NeighbourList::build`], summed over
+/// the builds (s). Read by the benchmarks; never stored in checkpoints.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct BuildTimers {
+    /// Counting sort by cell and the permutation of the particle arrays.
+    pub sort: Duration,
+    /// The search for the pairs within the cut-off (the rows).
+    pub rows: Duration,
+    /// Joining the rows and carrying the tangential springs over from the old list.
+    pub springs: Duration,
+    /// The row blocks (touch lists and accumulators).
+    pub blocks: Duration,
 }
 
 /// Uniform grid of cells over the bed.
@@ -143,16 +159,13 @@ impl CellGrid {
 
     #[inline]
     fn coords(&self, x: &Vector3<f64>) -> [usize; 3] {
-        let mut c = [0usize; 3];
-        for a in 0..3 {
-            let v = (x[a] * self.inv_size[a]).floor();
-            c[a] = if v <= 0.0 {
-                0
-            } else {
-                (v as usize).min(self.n[a] - 1)
-            };
-        }
-        c
+        // Through i64 (one conversion instruction; f64 → usize takes a
+        // dozen without AVX-512): the same cell for every value, NaN
+        // included (0), as the counts are far below 2^63.
+        std::array::from_fn(|a| {
+            let v = (x[a] * self.inv_size[a]).floor() as i64;
+            v.clamp(0, self.n[a] as i64 - 1) as usize
+        })
     }
 
     #[inline]
@@ -182,6 +195,9 @@ pub struct NeighbourList {
     pub position_at_build: Vec<Vector3<f64>>,
     /// Number of builds so far.
     pub builds: u64,
+    /// Time per build phase (not stored in checkpoints).
+    #[serde(skip)]
+    pub timers: BuildTimers,
     grid: CellGrid,
     /// First slot of each cell after the sort (one more entry than cells).
     cell_start: Vec<u32>,
@@ -217,6 +233,7 @@ impl NeighbourList {
     /// tangential springs of pairs that were already listed.
     pub fn build(&mut self, particles: &mut Particles, extent: [f64; 3], dim: Dimension) {
         let n = particles.len();
+        let t0 = Instant::now();
         let r_max = particles.radius.iter().cloned().fold(0.0, f64::max);
         self.grid = CellGrid::new(2.0 * r_max + self.skin, extent, dim);
         let ncell = self.grid.count();
@@ -244,6 +261,7 @@ impl NeighbourList {
             fill[c as usize] += 1;
         }
         particles.permute(&order);
+        let t1 = Instant::now();
 
         // Rows, built in parallel chunks and concatenated in order.
         let grid = &self.grid;
@@ -262,14 +280,6 @@ impl NeighbourList {
                     let before = js.len();
                     let c = grid.coords(&pos[i]);
                     let (xi, ri) = (pos[i], rad[i]);
-                    let mut scan = |j0: usize, j1: usize| {
-                        for (j, xj) in (j0..j1).zip(&pos[j0..j1]) {
-                            let cut = ri + rad[j] + skin;
-                            if (xj - xi).norm_squared() < cut * cut {
-                                js.push(j as u32);
-                            }
-                        }
-                    };
                     // The cells after i's own among its 27 (i's cell is
                     // sorted before them): along the fastest axis the
                     // three cells of one line are consecutive, so are
@@ -286,23 +296,40 @@ impl NeighbourList {
                         a[mid] = m;
                         a[fast] = f_lo;
                         let lo = grid.index(a);
-                        (lo, lo + (f_hi - f_lo))
+                        (
+                            cell_start[lo] as usize,
+                            cell_start[lo + (f_hi - f_lo) + 1] as usize,
+                        )
                     };
+                    let mut runs = [(0usize, 0usize); 5];
                     // This line: the rest of i's cell and the next cell.
-                    let (_, hi) = line(c[slow], c[mid]);
-                    scan(i + 1, cell_start[hi + 1] as usize);
+                    runs[0] = (i + 1, line(c[slow], c[mid]).1);
                     // The next line of this layer, then the three lines of the next layer.
                     if c[mid] + 1 < grid.n[mid] {
-                        let (lo, hi) = line(c[slow], c[mid] + 1);
-                        scan(cell_start[lo] as usize, cell_start[hi + 1] as usize);
+                        runs[1] = line(c[slow], c[mid] + 1);
                     }
                     if c[slow] + 1 < grid.n[slow] {
                         let m_hi = (c[mid] + 1).min(grid.n[mid] - 1);
-                        for m in c[mid].saturating_sub(1)..=m_hi {
-                            let (lo, hi) = line(c[slow] + 1, m);
-                            scan(cell_start[lo] as usize, cell_start[hi + 1] as usize);
+                        for (r, m) in (c[mid].saturating_sub(1)..=m_hi).enumerate() {
+                            runs[2 + r] = line(c[slow] + 1, m);
                         }
                     }
+                    // Branch-free: every candidate is written, and kept
+                    // (the write position advances) only if within reach;
+                    // about half are, a coin toss for a branch.
+                    let candidates: usize = runs.iter().map(|&(j0, j1)| j1 - j0).sum();
+                    js.reserve(candidates);
+                    let free = &mut js.spare_capacity_mut()[..candidates];
+                    let mut kept = 0;
+                    for (j0, j1) in runs {
+                        for (j, xj) in (j0..j1).zip(&pos[j0..j1]) {
+                            let cut = ri + rad[j] + skin;
+                            free[kept].write(j as u32);
+                            kept += ((xj - xi).norm_squared() < cut * cut) as usize;
+                        }
+                    }
+                    // SAFETY: the first `kept` (≤ candidates) spare slots were written.
+                    unsafe { js.set_len(before + kept) };
                     debug_assert!(js[before..].windows(2).all(|w| w[0] < w[1]));
                     counts.push((js.len() - before) as u32);
                 }
@@ -310,6 +337,7 @@ impl NeighbourList {
             })
             .collect();
 
+        let t2 = Instant::now();
         let old_start = std::mem::take(&mut self.start);
         let old_neighbour = std::mem::take(&mut self.neighbour);
         let old_spring = std::mem::take(&mut self.spring);
@@ -361,36 +389,43 @@ impl NeighbourList {
                 });
         }
 
+        let t3 = Instant::now();
         // Row blocks: each accumulates forces for its own rows and for the
         // second members beyond them (j > i, so only forward).
         let nblocks = n.div_ceil(ROW_BLOCK);
         self.blocks.resize_with(nblocks, RowBlock::default);
-        let mut reach = vec![0u32; nblocks];
-        for (b, block) in self.blocks.iter_mut().enumerate() {
-            let (r0, r1) = (b * ROW_BLOCK, ((b + 1) * ROW_BLOCK).min(n));
-            let pairs = &neighbour[start[r0] as usize..start[r1] as usize];
-            let end = pairs.iter().map(|&j| j as usize + 1).fold(r1, usize::max);
-            reach[b] = end as u32;
-            block.r0 = r0 as u32;
-            block.r1 = r1 as u32;
-            // The carried-over springs are those of touching pairs: they
-            // make up the "touching" list the next step compares against.
-            let first = start[r0] as usize;
-            block.touch_pair.clear();
-            block.touch_pair.extend(
-                (first..first + pairs.len())
-                    .filter(|&k| spring[k] != Vector3::zeros())
-                    .map(|k| k as u32),
-            );
-            block.touching = block.touch_pair.len();
-            block.touch_pair.resize(pairs.len() + 1, 0);
-            block.touch_prev.clear();
-            block.touch_prev.resize(pairs.len() + 1, 0);
-            block.touch_row.clear();
-            block.touch_row.resize(pairs.len() + 1, 0);
-            block.acc.clear();
-            block.acc.resize(end - r0, Accumulator::ZERO);
-        }
+        let (start_, neighbour_, spring_) = (&start, &neighbour, &spring);
+        let reach: Vec<u32> = self
+            .blocks
+            .par_iter_mut()
+            .enumerate()
+            .map(|(b, block)| {
+                let (start, neighbour, spring) = (start_, neighbour_, spring_);
+                let (r0, r1) = (b * ROW_BLOCK, ((b + 1) * ROW_BLOCK).min(n));
+                let pairs = &neighbour[start[r0] as usize..start[r1] as usize];
+                let end = pairs.iter().map(|&j| j as usize + 1).fold(r1, usize::max);
+                block.r0 = r0 as u32;
+                block.r1 = r1 as u32;
+                // The carried-over springs are those of touching pairs: they
+                // make up the "touching" list the next step compares against.
+                let first = start[r0] as usize;
+                block.touch_pair.clear();
+                block.touch_pair.extend(
+                    (first..first + pairs.len())
+                        .filter(|&k| spring[k] != Vector3::zeros())
+                        .map(|k| k as u32),
+                );
+                block.touching = block.touch_pair.len();
+                block.touch_pair.resize(pairs.len() + 1, 0);
+                // Only the lengths matter: the pair loop writes these
+                // before it reads them.
+                block.touch_prev.resize(pairs.len() + 1, 0);
+                block.touch_row.resize(pairs.len() + 1, 0);
+                block.acc.clear();
+                block.acc.resize(end - r0, Accumulator::ZERO);
+                end as u32
+            })
+            .collect();
         for b in 0..nblocks {
             let r0 = self.blocks[b].r0;
             self.blocks[b].first_source = (0..b).find(|&s| reach[s] > r0).unwrap_or(b) as u32;
@@ -401,6 +436,11 @@ impl NeighbourList {
         self.spring = spring;
         self.position_at_build.clone_from(&particles.position);
         self.builds += 1;
+        let t4 = Instant::now();
+        self.timers.sort += t1 - t0;
+        self.timers.rows += t2 - t1;
+        self.timers.springs += t3 - t2;
+        self.timers.blocks += t4 - t3;
     }
 
     /// Bytes held by the list (capacity).

@@ -169,26 +169,56 @@ impl Particles {
 
     /// Reorders every array so that new slot `k` holds old slot `order[k]`.
     pub fn permute(&mut self, order: &[u32]) {
-        fn apply<T: Copy>(v: &mut Vec<T>, order: &[u32]) {
+        fn apply<T: Copy + Send>(v: &mut Vec<T>, order: &[u32]) {
             let permuted: Vec<T> = order.iter().map(|&o| v[o as usize]).collect();
             *v = permuted;
         }
-        apply(&mut self.id, order);
-        apply(&mut self.species, order);
-        apply(&mut self.radius, order);
-        apply(&mut self.mass, order);
-        apply(&mut self.inv_mass, order);
-        apply(&mut self.inv_inertia, order);
-        apply(&mut self.position, order);
-        apply(&mut self.velocity, order);
-        apply(&mut self.angular_velocity, order);
-        apply(&mut self.contact_view, order);
-        apply(&mut self.force, order);
-        apply(&mut self.torque, order);
-        apply(&mut self.external_force, order);
-        apply(&mut self.wall_force, order);
-        apply(&mut self.wall_spring, order);
-        apply(&mut self.wall_contacts, order);
+        // A bed at rest keeps its order: nothing to move.
+        if order.iter().enumerate().all(|(k, &o)| o as usize == k) {
+            return;
+        }
+        // The arrays are independent copies: two halves of about equal
+        // bytes side by side (any thread count gives the same arrays).
+        let Particles {
+            id,
+            species,
+            radius,
+            mass,
+            inv_mass,
+            inv_inertia,
+            position,
+            velocity,
+            angular_velocity,
+            contact_view,
+            force,
+            torque,
+            external_force,
+            wall_force,
+            wall_spring,
+            wall_contacts,
+        } = self;
+        rayon::join(
+            || {
+                apply(contact_view, order);
+                apply(wall_spring, order);
+                apply(id, order);
+                apply(species, order);
+                apply(wall_contacts, order);
+            },
+            || {
+                apply(radius, order);
+                apply(mass, order);
+                apply(inv_mass, order);
+                apply(inv_inertia, order);
+                apply(position, order);
+                apply(velocity, order);
+                apply(angular_velocity, order);
+                apply(force, order);
+                apply(torque, order);
+                apply(external_force, order);
+                apply(wall_force, order);
+            },
+        );
     }
 
     /// Bytes held by the particle arrays (capacity, not length).
