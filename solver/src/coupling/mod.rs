@@ -31,6 +31,7 @@ pub mod state;
 use std::time::{Duration, Instant};
 
 use nalgebra::Vector3;
+use rayon::prelude::*;
 
 use crate::case::Dimension;
 use crate::dem::particles::Particles;
@@ -135,12 +136,108 @@ pub struct Coupling {
     src_v: Vec<f64>,
     beta_u: Vec<f64>,
     beta_v: Vec<f64>,
+    /// Per particle, the reaction the gas takes from it: β/w (1/(m³·s)·kg,
+    /// before the face's ε_f) and the explicit source (S_x, S_y)/w, N/m³
+    /// (scratch of [`Coupling::fluid_forces`]).
+    reaction: Vec<[f64; 3]>,
     timers: CouplingTimers,
     clamped_cell_steps: u64,
     min_raw_porosity: f64,
     max_continuity_residual: f64,
     exchanges: u64,
     last: Option<ExchangeReport>,
+}
+
+/// What the fluid force on one particle reads: the gas fields of the
+/// exchange and the force laws.
+struct ParticleFields<'a> {
+    grid: Grid,
+    porosity: &'a [f64],
+    vorticity: &'a [f64],
+    grad_u: &'a [f64],
+    grad_v: &'a [f64],
+    u: &'a [f64],
+    v: &'a [f64],
+    eu: &'a [f64],
+    ev: &'a [f64],
+    drag: &'a dyn DragLaw,
+    saffman: bool,
+    magnus: Option<&'a dyn lift::MagnusLaw>,
+    dimension: Dimension,
+    /// Gas density, kg/m³, and viscosity, Pa·s.
+    gas_density: f64,
+    gas_viscosity: f64,
+    /// Gas step, s.
+    dt: f64,
+    /// 1 / cell volume, 1/m³.
+    inv_volume: f64,
+}
+
+impl ParticleFields<'_> {
+    /// The fluid force on a particle at `x` with velocity `vp`, spin
+    /// `spin`, radius `r` and mass `m` (N), and its reaction on the gas
+    /// per unit stencil weight: β / ε_f and the explicit source (see
+    /// [`Coupling::fluid_forces`]).
+    #[inline]
+    fn on_particle(
+        &self,
+        x: Vector3<f64>,
+        vp: Vector3<f64>,
+        spin: Vector3<f64>,
+        r: f64,
+        m: f64,
+    ) -> (Vector3<f64>, [f64; 3]) {
+        let g = &self.grid;
+        let (rho, mu) = (self.gas_density, self.gas_viscosity);
+        let d = 2.0 * r;
+        let volume = std::f64::consts::PI / 6.0 * d * d * d;
+        let su = u_stencil(g, x.x, x.y);
+        let sv = v_stencil(g, x.x, x.y);
+        let sc = cell_stencil(g, x.x, x.y, r);
+        let eps = gather(self.porosity, &sc);
+        // The superficial velocity εu is what is continuous across a bed
+        // surface: interpolate it and divide by the particle's porosity.
+        let flux_u = gather_product(self.u, self.eu, &su);
+        let flux_v = gather_product(self.v, self.ev, &sv);
+        let gas_velocity = Vector3::new(flux_u / eps, flux_v / eps, 0.0);
+        let slip = gas_velocity - vp;
+        let k = self.drag.coefficient(&DragInput {
+            porosity: eps,
+            slip: slip.norm(),
+            diameter: d,
+            gas_density: rho,
+            gas_viscosity: mu,
+        });
+        // Interval-mean drag coefficient of an exponential relaxation.
+        let k_eff = if k > 0.0 {
+            -(m / self.dt) * (-k * self.dt / m).exp_m1()
+        } else {
+            0.0
+        };
+        let mut lift_force = Vector3::zeros();
+        if self.saffman || self.magnus.is_some() {
+            let omega = Vector3::new(0.0, 0.0, gather(self.vorticity, &sc));
+            if self.saffman {
+                lift_force += lift::saffman_mei(slip, omega, d, rho, mu);
+            }
+            if let Some(law) = self.magnus {
+                lift_force += lift::magnus(law, slip, omega, spin, d, rho, mu);
+            }
+        }
+        let pressure = Vector3::new(
+            -volume * gather(self.grad_u, &su),
+            -volume * gather(self.grad_v, &sv),
+            0.0,
+        );
+        let mut force = slip * k_eff + pressure + lift_force;
+        if self.dimension == Dimension::Disk {
+            force.z = 0.0;
+        }
+        let b = k_eff * self.inv_volume / eps;
+        let sx = (lift_force.x - k_eff * vp.x) * self.inv_volume;
+        let sy = (lift_force.y - k_eff * vp.y) * self.inv_volume;
+        (force, [b, sx, sy])
+    }
 }
 
 /// The four u faces (interior only: the side walls hold u = 0) around
@@ -233,6 +330,7 @@ impl Coupling {
             src_v: vec![0.0; nv],
             beta_u: vec![0.0; nu],
             beta_v: vec![0.0; nv],
+            reaction: Vec::new(),
             timers: CouplingTimers::default(),
             clamped_cell_steps: 0,
             min_raw_porosity: f64::INFINITY,
@@ -456,79 +554,72 @@ impl Coupling {
             }
         }
         let (rho, mu, dt) = (self.gas_density, self.gas_viscosity, self.dt_gas);
-        let lift = self.saffman || self.magnus.is_some();
         let (u, v) = (self.gas.u(), self.gas.v());
         let (eu, ev) = (self.gas.face_porosity_u(), self.gas.face_porosity_v());
-        for i in 0..particles.len() {
-            let x = particles.position[i];
-            let vp = particles.velocity[i];
-            let d = 2.0 * particles.radius[i];
-            let volume = std::f64::consts::PI / 6.0 * d * d * d;
-            let su = u_stencil(&g, x.x, x.y);
-            let sv = v_stencil(&g, x.x, x.y);
-            let sc = cell_stencil(&g, x.x, x.y, particles.radius[i]);
-            let eps = gather(&self.porosity, &sc);
-            // The superficial velocity εu is what is continuous across a bed
-            // surface: interpolate it and divide by the particle's porosity.
-            let flux_u = gather_product(u, eu, &su);
-            let flux_v = gather_product(v, ev, &sv);
-            let gas_velocity = Vector3::new(flux_u / eps, flux_v / eps, 0.0);
-            let slip = gas_velocity - vp;
-            let k = self.drag.coefficient(&DragInput {
-                porosity: eps,
-                slip: slip.norm(),
-                diameter: d,
-                gas_density: rho,
-                gas_viscosity: mu,
-            });
-            // Interval-mean drag coefficient of an exponential relaxation.
-            let m = particles.mass[i];
-            let k_eff = if k > 0.0 {
-                -(m / dt) * (-k * dt / m).exp_m1()
-            } else {
-                0.0
-            };
-            let mut lift_force = Vector3::zeros();
-            if lift {
-                let omega = Vector3::new(0.0, 0.0, gather(&self.vorticity, &sc));
-                if self.saffman {
-                    lift_force += lift::saffman_mei(slip, omega, d, rho, mu);
-                }
-                if let Some(law) = &self.magnus {
-                    lift_force += lift::magnus(
-                        law.as_ref(),
-                        slip,
-                        omega,
-                        particles.angular_velocity[i],
-                        d,
-                        rho,
-                        mu,
+        let field = ParticleFields {
+            grid: g,
+            porosity: &self.porosity,
+            vorticity: &self.vorticity,
+            grad_u: &self.grad_u,
+            grad_v: &self.grad_v,
+            u,
+            v,
+            eu,
+            ev,
+            drag: self.drag.as_ref(),
+            saffman: self.saffman,
+            magnus: self.magnus.as_deref(),
+            dimension: self.dimension,
+            gas_density: rho,
+            gas_viscosity: mu,
+            dt,
+            inv_volume,
+        };
+        // The force on each particle depends on that particle and the gas
+        // alone: in parallel over fixed chunks. The reaction is then spread
+        // onto the faces in particle order, so the sums do not depend on
+        // the thread count.
+        const GRAIN: usize = 512;
+        let n = particles.len();
+        self.reaction.resize(n, [0.0; 3]);
+        let Particles {
+            position,
+            velocity,
+            angular_velocity,
+            radius,
+            mass,
+            external_force,
+            ..
+        } = particles;
+        let (position, velocity, angular_velocity) = (&*position, &*velocity, &*angular_velocity);
+        let (radius, mass) = (&*radius, &*mass);
+        external_force
+            .par_chunks_mut(GRAIN)
+            .zip(self.reaction.par_chunks_mut(GRAIN))
+            .enumerate()
+            .for_each(|(c, (forces, reactions))| {
+                for (o, (force, reaction)) in forces.iter_mut().zip(reactions).enumerate() {
+                    let i = c * GRAIN + o;
+                    (*force, *reaction) = field.on_particle(
+                        position[i],
+                        velocity[i],
+                        angular_velocity[i],
+                        radius[i],
+                        mass[i],
                     );
                 }
-            }
-            let pressure = Vector3::new(
-                -volume * gather(&self.grad_u, &su),
-                -volume * gather(&self.grad_v, &sv),
-                0.0,
-            );
-            let mut force = slip * k_eff + pressure + lift_force;
-            if self.dimension == Dimension::Disk {
-                force.z = 0.0;
-            }
-            particles.external_force[i] = force;
-            if self.two_way {
-                // The gas feels −K_eff(u − v_p) − F_lift per particle: the
-                // implicit part K_eff u as β, the rest as the source S_p.
-                // The particle saw K_eff Σ w ε_f u_f / ε_p, so face f carries
-                // β_f = w K_eff ε_f / (ε_p V): the exchange is exact.
-                let b = k_eff * inv_volume / eps;
-                let sx = (lift_force.x - k_eff * vp.x) * inv_volume;
-                let sy = (lift_force.y - k_eff * vp.y) * inv_volume;
-                for &(f, w) in &su {
+            });
+        if self.two_way {
+            // The gas feels −K_eff(u − v_p) − F_lift per particle: the
+            // implicit part K_eff u as β, the rest as the source S_p.
+            // The particle saw K_eff Σ w ε_f u_f / ε_p, so face f carries
+            // β_f = w K_eff ε_f / (ε_p V): the exchange is exact.
+            for (x, &[b, sx, sy]) in position.iter().zip(&self.reaction) {
+                for (f, w) in u_stencil(&g, x.x, x.y) {
                     self.beta_u[f] += w * b * eu[f];
                     self.src_u[f] += w * sx;
                 }
-                for &(f, w) in &sv {
+                for (f, w) in v_stencil(&g, x.x, x.y) {
                     self.beta_v[f] += w * b * ev[f];
                     self.src_v[f] += w * sy;
                 }
