@@ -140,6 +140,8 @@ pub struct Coupling {
     /// before the face's ε_f) and the explicit source (S_x, S_y)/w, N/m³
     /// (scratch of [`Coupling::fluid_forces`]).
     reaction: Vec<[f64; 3]>,
+    /// Per particle, its u and v face stencils (scratch of [`Coupling::fluid_forces`]).
+    stencils: Vec<FaceStencils>,
     timers: CouplingTimers,
     clamped_cell_steps: u64,
     min_raw_porosity: f64,
@@ -147,6 +149,9 @@ pub struct Coupling {
     exchanges: u64,
     last: Option<ExchangeReport>,
 }
+
+/// A particle's u-face and v-face stencils (face, weight).
+type FaceStencils = ([(usize, f64); 4], [(usize, f64); 4]);
 
 /// What the fluid force on one particle reads: the gas fields of the
 /// exchange and the force laws.
@@ -181,6 +186,7 @@ impl ParticleFields<'_> {
     #[inline]
     fn on_particle(
         &self,
+        (su, sv): &FaceStencils,
         x: Vector3<f64>,
         vp: Vector3<f64>,
         spin: Vector3<f64>,
@@ -191,14 +197,12 @@ impl ParticleFields<'_> {
         let (rho, mu) = (self.gas_density, self.gas_viscosity);
         let d = 2.0 * r;
         let volume = std::f64::consts::PI / 6.0 * d * d * d;
-        let su = u_stencil(g, x.x, x.y);
-        let sv = v_stencil(g, x.x, x.y);
         let sc = cell_stencil(g, x.x, x.y, r);
         let eps = gather(self.porosity, &sc);
         // The superficial velocity εu is what is continuous across a bed
         // surface: interpolate it and divide by the particle's porosity.
-        let flux_u = gather_product(self.u, self.eu, &su);
-        let flux_v = gather_product(self.v, self.ev, &sv);
+        let flux_u = gather_product(self.u, self.eu, su);
+        let flux_v = gather_product(self.v, self.ev, sv);
         let gas_velocity = Vector3::new(flux_u / eps, flux_v / eps, 0.0);
         let slip = gas_velocity - vp;
         let k = self.drag.coefficient(&DragInput {
@@ -225,8 +229,8 @@ impl ParticleFields<'_> {
             }
         }
         let pressure = Vector3::new(
-            -volume * gather(self.grad_u, &su),
-            -volume * gather(self.grad_v, &sv),
+            -volume * gather(self.grad_u, su),
+            -volume * gather(self.grad_v, sv),
             0.0,
         );
         let mut force = slip * k_eff + pressure + lift_force;
@@ -331,6 +335,7 @@ impl Coupling {
             beta_u: vec![0.0; nu],
             beta_v: vec![0.0; nv],
             reaction: Vec::new(),
+            stencils: Vec::new(),
             timers: CouplingTimers::default(),
             clamped_cell_steps: 0,
             min_raw_porosity: f64::INFINITY,
@@ -529,14 +534,27 @@ impl Coupling {
         // faces' shares of particle volume (by the velocity stencils) scale
         // each face's gradient to that (at a bed's bottom and top the
         // stencils' volume differs from 1 − ε_f).
+        // Each particle's u and v face stencils, once per exchange (in
+        // parallel; the sums below run in particle order).
+        const GRAIN: usize = 512;
+        self.stencils
+            .resize(particles.len(), ([(0, 0.0); 4], [(0, 0.0); 4]));
+        self.stencils
+            .par_chunks_mut(GRAIN)
+            .zip(particles.position.par_chunks(GRAIN))
+            .for_each(|(st, xs)| {
+                for (s, x) in st.iter_mut().zip(xs) {
+                    *s = (u_stencil(&g, x.x, x.y), v_stencil(&g, x.x, x.y));
+                }
+            });
         self.solid_u.fill(0.0);
         self.solid_v.fill(0.0);
-        for (x, r) in particles.position.iter().zip(&particles.radius) {
+        for ((su, sv), r) in self.stencils.iter().zip(&particles.radius) {
             let volume = std::f64::consts::PI / 6.0 * (2.0 * r).powi(3) * inv_volume;
-            for (f, w) in u_stencil(&g, x.x, x.y) {
+            for &(f, w) in su {
                 self.solid_u[f] += w * volume;
             }
-            for (f, w) in v_stencil(&g, x.x, x.y) {
+            for &(f, w) in sv {
                 self.solid_v[f] += w * volume;
             }
         }
@@ -579,7 +597,6 @@ impl Coupling {
         // alone: in parallel over fixed chunks. The reaction is then spread
         // onto the faces in particle order, so the sums do not depend on
         // the thread count.
-        const GRAIN: usize = 512;
         let n = particles.len();
         self.reaction.resize(n, [0.0; 3]);
         let Particles {
@@ -593,6 +610,7 @@ impl Coupling {
         } = particles;
         let (position, velocity, angular_velocity) = (&*position, &*velocity, &*angular_velocity);
         let (radius, mass) = (&*radius, &*mass);
+        let stencils = &self.stencils;
         external_force
             .par_chunks_mut(GRAIN)
             .zip(self.reaction.par_chunks_mut(GRAIN))
@@ -601,6 +619,7 @@ impl Coupling {
                 for (o, (force, reaction)) in forces.iter_mut().zip(reactions).enumerate() {
                     let i = c * GRAIN + o;
                     (*force, *reaction) = field.on_particle(
+                        &stencils[i],
                         position[i],
                         velocity[i],
                         angular_velocity[i],
@@ -614,12 +633,12 @@ impl Coupling {
             // implicit part K_eff u as β, the rest as the source S_p.
             // The particle saw K_eff Σ w ε_f u_f / ε_p, so face f carries
             // β_f = w K_eff ε_f / (ε_p V): the exchange is exact.
-            for (x, &[b, sx, sy]) in position.iter().zip(&self.reaction) {
-                for (f, w) in u_stencil(&g, x.x, x.y) {
+            for ((su, sv), &[b, sx, sy]) in self.stencils.iter().zip(&self.reaction) {
+                for &(f, w) in su {
                     self.beta_u[f] += w * b * eu[f];
                     self.src_u[f] += w * sx;
                 }
-                for (f, w) in v_stencil(&g, x.x, x.y) {
+                for &(f, w) in sv {
                     self.beta_v[f] += w * b * ev[f];
                     self.src_v[f] += w * sy;
                 }

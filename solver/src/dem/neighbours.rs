@@ -239,12 +239,13 @@ impl NeighbourList {
         let ncell = self.grid.count();
 
         // Counting sort of the particles by cell (stable: ties keep slot order).
+        let grid = &self.grid;
         self.cell_of.clear();
-        self.cell_of.extend(
+        self.cell_of.par_extend(
             particles
                 .position
-                .iter()
-                .map(|x| self.grid.index(self.grid.coords(x)) as u32),
+                .par_iter()
+                .map(|x| grid.index(grid.coords(x)) as u32),
         );
         self.cell_start.clear();
         self.cell_start.resize(ncell + 1, 0);
