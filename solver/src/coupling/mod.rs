@@ -136,9 +136,9 @@ pub struct Coupling {
     src_v: Vec<f64>,
     beta_u: Vec<f64>,
     beta_v: Vec<f64>,
-    /// Per particle, the reaction the gas takes from it: β/w (1/(m³·s)·kg,
-    /// before the face's ε_f) and the explicit source (S_x, S_y)/w, N/m³
-    /// (scratch of [`Coupling::fluid_forces`]).
+    /// Per particle, the reaction the gas takes from it per unit stencil
+    /// weight: β before the face's ε_f, kg/(m³·s), and the explicit source
+    /// (S_x, S_y), N/m³ (scratch of [`Coupling::fluid_forces`]).
     reaction: Vec<[f64; 3]>,
     /// Per particle, its u and v face stencils (scratch of [`Coupling::fluid_forces`]).
     stencils: Vec<FaceStencils>,
@@ -179,10 +179,11 @@ struct ParticleFields<'a> {
 }
 
 impl ParticleFields<'_> {
-    /// The fluid force on a particle at `x` with velocity `vp`, spin
-    /// `spin`, radius `r` and mass `m` (N), and its reaction on the gas
-    /// per unit stencil weight: β / ε_f and the explicit source (see
-    /// [`Coupling::fluid_forces`]).
+    /// The fluid force (N) on a particle with face stencils `su`, `sv`, at
+    /// `x` (m), with velocity `vp` (m/s), spin `spin` (rad/s), radius `r`
+    /// (m) and mass `m` (kg), and its reaction on the gas per unit stencil
+    /// weight: β before the face's ε_f, kg/(m³·s), and the explicit source,
+    /// N/m³ (see [`Coupling::fluid_forces`]).
     #[inline]
     fn on_particle(
         &self,
