@@ -45,8 +45,9 @@ pub enum BenchCommand {
     },
     /// Neighbour-list rebuilds alone on the settled DEM bed (the bed of `bench
     /// dem`, from the same cache): before each timed build every particle
-    /// is moved at random by up to half the skin, as far as a particle may
-    /// move between two rebuilds.
+    /// is put at its settled place moved at random by up to a quarter skin,
+    /// so by up to half a skin from one build to the next, as far as a
+    /// particle may move between two rebuilds.
     Neighbours(crate::bench_neighbours::NeighbourArgs),
     /// CFD–DEM: a coupled case (default examples/spouted-bed.json) timed
     /// coupled and then DEM-only on the same particles.
