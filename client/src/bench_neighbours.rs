@@ -101,7 +101,7 @@ pub fn run(args: NeighbourArgs) -> Result<()> {
         settled[id as usize] = *x;
     }
     let timers0 = list.timers;
-    let mut walls = Vec::with_capacity(args.builds);
+    let mut build_times = Vec::with_capacity(args.builds);
     pool.install(|| {
         for _ in 0..args.builds.max(1) {
             let slots = particles.position.iter_mut().zip(&particles.radius);
@@ -116,22 +116,22 @@ pub fn run(args: NeighbourArgs) -> Result<()> {
             }
             let started = Instant::now();
             list.build(&mut particles, extent, dimension);
-            walls.push(started.elapsed());
+            build_times.push(started.elapsed());
         }
     });
     let n = particles.len();
-    let builds = walls.len();
+    let builds = build_times.len();
     let per = |d: Duration| d.as_secs_f64() * 1e9 / n as f64;
     let phase = |d1: Duration, d0: Duration| per(d1 - d0) / builds as f64;
-    walls.sort();
+    build_times.sort();
     let t = list.timers;
     let report = NeighbourBench {
         particles: n,
         builds,
         threads: pool.current_num_threads(),
-        ns_per_particle_build: per(walls[builds / 2]),
-        ns_per_particle_build_min: per(walls[0]),
-        ns_per_particle_build_max: per(walls[builds - 1]),
+        ns_per_particle_build: per(build_times[builds / 2]),
+        ns_per_particle_build_min: per(build_times[0]),
+        ns_per_particle_build_max: per(build_times[builds - 1]),
         phase_ns_per_particle: PhaseNs {
             sort: phase(t.sort, timers0.sort),
             rows: phase(t.rows, timers0.rows),
