@@ -530,11 +530,6 @@ impl Coupling {
             self.beta_u.fill(0.0);
             self.beta_v.fill(0.0);
         }
-        // The particles' pressure-gradient force, face by face, must add up
-        // to what the gas momentum leaves out there, −(1 − ε_f)∇p_f V: the
-        // faces' shares of particle volume (by the velocity stencils) scale
-        // each face's gradient to that (at a bed's bottom and top the
-        // stencils' volume differs from 1 − ε_f).
         // Each particle's u and v face stencils, once per exchange (in
         // parallel; the sums below run in particle order).
         const GRAIN: usize = 512;
@@ -548,6 +543,11 @@ impl Coupling {
                     *s = (u_stencil(&g, x.x, x.y), v_stencil(&g, x.x, x.y));
                 }
             });
+        // The particles' pressure-gradient force, face by face, must add up
+        // to what the gas momentum leaves out there, −(1 − ε_f)∇p_f V: the
+        // faces' shares of particle volume (by the velocity stencils) scale
+        // each face's gradient to that (at a bed's bottom and top the
+        // stencils' volume differs from 1 − ε_f).
         self.solid_u.fill(0.0);
         self.solid_v.fill(0.0);
         for ((su, sv), r) in self.stencils.iter().zip(&particles.radius) {
