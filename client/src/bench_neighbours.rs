@@ -80,12 +80,13 @@ pub fn run(args: NeighbourArgs) -> Result<()> {
     let (sim, _, settle_cached) = settled_bed(scene, cache.as_deref())?;
     let mut particles = sim.particles().clone();
     let mut list = sim.neighbours().clone();
+    let n = particles.len();
     let springs = |list: &spout_solver::dem::neighbours::NeighbourList| {
         list.spring
             .iter()
             .filter(|s| s.norm_squared() > 0.0)
             .count() as f64
-            / list.start.len().saturating_sub(1).max(1) as f64
+            / n as f64
     };
     let springs_settled = springs(&list);
     drop(sim);
@@ -119,7 +120,6 @@ pub fn run(args: NeighbourArgs) -> Result<()> {
             build_times.push(started.elapsed());
         }
     });
-    let n = particles.len();
     let builds = build_times.len();
     let per = |d: Duration| d.as_secs_f64() * 1e9 / n as f64;
     let phase = |d1: Duration, d0: Duration| per(d1 - d0) / builds as f64;
