@@ -13,7 +13,7 @@ use rand_chacha::ChaCha8Rng;
 use crate::case::Dimension;
 use crate::coupling::{Coupling, CouplingFailure, CouplingTimers};
 use crate::dem::contact::LinearSpringDashpot;
-use crate::dem::forces::{self, Assembly, WALL, Wall};
+use crate::dem::forces::{self, Assembly, NearWalls, WALL, Wall};
 use crate::dem::integrate::{self, BadState, Domain};
 use crate::dem::neighbours::NeighbourList;
 use crate::dem::particles::Particles;
@@ -144,6 +144,8 @@ pub struct Simulation {
     particles: Particles,
     neighbours: NeighbourList,
     walls: Vec<Wall>,
+    /// The wall contacts that can occur before the next list rebuild.
+    near_walls: NearWalls,
     domain: Domain,
     model: LinearSpringDashpot,
     settled: bool,
@@ -211,6 +213,7 @@ impl Simulation {
             scene,
             particles,
             walls,
+            near_walls: NearWalls::default(),
             domain,
             model: LinearSpringDashpot,
             settled: false,
@@ -259,7 +262,13 @@ impl Simulation {
                 0.0
             },
         };
-        forces::assemble(&assembly, &mut self.particles, &self.neighbours, false);
+        forces::assemble(
+            &assembly,
+            &mut self.particles,
+            &self.neighbours,
+            &mut self.near_walls,
+            false,
+        );
     }
 
     fn dt_for(&self, settling: bool) -> f64 {
@@ -445,7 +454,13 @@ impl Simulation {
         };
         // 4. Integration: the second half kick runs inside the assembly sweep
         //    (`kick = true`), so the particles are visited once.
-        let report = forces::assemble(&assembly, &mut self.particles, &self.neighbours, true);
+        let report = forces::assemble(
+            &assembly,
+            &mut self.particles,
+            &self.neighbours,
+            &mut self.near_walls,
+            true,
+        );
         if let Some(v) = pair.or(report.overlap) {
             return Err(self.overlap_error(v));
         }

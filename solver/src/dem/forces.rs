@@ -28,6 +28,9 @@ use crate::scene::ContactTable;
 pub const MAX_OVERLAP: f64 = 0.1;
 /// Marks a wall as the "other body" of an overlap.
 pub const WALL: u32 = u32::MAX;
+/// Entries of the touching lists compared at once when looking for the
+/// contacts that opened.
+const RUN: usize = 8;
 
 /// The deepest overlap beyond [`MAX_OVERLAP`], if any: (slot, other slot or [`WALL`], ratio).
 pub type OverlapViolation = Option<(u32, u32, f64)>;
@@ -149,15 +152,31 @@ fn block<M: ContactModel>(
     blk.touching = count;
     // A contact that has just opened forgets its spring: the pairs touching
     // in the last step but not now (both lists ascend; a sentinel ends the new one).
+    // Most contacts last from one step to the next, so the two lists run
+    // equal for long stretches: those are skipped eight entries at a time.
     blk.touch_pair[count] = u32::MAX;
-    let mut q = 0;
-    for &k in &blk.touch_prev[..before] {
-        while blk.touch_pair[q] < k {
+    let (prev, now) = (&blk.touch_prev[..before], &blk.touch_pair[..=count]);
+    let (mut p, mut q) = (0, 0);
+    while p < before {
+        if let (Some(a), Some(b)) = (
+            prev[p..].first_chunk::<RUN>(),
+            now[q..].first_chunk::<RUN>(),
+        ) && a == b
+        {
+            p += RUN;
+            q += RUN;
+            continue;
+        }
+        let k = prev[p];
+        while now[q] < k {
             q += 1;
         }
-        if blk.touch_pair[q] != k {
+        if now[q] == k {
+            q += 1;
+        } else {
             spring[k as usize - base] = Vector3::zeros();
         }
+        p += 1;
     }
 
     // Pass 2: the contact law, LANES touching pairs at a time (the last
@@ -322,11 +341,13 @@ pub struct AssemblyReport {
 /// and external forces into each particle's force and torque, then (if
 /// `kick`) applies the second half kick of the integrator, v += F/m·dt/2,
 /// ω += T/I·dt/2, in the same pass over each block of rows (one sweep over
-/// the particles instead of two).
+/// the particles instead of two). `near` is remade first if the list was
+/// rebuilt since it was made.
 pub fn assemble<M: ContactModel>(
     a: &Assembly<'_, M>,
     particles: &mut Particles,
     list: &NeighbourList,
+    near: &mut NearWalls,
     kick: bool,
 ) -> AssemblyReport {
     let Particles {
@@ -347,6 +368,11 @@ pub fn assemble<M: ContactModel>(
     } = particles;
     let blocks = &list.blocks;
     let half = kick.then_some(0.5 * a.dt);
+    let fresh = near.built_for == Some(list.builds);
+    near.blocks.resize_with(blocks.len(), Vec::new);
+    near.built_for = Some(list.builds);
+    let (at_build, skin) = (&list.position_at_build, list.skin);
+    debug_assert_eq!(blocks.len(), force.len().div_ceil(ROW_BLOCK));
     let (overlap, non_finite) = (
         force.par_chunks_mut(ROW_BLOCK),
         torque.par_chunks_mut(ROW_BLOCK),
@@ -355,6 +381,7 @@ pub fn assemble<M: ContactModel>(
         wall_contacts.par_chunks_mut(ROW_BLOCK),
         velocity.par_chunks_mut(ROW_BLOCK),
         angular_velocity.par_chunks_mut(ROW_BLOCK),
+        near.blocks.par_iter_mut(),
         (
             contact_view.par_chunks(ROW_BLOCK),
             species.par_chunks(ROW_BLOCK),
@@ -366,51 +393,58 @@ pub fn assemble<M: ContactModel>(
     )
         .into_par_iter()
         .enumerate()
-        .map(|(b, (f, t, wf, springs, touching, v, w, inputs))| {
-            let (body, species, mass, inv_mass, inv_inertia, external) = inputs;
-            let own = &blocks[b];
-            let r0 = b * ROW_BLOCK;
-            let sources = &blocks[own.first_source as usize..b];
-            // 1. The pair sums of each particle.
-            for (o, (f, t)) in f.iter_mut().zip(t.iter_mut()).enumerate() {
-                (*f, *t) = collect(own, sources, r0 + o);
-            }
-            // 2. Wall contacts: force into `wf`, torque added to `t`.
-            let overlap = walls(
-                a,
-                r0,
-                WallRows {
-                    body,
-                    species,
-                    torque: t,
-                    wall_force: wf,
-                    springs,
-                    touching,
-                },
-            );
-            // 3. Gravity, the external force, damping and the half kick.
-            let mut bad = None;
-            let rows = f.iter_mut().zip(t.iter_mut()).zip(wf.iter());
-            let state = v.iter_mut().zip(w.iter_mut()).zip(body);
-            let props = mass.iter().zip(inv_mass).zip(inv_inertia).zip(external);
-            for (o, (((f, t), fw), (((v, w), body), (((&m, &im), &ii), ext)))) in
-                rows.zip(state.zip(props)).enumerate()
-            {
-                *f = *f + fw + a.gravity * m + ext;
-                if a.damping > 0.0 {
-                    *f -= body.velocity * (m * a.damping);
-                    *t -= body.angular_velocity * (a.damping / ii);
+        .map(
+            |(b, (f, t, wf, springs, touching, v, w, candidates, inputs))| {
+                let (body, species, mass, inv_mass, inv_inertia, external) = inputs;
+                let own = &blocks[b];
+                let r0 = b * ROW_BLOCK;
+                if !fresh {
+                    let at_build = &at_build[r0..r0 + body.len()];
+                    near_walls(a.walls, at_build, body, skin, touching, springs, candidates);
                 }
-                if let Some(half) = half {
-                    *v += *f * (im * half);
-                    *w += *t * (ii * half);
-                    if bad.is_none() && !(v.sum() + w.sum()).is_finite() {
-                        bad = Some((r0 + o) as u32);
+                let sources = &blocks[own.first_source as usize..b];
+                // 1. The pair sums of each particle.
+                for (o, (f, t)) in f.iter_mut().zip(t.iter_mut()).enumerate() {
+                    (*f, *t) = collect(own, sources, r0 + o);
+                }
+                // 2. Wall contacts: force into `wf`, torque added to `t`.
+                let overlap = walls(
+                    a,
+                    r0,
+                    WallRows {
+                        body,
+                        species,
+                        candidates,
+                        torque: t,
+                        wall_force: wf,
+                        springs,
+                        touching,
+                    },
+                );
+                // 3. Gravity, the external force, damping and the half kick.
+                let mut bad = None;
+                let rows = f.iter_mut().zip(t.iter_mut()).zip(wf.iter());
+                let state = v.iter_mut().zip(w.iter_mut()).zip(body);
+                let props = mass.iter().zip(inv_mass).zip(inv_inertia).zip(external);
+                for (o, (((f, t), fw), (((v, w), body), (((&m, &im), &ii), ext)))) in
+                    rows.zip(state.zip(props)).enumerate()
+                {
+                    *f = *f + fw + a.gravity * m + ext;
+                    if a.damping > 0.0 {
+                        *f -= body.velocity * (m * a.damping);
+                        *t -= body.angular_velocity * (a.damping / ii);
+                    }
+                    if let Some(half) = half {
+                        *v += *f * (im * half);
+                        *w += *t * (ii * half);
+                        if bad.is_none() && !(v.sum() + w.sum()).is_finite() {
+                            bad = Some((r0 + o) as u32);
+                        }
                     }
                 }
-            }
-            (overlap, bad)
-        })
+                (overlap, bad)
+            },
+        )
         .reduce(
             || (None, None),
             |a, b| (worst(a.0, b.0), a.1.min(b.1).or(a.1).or(b.1)),
@@ -446,11 +480,15 @@ fn lanes(f: impl Fn(usize) -> f64) -> Lanes {
 
 // `lanes` and the wall pass spell out their four lanes.
 const _: () = assert!(LANES == 4);
+// A wall contact of a block, `row × WALLS + wall`, fits a u16.
+const _: () = assert!(ROW_BLOCK * WALLS <= 1 << 16);
 
 /// One block of rows as [`walls`] reads and writes it.
 struct WallRows<'a> {
     body: &'a [ContactBody],
     species: &'a [u8],
+    /// The block's (particle, wall) pairs that can touch ([`NearWalls`]).
+    candidates: &'a [u16],
     /// Torque so far (the pair torque), N·m: the wall torques are added.
     torque: &'a mut [Vector3<f64>],
     /// Result: the force of the walls, N.
@@ -460,15 +498,16 @@ struct WallRows<'a> {
 }
 
 /// The wall contacts of one block of rows (first row `r0`), in two passes
-/// like the pairs: a branch-free overlap test of every particle against
-/// every wall that lists the touching (particle, wall) contacts in particle
-/// then wall order, then the contact law on them [`LANES`] at a time. Each
-/// particle's wall forces and torques are summed in wall order, as a
-/// particle-by-particle loop would.
+/// like the pairs: a branch-free overlap test of the block's candidate
+/// (particle, wall) pairs ([`NearWalls`], in particle then wall order) that
+/// lists the touching ones, then the contact law on them [`LANES`] at a
+/// time. Each particle's wall forces and torques are summed in wall order,
+/// as a particle-by-particle loop would.
 fn walls<M: ContactModel>(a: &Assembly<'_, M>, r0: usize, rows: WallRows<'_>) -> OverlapViolation {
     let WallRows {
         body,
         species,
+        candidates,
         torque,
         wall_force,
         springs,
@@ -479,27 +518,27 @@ fn walls<M: ContactModel>(a: &Assembly<'_, M>, r0: usize, rows: WallRows<'_>) ->
     // (Left uninitialised: the first `count` entries are written before they are read.)
     let mut hits = [std::mem::MaybeUninit::<u16>::uninit(); ROW_BLOCK * WALLS];
     let mut count = 0;
-    let particles = body.iter().zip(touching.iter_mut()).zip(springs.iter_mut());
-    for (o, ((b, touching), springs)) in particles.enumerate() {
-        let (x, r) = (b.position, b.radius);
-        let mut now = 0u8;
-        for (w, wall) in a.walls.iter().enumerate() {
-            // Distance of the centre from the wall, along the inward normal.
-            let touch = r > (x[wall.axis] - wall.offset) * wall.sign;
-            now |= (touch as u8) << w;
-            hits[count].write((o * WALLS + w) as u16);
-            count += touch as usize;
-        }
+    for &k in candidates {
+        let (o, w) = (k as usize / WALLS, k as usize % WALLS);
+        debug_assert!(o < body.len() && w < a.walls.len() && count < hits.len());
+        // SAFETY: candidates name the block's rows and the walls (`near_walls`),
+        // and there are at most ROW_BLOCK × WALLS of them.
+        let (b, wall) = unsafe { (body.get_unchecked(o), a.walls.get_unchecked(w)) };
+        let [x, y, z, r] = b.rows()[0];
+        let centre = [x, y, z];
+        debug_assert!(wall.axis < 3);
+        // Distance of the centre from the wall, along the inward normal.
+        let h = (unsafe { *centre.get_unchecked(wall.axis) } - wall.offset) * wall.sign;
+        let touch = r > h;
+        unsafe { hits.get_unchecked_mut(count) }.write(k);
+        count += touch as usize;
         // A contact that has just opened forgets its spring.
-        let opened = *touching & !now;
-        if opened != 0 {
-            for (w, s) in springs.iter_mut().enumerate() {
-                if opened & (1 << w) != 0 {
-                    *s = Vector3::zeros();
-                }
-            }
+        let bit = 1u8 << w;
+        let was = touching[o] & bit != 0;
+        if was && !touch {
+            springs[o][w] = Vector3::zeros();
         }
-        *touching = now;
+        touching[o] = (touching[o] & !bit) | ((touch as u8) << w);
     }
     for fw in wall_force.iter_mut() {
         *fw = Vector3::zeros();
@@ -641,6 +680,56 @@ pub fn box_walls(width: f64, height: f64, depth: f64, slab: bool, lid: bool) -> 
     walls
 }
 
+/// The wall contacts that can occur before the next rebuild of the
+/// neighbour list, per block of [`ROW_BLOCK`] rows: the (particle, wall)
+/// pairs, as `row in the block × WALLS + wall`, whose centre was nearer the
+/// wall than its radius plus the skin at the last build. A particle moves
+/// at most half a skin between builds, so no other pair can touch, and the
+/// wall pass tests only these (most particles are near no wall).
+/// Remade by [`assemble`] after each build; not stored in checkpoints.
+#[derive(Debug, Clone, Default)]
+pub struct NearWalls {
+    /// `NeighbourList::builds` when these were made.
+    built_for: Option<u64>,
+    blocks: Vec<Vec<u16>>,
+}
+
+/// Fills `out` with the candidate wall contacts of one block of rows
+/// ([`NearWalls`]) from the centres at the last build, and ends the
+/// contacts with walls out of reach (their springs reset, as the wall pass
+/// would on the step they open: by the skin they cannot touch now).
+fn near_walls(
+    walls: &[Wall],
+    at_build: &[Vector3<f64>],
+    body: &[ContactBody],
+    skin: f64,
+    touching: &mut [u8],
+    springs: &mut [[Vector3<f64>; WALLS]],
+    out: &mut Vec<u16>,
+) {
+    out.clear();
+    let rows = at_build
+        .iter()
+        .zip(body)
+        .zip(touching.iter_mut().zip(springs));
+    for (o, ((x, b), (touching, springs))) in rows.enumerate() {
+        let mut near = 0u8;
+        for (w, wall) in walls.iter().enumerate() {
+            if b.radius + skin > (x[wall.axis] - wall.offset) * wall.sign {
+                near |= 1 << w;
+                out.push((o * WALLS + w) as u16);
+            }
+        }
+        let gone = *touching & !near;
+        for (w, s) in springs.iter_mut().enumerate() {
+            if gone & (1 << w) != 0 {
+                *s = Vector3::zeros();
+            }
+        }
+        *touching &= near;
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -650,7 +739,8 @@ mod tests {
     /// scalar law gives wall by wall in wall order (the order the sums of a
     /// particle-by-particle loop take): particles in a corner (three walls),
     /// on an edge (two), on one wall, one whose contact has just opened
-    /// (its spring is reset) and two touching nothing; two species with
+    /// (its spring is reset) and two touching nothing, one of them near a
+    /// wall (a candidate of [`NearWalls`] that does not touch); two species with
     /// their own wall parameters; nine contacts, so the last group of four
     /// lanes is padded; one overlap beyond the limit, reported.
     #[test]
@@ -683,7 +773,7 @@ mod tests {
             [0.02, 0.05, 0.005],               // none (touched the back wall)
             [width - 0.97 * r, 0.03, 0.005],   // right
             [0.03, 0.9 * r, depth - 0.99 * r], // bottom, front
-            [0.01, 0.02, 0.004],               // none
+            [0.01, 0.02, 1.1 * r],             // none (near the back wall)
             [0.04, 0.05, 0.7 * r],             // back, overlap 0.3 r: too deep
             [0.03, 0.06, 0.95 * r],            // back
         ];
@@ -747,12 +837,29 @@ mod tests {
 
         let mut torque = pair_torque.clone();
         let mut force = vec![Vector3::repeat(9.0); n];
+        let mut candidates = Vec::new();
+        let at_build: Vec<Vector3<f64>> = centres.iter().map(|&c| Vector3::from(c)).collect();
+        near_walls(
+            &walls,
+            &at_build,
+            &body,
+            0.2 * r,
+            &mut touching,
+            &mut springs,
+            &mut candidates,
+        );
+        // Ten candidates: the nine contacts and the particle 1.1 r from the
+        // back wall (within r + skin); the one that touched the back wall
+        // is now out of reach, so its contact ends here.
+        assert_eq!(candidates.len(), 10);
+        assert_eq!((touching[2], springs[2][3]), (0, Vector3::zeros()));
         let violation = super::walls(
             &a,
             0,
             WallRows {
                 body: &body,
                 species: &species,
+                candidates: &candidates,
                 torque: &mut torque,
                 wall_force: &mut force,
                 springs: &mut springs,
@@ -781,5 +888,59 @@ mod tests {
         let (slot, other, ratio) = violation.expect("the 0.3 r overlap is reported");
         assert_eq!((slot, other), (6, WALL));
         assert!((ratio - 0.15).abs() < 1e-9, "ratio {ratio}");
+    }
+
+    /// A pair contact that opens forgets its tangential spring, and only it:
+    /// 24 touching pairs in a row along x (each well apart from the next),
+    /// sliding, so every spring is loaded in the first step; then four pairs
+    /// are pulled apart within the skin (still listed) — one inside the first
+    /// run of eight touching entries, two next to each other, and the last —
+    /// and the second step must zero exactly their springs.
+    #[test]
+    fn an_opened_pair_contact_forgets_its_spring() {
+        let r = 1e-3;
+        let mut p = Particles::default();
+        for k in 0..24 {
+            let x0 = 0.01 + k as f64 * 5.0 * r;
+            p.push(0, r, 1e-5, 4e-12, Vector3::new(x0, 0.01, 0.005));
+            p.push(0, r, 1e-5, 4e-12, Vector3::new(x0 + 1.99 * r, 0.01, 0.005));
+            p.velocity[2 * k + 1] = Vector3::new(0.0, 0.01, 0.0);
+        }
+        p.refresh_contact_view();
+        let params = PairParams::new(1000.0, 2.0 / 7.0, 0.9, 0.3, 0.5e-5);
+        let table = ContactTable {
+            species: 1,
+            pairs: vec![params],
+            walls: vec![params],
+        };
+        let mut list = NeighbourList::new(0.5 * r);
+        list.build(&mut p, [0.2, 0.02, 0.01], crate::case::Dimension::Slab);
+        assert_eq!(list.pairs(), 24);
+        let model = LinearSpringDashpot;
+        assert!(pair_forces(&model, &table, &mut p, &mut list, 1e-6).is_none());
+        assert_eq!(list.contacts(), 24);
+        assert!(list.spring.iter().all(|s| s.norm() > 0.0));
+
+        // Pull the second member of pairs 3, 12, 13 and 23 (by x) 0.2 r away.
+        let pulled = [3, 12, 13, 23];
+        let first_x = |k: usize| 0.01 + k as f64 * 5.0 * r + 1.99 * r;
+        for x in p.position.iter_mut() {
+            if pulled.iter().any(|&k| (x.x - first_x(k)).abs() < 1e-9) {
+                x.x += 0.2 * r;
+            }
+        }
+        p.refresh_contact_view();
+        assert!(pair_forces(&model, &table, &mut p, &mut list, 1e-6).is_none());
+        assert_eq!(list.contacts(), 20);
+        let mut opened = 0;
+        for i in 0..p.len() {
+            for k in list.start[i] as usize..list.start[i + 1] as usize {
+                let j = list.neighbour[k] as usize;
+                let apart = (p.position[j] - p.position[i]).norm() > 2.0 * r;
+                assert_eq!(list.spring[k].norm() == 0.0, apart, "pair {i}–{j}");
+                opened += apart as usize;
+            }
+        }
+        assert_eq!(opened, 4);
     }
 }
