@@ -472,6 +472,20 @@ fn collect(own: &RowBlock, sources: &[RowBlock], i: usize) -> (Vector3<f64>, Vec
     (fi, ti)
 }
 
+/// A hint to bring the cache line holding `x` into the first-level cache
+/// (no effect on results; nothing on other targets).
+#[inline(always)]
+fn prefetch<T>(x: &T) {
+    #[cfg(target_arch = "x86_64")]
+    // SAFETY: a prefetch never faults and `x` is a valid reference.
+    unsafe {
+        use std::arch::x86_64::{_MM_HINT_T0, _mm_prefetch};
+        _mm_prefetch::<_MM_HINT_T0>((x as *const T).cast::<i8>());
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    let _ = x;
+}
+
 /// One value of each of [`LANES`] contacts.
 #[inline(always)]
 fn lanes(f: impl Fn(usize) -> f64) -> Lanes {
@@ -532,6 +546,9 @@ fn walls<M: ContactModel>(a: &Assembly<'_, M>, r0: usize, rows: WallRows<'_>) ->
         let touch = r > h;
         unsafe { hits.get_unchecked_mut(count) }.write(k);
         count += touch as usize;
+        // The springs are read by pass 2 only, a few hundred scattered
+        // over the block's: ask for this one now, so it is in cache then.
+        prefetch(&springs[o][w]);
         // A contact that has just opened forgets its spring.
         let bit = 1u8 << w;
         let was = touching[o] & bit != 0;
