@@ -1,9 +1,11 @@
 //! `spout bench report`: every benchmark of docs/performance.md in one
 //! command, and the table of figures against the targets.
 //!
-//! Runs this same binary's `bench dem` (1 and 2 threads), `bench coupled`
-//! (1 and 2 threads) and `bench scaling` (1 thread) with `--json`, one after
-//! the other, keeps their JSON lines in `OUT/report.jsonl` and writes
+//! Runs this same binary's `bench dem` (1 and 2 threads, on the cached
+//! settled bed, three processes each, alternating: the median process is
+//! the figure), `bench coupled` (1 and 2 threads) and `bench scaling` (1
+//! thread) with `--json`, one after the other, keeps their JSON lines in
+//! `OUT/report.jsonl` and writes
 //! `OUT/report.md`: machine load before and after, the commit, and one row
 //! per target (DEM ≥ 10 M particle-steps/s on one thread and ≥ 1.8× that on
 //! two, coupled ≥ 60% of DEM-only, cost per particle-step within 25% over
@@ -27,6 +29,8 @@ const SPEEDUP_TARGET: f64 = 1.8;
 const COUPLED_RATIO_TARGET: f64 = 0.6;
 /// Paper-scale case: particles and simulated seconds, and the wall-time
 /// target, s.
+/// Processes per DEM figure (alternating 1 and 2 threads).
+const DEM_PROCESSES: usize = 3;
 const PAPER_PARTICLES: f64 = 20_000.0;
 const PAPER_DURATION: f64 = 10.0;
 const PAPER_TARGET_S: f64 = 1800.0;
@@ -74,15 +78,11 @@ fn benches(args: &ReportArgs) -> Vec<Bench> {
             vec!["--particles", "5000", "--steps", "10"],
         )
     } else {
-        (
-            vec!["--repeats", "3"],
-            vec![],
-            vec!["--runs", "3", "--steps", "1000"],
-        )
+        (vec![], vec![], vec!["--runs", "3", "--steps", "1000"])
     };
     let mut out = Vec::new();
     for threads in ["1", "2"] {
-        let mut a = s(&["dem", "--json", "--threads", threads]);
+        let mut a = s(&["dem", "--json", "--threads", threads, "--settled-cache"]);
         a.extend(s(&dem));
         out.push(Bench {
             label: if threads == "1" { "dem1" } else { "dem2" },
@@ -135,6 +135,26 @@ fn run_bench(bench: &Bench) -> Result<Value> {
     serde_json::from_str(line).with_context(|| format!("parsing {line}"))
 }
 
+/// The run of median rate (`particle_steps_per_s`; the lower middle one
+/// of an even count), with every run's rate, in run order, added as
+/// `process_particle_steps_per_s`.
+fn median_process(runs: Vec<Value>) -> Value {
+    let rates: Vec<f64> = runs
+        .iter()
+        .map(|r| num(r, "particle_steps_per_s"))
+        .collect();
+    let mut order: Vec<usize> = (0..runs.len()).collect();
+    order.sort_by(|&a, &b| rates[a].total_cmp(&rates[b]));
+    let Some(&middle) = order.get(runs.len().saturating_sub(1) / 2) else {
+        return Value::Null;
+    };
+    let mut out = runs[middle].clone();
+    if let Value::Object(map) = &mut out {
+        map.insert("process_particle_steps_per_s".into(), rates.into());
+    }
+    out
+}
+
 /// A number at `key` of a bench's JSON, or NaN.
 fn num(v: &Value, key: &str) -> f64 {
     v.get(key).and_then(Value::as_f64).unwrap_or(f64::NAN)
@@ -163,6 +183,25 @@ fn load_average() -> String {
         .unwrap_or_else(|| "unknown".into())
 }
 
+/// ": a / b / c M" — every process's rate of a DEM figure, if there were several.
+fn processes(dem: &Value) -> String {
+    let rates: Vec<String> = dem
+        .get("process_particle_steps_per_s")
+        .and_then(Value::as_array)
+        .map(|r| {
+            r.iter()
+                .filter_map(Value::as_f64)
+                .map(|x| format!("{:.2}", x / 1e6))
+                .collect()
+        })
+        .unwrap_or_default();
+    if rates.len() > 1 {
+        format!(" of {}: {} M", rates.len(), rates.join(" / "))
+    } else {
+        String::new()
+    }
+}
+
 fn yes(met: bool) -> &'static str {
     if met { "yes" } else { "**no**" }
 }
@@ -184,15 +223,17 @@ pub fn table(results: &[(&str, Value)]) -> String {
     let mut t = String::from("| quantity | measured | target | met? |\n|---|---|---|---|\n");
     let _ = writeln!(
         t,
-        "| DEM, {} spheres, 1 thread (median repeat) | {:.2} M particle-steps/s ({:.1} ns) | ≥ 10 M | {} |",
+        "| DEM, {} spheres, 1 thread (median process{}) | {:.2} M particle-steps/s ({:.1} ns) | ≥ 10 M | {} |",
         num(&dem1, "particles"),
+        processes(&dem1),
         r1 / 1e6,
         num(&dem1, "ns_per_particle_step"),
         yes(r1 >= DEM_TARGET)
     );
     let _ = writeln!(
         t,
-        "| DEM, 2 threads | {:.2} M ({:.2}×) | ≥ 18 M and ≥ 1.8× | {} |",
+        "| DEM, 2 threads (median process{}) | {:.2} M ({:.2}×) | ≥ 18 M and ≥ 1.8× | {} |",
+        processes(&dem2),
         r2 / 1e6,
         speedup,
         yes(r2 >= SPEEDUP_TARGET * DEM_TARGET && speedup >= SPEEDUP_TARGET)
@@ -261,7 +302,23 @@ pub fn run(args: ReportArgs) -> Result<()> {
     let load_before = load_average();
     let started = std::time::Instant::now();
     let mut results = Vec::new();
-    for bench in benches(&args) {
+    let (dem, others): (Vec<Bench>, Vec<Bench>) = benches(&args)
+        .into_iter()
+        .partition(|b| b.label.starts_with("dem"));
+    // The DEM rates: one process per run, the thread counts alternating,
+    // so that both meet the host in the same states (it runs 30–40% apart
+    // from one process to the next); each figure is the median process.
+    let rounds = if args.quick { 1 } else { DEM_PROCESSES };
+    let mut runs: Vec<Vec<Value>> = vec![Vec::new(); dem.len()];
+    for _ in 0..rounds {
+        for (bench, runs) in dem.iter().zip(runs.iter_mut()) {
+            runs.push(run_bench(bench)?);
+        }
+    }
+    for (bench, runs) in dem.iter().zip(runs) {
+        results.push((bench.label, median_process(runs)));
+    }
+    for bench in others {
         results.push((bench.label, run_bench(&bench)?));
     }
     let wall = started.elapsed().as_secs_f64();
@@ -348,6 +405,23 @@ mod tests {
                     .to_string()
             })
             .collect()
+    }
+
+    /// The DEM figure is the process of median rate, and keeps every rate.
+    #[test]
+    fn the_dem_figure_is_the_median_process() {
+        let run = |r: f64, tag: u32| json!({"particle_steps_per_s": r, "tag": tag});
+        let m = super::median_process(vec![run(5e6, 0), run(9e6, 1), run(7e6, 2)]);
+        assert_eq!(m["tag"], 2);
+        assert_eq!(m["process_particle_steps_per_s"], json!([5e6, 9e6, 7e6]));
+        let m = super::median_process(vec![run(9e6, 0), run(5e6, 1)]);
+        assert_eq!(m["tag"], 1, "lower middle of two");
+        assert_eq!(super::median_process(vec![]), Value::Null);
+        let t = table(&[("dem1", m.clone()), ("dem2", m)]);
+        assert!(
+            t.contains("1 thread (median process of 2: 9.00 / 5.00 M)"),
+            "{t}"
+        );
     }
 
     #[test]
