@@ -27,10 +27,10 @@ const DEM_TARGET: f64 = 10e6;
 const SPEEDUP_TARGET: f64 = 1.8;
 /// Coupled / DEM-only throughput target.
 const COUPLED_RATIO_TARGET: f64 = 0.6;
-/// Paper-scale case: particles and simulated seconds, and the wall-time
-/// target, s.
 /// Processes per DEM figure (alternating 1 and 2 threads).
 const DEM_PROCESSES: usize = 3;
+/// Paper-scale case: particles and simulated seconds, and the wall-time
+/// target, s.
 const PAPER_PARTICLES: f64 = 20_000.0;
 const PAPER_DURATION: f64 = 10.0;
 const PAPER_TARGET_S: f64 = 1800.0;
@@ -306,8 +306,9 @@ pub fn run(args: ReportArgs) -> Result<()> {
         .into_iter()
         .partition(|b| b.label.starts_with("dem"));
     // The DEM rates: one process per run, the thread counts alternating,
-    // so that both meet the host in the same states (it runs 30–40% apart
-    // from one process to the next); each figure is the median process.
+    // so that both meet the host in the same states (its speed changes by
+    // 30–40% from one process, or one few minutes, to the next); each
+    // figure is the median process.
     let rounds = if args.quick { 1 } else { DEM_PROCESSES };
     let mut runs: Vec<Vec<Value>> = vec![Vec::new(); dem.len()];
     for _ in 0..rounds {
