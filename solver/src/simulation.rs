@@ -685,8 +685,7 @@ impl Simulation {
             }
             let pw = &table.walls[p.species[i] as usize];
             for (w, wall) in self.walls.iter().enumerate() {
-                let h = (p.position[i][wall.axis] - wall.offset) * wall.sign;
-                let overlap = p.radius[i] - h;
+                let overlap = p.radius[i] - wall.distance(&p.position[i]);
                 if overlap > 0.0 {
                     e.elastic += 0.5 * pw.kn * overlap * overlap
                         + 0.5 * pw.kt * p.wall_spring[i][w].norm_squared();

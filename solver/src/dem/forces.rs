@@ -318,6 +318,15 @@ pub struct Wall {
     pub sign: f64,
 }
 
+impl Wall {
+    /// Distance of the point `x` from the wall along its inward normal, m
+    /// (negative beyond the wall).
+    #[inline(always)]
+    pub fn distance(&self, x: &Vector3<f64>) -> f64 {
+        (x[self.axis] - self.offset) * self.sign
+    }
+}
+
 /// Everything [`assemble`] needs besides the particles and the list.
 pub struct Assembly<'a, M: ContactModel> {
     pub model: &'a M,
@@ -538,12 +547,7 @@ fn walls<M: ContactModel>(a: &Assembly<'_, M>, r0: usize, rows: WallRows<'_>) ->
         // SAFETY: candidates name the block's rows and the walls (`near_walls`),
         // and there are at most ROW_BLOCK × WALLS of them.
         let (b, wall) = unsafe { (body.get_unchecked(o), a.walls.get_unchecked(w)) };
-        let [x, y, z, r] = b.rows()[0];
-        let centre = [x, y, z];
-        debug_assert!(wall.axis < 3);
-        // Distance of the centre from the wall, along the inward normal.
-        let h = (unsafe { *centre.get_unchecked(wall.axis) } - wall.offset) * wall.sign;
-        let touch = r > h;
+        let touch = b.radius > wall.distance(&b.position);
         unsafe { hits.get_unchecked_mut(count) }.write(k);
         count += touch as usize;
         // The springs are read by pass 2 only, a few hundred scattered
@@ -589,10 +593,7 @@ fn walls<M: ContactModel>(a: &Assembly<'_, M>, r0: usize, rows: WallRows<'_>) ->
         ];
         let r = lanes(|l| b[l].radius);
         // Overlap, and the normal from the particle towards the wall.
-        let overlap = lanes(|l| {
-            let wl = wall[l];
-            b[l].radius - (b[l].position[wl.axis] - wl.offset) * wl.sign
-        });
+        let overlap = lanes(|l| b[l].radius - wall[l].distance(&b[l].position));
         let normal = |axis: usize| {
             lanes(|l| {
                 if wall[l].axis == axis {
@@ -732,7 +733,7 @@ fn near_walls(
     for (o, ((x, b), (touching, springs))) in rows.enumerate() {
         let mut near = 0u8;
         for (w, wall) in walls.iter().enumerate() {
-            if b.radius + skin > (x[wall.axis] - wall.offset) * wall.sign {
+            if b.radius + skin > wall.distance(x) {
                 near |= 1 << w;
                 out.push((o * WALLS + w) as u16);
             }
