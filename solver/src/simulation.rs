@@ -616,6 +616,9 @@ impl Simulation {
             });
         }
         self.settled = true;
+        // The arrays made while settling keep no spare room into the run.
+        self.particles.shrink_to_fit();
+        self.neighbours.shrink_to_fit();
         if self.scene.frozen {
             for v in self.particles.velocity.iter_mut() {
                 *v = Vector3::zeros();
@@ -1052,8 +1055,11 @@ impl Simulation {
                 "the state holds {n} particles, the case {expected}"
             )));
         }
-        let mut sim = Simulation::assemble(scene, state.particles);
-        sim.neighbours = state.neighbours;
+        let (mut particles, mut neighbours) = (state.particles, state.neighbours);
+        particles.shrink_to_fit();
+        neighbours.shrink_to_fit();
+        let mut sim = Simulation::assemble(scene, particles);
+        sim.neighbours = neighbours;
         sim.settled = state.settled;
         sim.settling = state.settling;
         sim.settle_check_speed = state.settle_check_speed;

@@ -672,3 +672,36 @@ fn loose_settling_in_chunks_ends_as_in_one_go() {
         .count();
     assert_eq!(differ, 0, "{differ} particles differ after settling");
 }
+
+/// A resumed state holds no spare capacity: the decoder grows each long
+/// array by doubling (serde preallocates at most 1 MiB), which left a bed
+/// read from a checkpoint with about 100 B per particle more heap than the
+/// bed it was written from. 12,000 particles make the contact records
+/// (96 B each) and the wall springs (144 B) longer than 1 MiB.
+#[test]
+fn a_resumed_state_keeps_no_spare_capacity() {
+    let case = json!({
+        "name": "capacity",
+        "bed": {"width": 0.15, "height": 0.6, "depth": 0.015},
+        "species": [{"name": "beads", "diameter": 0.002, "density": 2500.0, "count": 12000}],
+        "run": {"duration": 0.01, "seed": 5}
+    });
+    let sim = Simulation::new(common::scene(case.clone()));
+    let bytes = Checkpoint::of(&sim)
+        .expect("state")
+        .to_bytes()
+        .expect("encodes");
+    let resumed = Checkpoint::from_bytes(&bytes)
+        .expect("decodes")
+        .resume(common::scene(case))
+        .expect("resumes");
+    let p = resumed.particles();
+    assert_eq!(p.len(), 12000);
+    assert_eq!(p.contact_view.capacity(), p.len());
+    assert_eq!(p.wall_spring.capacity(), p.len());
+    assert_eq!(p.position.capacity(), p.len());
+    let list = resumed.neighbours();
+    assert!(list.pairs() > 12000, "{} pairs", list.pairs());
+    assert_eq!(list.spring.capacity(), list.pairs());
+    assert_eq!(list.neighbour.capacity(), list.pairs());
+}

@@ -214,6 +214,19 @@ impl NeighbourList {
         }
     }
 
+    /// Gives back the spare capacity of the list's arrays (see
+    /// [`crate::dem::particles::Particles::shrink_to_fit`]); the touch
+    /// lists keep theirs (they are refilled every step).
+    pub fn shrink_to_fit(&mut self) {
+        self.start.shrink_to_fit();
+        self.neighbour.shrink_to_fit();
+        self.spring.shrink_to_fit();
+        self.position_at_build.shrink_to_fit();
+        for block in &mut self.blocks {
+            block.acc.shrink_to_fit();
+        }
+    }
+
     /// Number of pairs in the list.
     pub fn pairs(&self) -> usize {
         self.neighbour.len()

@@ -167,6 +167,46 @@ impl Particles {
         }
     }
 
+    /// Gives back the spare capacity of every array (a state read from a
+    /// checkpoint comes with up to twice the capacity it needs: the decoder
+    /// grows each long array by doubling).
+    pub fn shrink_to_fit(&mut self) {
+        let Particles {
+            id,
+            species,
+            radius,
+            mass,
+            inv_mass,
+            inv_inertia,
+            position,
+            velocity,
+            angular_velocity,
+            contact_view,
+            force,
+            torque,
+            external_force,
+            wall_force,
+            wall_spring,
+            wall_contacts,
+        } = self;
+        id.shrink_to_fit();
+        species.shrink_to_fit();
+        radius.shrink_to_fit();
+        mass.shrink_to_fit();
+        inv_mass.shrink_to_fit();
+        inv_inertia.shrink_to_fit();
+        position.shrink_to_fit();
+        velocity.shrink_to_fit();
+        angular_velocity.shrink_to_fit();
+        contact_view.shrink_to_fit();
+        force.shrink_to_fit();
+        torque.shrink_to_fit();
+        external_force.shrink_to_fit();
+        wall_force.shrink_to_fit();
+        wall_spring.shrink_to_fit();
+        wall_contacts.shrink_to_fit();
+    }
+
     /// Reorders every array so that new slot `k` holds old slot `order[k]`.
     pub fn permute(&mut self, order: &[u32]) {
         fn apply<T: Copy + Send>(v: &mut Vec<T>, order: &[u32]) {
