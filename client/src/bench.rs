@@ -259,8 +259,10 @@ pub fn run(which: BenchCommand) -> Result<()> {
     }
 }
 
-/// Version of the settled-bed cache format (part of the file name).
-const CACHE_FORMAT: u32 = 2;
+/// Version of the settled-bed cache format (part of the file name); also
+/// raised when settling gives another bed (3: the skin from the fastest
+/// particle).
+const CACHE_FORMAT: u32 = 3;
 
 /// `target/bench-cache/dem-<hash of the case>.bin`, next to the binary's
 /// profile folder (`target/release/spout` → `target/bench-cache`).

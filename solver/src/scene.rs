@@ -216,8 +216,8 @@ pub struct Scene {
     pub dt: f64,
     /// Shortest contact duration t_c of any pair, s.
     pub contact_time: f64,
-    /// Neighbour-list skin, m.
-    pub skin: f64,
+    /// How the neighbour-list skin is chosen at each build.
+    pub skin: crate::dem::neighbours::SkinRule,
     /// Closed lid at y = height (tests and closed boxes; the case format's top is open).
     pub closed_top: bool,
     pub initial: InitialLayout,
@@ -767,7 +767,7 @@ impl Scene {
             width: bed.width,
             height: bed.height,
             depth: bed.depth,
-            skin: 0.1 * d_max,
+            skin: crate::dem::neighbours::SkinRule { diameter: d_max },
             species,
             contact,
             settle_contact,

@@ -209,7 +209,7 @@ impl Simulation {
             closed_top: scene.closed_top,
         };
         Simulation {
-            neighbours: NeighbourList::new(scene.skin),
+            neighbours: NeighbourList::new(scene.skin.skin(0.0, scene.dt)),
             scene,
             particles,
             walls,
@@ -226,6 +226,15 @@ impl Simulation {
         }
     }
 
+    /// Rebuilds the neighbour list with the skin [`crate::dem::neighbours::SkinRule`] gives for the
+    /// fastest particle now and the step `dt` (s).
+    fn rebuild_neighbours(&mut self, dt: f64) {
+        self.neighbours.skin = self.scene.skin.skin(self.max_speed(), dt);
+        let extent = self.extent();
+        self.neighbours
+            .build(&mut self.particles, extent, self.scene.dimension);
+    }
+
     fn extent(&self) -> [f64; 3] {
         [self.scene.width, self.scene.height, self.scene.depth]
     }
@@ -234,10 +243,8 @@ impl Simulation {
     /// (after the particles were edited through [`Simulation::particles_mut`]).
     pub fn refresh_forces(&mut self, settling: bool) {
         self.particles.refresh_contact_view();
-        let extent = self.extent();
-        self.neighbours
-            .build(&mut self.particles, extent, self.scene.dimension);
         let dt = self.dt_for(settling);
+        self.rebuild_neighbours(dt);
         let table = if settling {
             &self.scene.settle_contact
         } else {
@@ -404,7 +411,6 @@ impl Simulation {
     /// The pipeline of one step; `settling` selects the settling contact table and step.
     fn advance(&mut self, settling: bool) -> Result<(), SimError> {
         let dt = self.dt_for(settling);
-        let extent = self.extent();
 
         // 1. Integration: half kick and drift; guards on the new state.
         let t0 = Instant::now();
@@ -421,8 +427,7 @@ impl Simulation {
         // 2. Neighbours: rebuild the Verlet list once the skin is used up.
         let t1 = Instant::now();
         if self.neighbours.needs_rebuild(moved) {
-            self.neighbours
-                .build(&mut self.particles, extent, self.scene.dimension);
+            self.rebuild_neighbours(dt);
         }
 
         // 3. Contacts: pair forces, then wall contacts, gravity and external forces.

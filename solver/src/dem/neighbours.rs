@@ -24,6 +24,49 @@ const BUILD_GRAIN: usize = 512;
 /// every sum in the same order for any number of threads.
 pub const ROW_BLOCK: usize = 1024;
 
+/// How the skin is chosen at each build: from the fastest particle, so that
+/// a bed at rest lists few pairs beyond its contacts and a spouting bed does
+/// not rebuild every few steps.
+///
+/// Per particle-step, a rebuild every R steps costs about c_b/R and a skin s
+/// costs c_p·ρ·s in listed pairs that do not touch; the fastest particle
+/// (speed v, m/s) uses up half the skin in R = s/(2 v dt) steps, so the total
+/// c_b·2 v dt/s + c_p·ρ·s is least at s = √(2 c_b v dt/(c_p ρ)). With the
+/// costs measured on this project's machine for the bench bed (c_b ≈ 300 ns
+/// per particle per build, c_p ≈ 4 ns per listed pair per step, ρ ≈ 19
+/// listed pairs per particle per diameter of skin) that is
+/// s/d = √(K v dt/d), K = 7.9, kept within [`SkinRule::MIN`] and
+/// [`SkinRule::MAX`] diameters. Any skin keeps the list exact (the rebuild
+/// rule does); the rule only sets the cost.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SkinRule {
+    /// The largest particle diameter, m.
+    pub diameter: f64,
+}
+
+impl SkinRule {
+    /// The cost ratio K = 2 c_b/(c_p ρ d) of the rule, −.
+    pub const K: f64 = 7.9;
+    /// Smallest skin, in diameters (a bed at rest), −.
+    pub const MIN: f64 = 0.02;
+    /// Largest skin, in diameters (past it the cells grow costly), −.
+    pub const MAX: f64 = 0.5;
+
+    /// The skin for a build when the fastest particle moves at `max_speed`
+    /// (m/s) and the step is `dt` (s), m.
+    pub fn skin(&self, max_speed: f64, dt: f64) -> f64 {
+        let d = self.diameter;
+        let ratio = (Self::K * max_speed * dt / d).sqrt();
+        // NaN (a speed that is not finite) takes the largest skin; the
+        // drift's guards stop such a run anyway.
+        d * if ratio.is_nan() {
+            Self::MAX
+        } else {
+            ratio.clamp(Self::MIN, Self::MAX)
+        }
+    }
+}
+
 /// Force and torque collected for one particle, N and N·m.
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Accumulator {
@@ -181,7 +224,8 @@ impl CellGrid {
 /// The Verlet half list in compressed-row form, plus per-pair contact state.
 #[derive(Debug, Clone, Default, serde::Serialize, serde::Deserialize)]
 pub struct NeighbourList {
-    /// Skin added to the contact distance, m.
+    /// Skin added to the contact distance, m (the owner sets it before
+    /// each build, see [`SkinRule`]).
     pub skin: f64,
     /// Row starts: the pairs of particle `i` are `start[i]..start[i+1]`.
     pub start: Vec<u32>,
@@ -485,6 +529,23 @@ mod tests {
     use super::*;
     use rand::{Rng, SeedableRng};
     use rand_chacha::ChaCha8Rng;
+
+    /// The skin rule: the cost minimum s = d·√(K v dt/d) between its bounds.
+    #[test]
+    fn the_skin_follows_the_fastest_particle_between_its_bounds() {
+        let rule = SkinRule { diameter: 2e-3 };
+        let dt = 8e-6;
+        // A jet particle at 1.25 m/s: v dt/d = 0.005, s/d = √(7.9 × 0.005) ≈ 0.199.
+        let s = rule.skin(1.25, dt);
+        assert!((s / 2e-3 - (7.9f64 * 0.005).sqrt()).abs() < 1e-12, "{s}");
+        assert!((s / 2e-3 - 0.1987).abs() < 1e-3, "{s}");
+        // Four times the speed, twice the skin (the square root).
+        assert!((rule.skin(5.0, dt) / s - 2.0).abs() < 1e-12);
+        // At rest: the smallest skin; very fast (and not finite): the largest.
+        assert_eq!(rule.skin(0.0, dt), SkinRule::MIN * 2e-3);
+        assert_eq!(rule.skin(1e3, dt), SkinRule::MAX * 2e-3);
+        assert_eq!(rule.skin(f64::NAN, dt), SkinRule::MAX * 2e-3);
+    }
 
     /// Particles of radius 0.5–2 mm (diameter ratio 4) at random in `extent`.
     fn random_bed(n: usize, extent: [f64; 3], seed: u64) -> Particles {
