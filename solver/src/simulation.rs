@@ -226,8 +226,9 @@ impl Simulation {
         }
     }
 
-    /// Rebuilds the neighbour list with the skin [`crate::dem::neighbours::SkinRule`] gives for the
-    /// fastest particle now and the step `dt` (s).
+    /// Rebuilds the neighbour list with the skin that
+    /// [`crate::dem::neighbours::SkinRule`] gives for the fastest particle
+    /// now and the step `dt` (s).
     fn rebuild_neighbours(&mut self, dt: f64) {
         self.neighbours.skin = self.scene.skin.skin(self.max_speed(), dt);
         let extent = self.extent();

@@ -29,15 +29,15 @@ pub const ROW_BLOCK: usize = 1024;
 /// not rebuild every few steps.
 ///
 /// Per particle-step, a rebuild every R steps costs about c_b/R and a skin s
-/// costs c_p·ρ·s in listed pairs that do not touch; the fastest particle
-/// (speed v, m/s) uses up half the skin in R = s/(2 v dt) steps, so the total
-/// c_b·2 v dt/s + c_p·ρ·s is least at s = √(2 c_b v dt/(c_p ρ)). With the
-/// costs measured on this project's machine for the bench bed (c_b ≈ 300 ns
-/// per particle per build, c_p ≈ 4 ns per listed pair per step, ρ ≈ 19
-/// listed pairs per particle per diameter of skin) that is
-/// s/d = √(K v dt/d), K = 7.9, kept within [`SkinRule::MIN`] and
-/// [`SkinRule::MAX`] diameters. Any skin keeps the list exact (the rebuild
-/// rule does); the rule only sets the cost.
+/// costs c_p·ρ·s/d in listed pairs that do not touch (ρ more listed pairs
+/// per particle per diameter d of skin); the fastest particle (speed v, m/s)
+/// uses up half the skin in R = s/(2 v dt) steps, so the total
+/// c_b·2 v dt/s + c_p·ρ·s/d is least at (s/d)² = K v dt/d with
+/// K = 2 c_b/(c_p ρ). With the costs measured on this project's machine for
+/// the bench bed (c_b ≈ 300 ns per particle per build, c_p ≈ 4 ns per listed
+/// pair per step, ρ ≈ 19) K = 7.9; the skin is kept within
+/// [`SkinRule::MIN`] and [`SkinRule::MAX`] diameters. Any skin keeps the
+/// list exact (the rebuild rule does); the rule only sets the cost.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct SkinRule {
     /// The largest particle diameter, m.
@@ -45,7 +45,7 @@ pub struct SkinRule {
 }
 
 impl SkinRule {
-    /// The cost ratio K = 2 c_b/(c_p ρ d) of the rule, −.
+    /// The cost ratio K = 2 c_b/(c_p ρ) of the rule, −.
     pub const K: f64 = 7.9;
     /// Smallest skin, in diameters (a bed at rest), −.
     pub const MIN: f64 = 0.02;
