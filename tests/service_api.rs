@@ -546,6 +546,25 @@ async fn bad_requests_are_refused_with_their_field() {
         assert!(error["error"]["message"].is_string(), "{what}: {error}");
         assert_eq!(error["error"]["field"].as_str(), field, "{what}: {error}");
     }
+    // The server reads no more of a body that is too large, so it closes
+    // that connection and says so: a pooling client must not send its next
+    // request into it (this test's GETs below used to meet a closed
+    // connection now and then).
+    let refused = http
+        .post(format!("{base}/v1/jobs"))
+        .header("content-type", "application/json")
+        .body(huge.to_string().into_bytes())
+        .send()
+        .await
+        .expect("POST answers");
+    assert_eq!(refused.status().as_u16(), 413);
+    assert_eq!(
+        refused
+            .headers()
+            .get("connection")
+            .and_then(|v| v.to_str().ok()),
+        Some("close")
+    );
 
     let gets: Vec<Refusal<String>> = vec![
         (

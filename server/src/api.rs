@@ -188,17 +188,21 @@ async fn submit(
     State(state): State<AppState>,
     body: Result<Bytes, BytesRejection>,
 ) -> Result<Response, ApiError> {
-    let body = body.map_err(|e| {
-        if e.status() == StatusCode::PAYLOAD_TOO_LARGE {
-            ApiError::new(
+    let body = match body {
+        Ok(body) => body,
+        Err(e) if e.status() == StatusCode::PAYLOAD_TOO_LARGE => {
+            // The rest of the body is never read, so this connection cannot
+            // carry another request: say so, or a client that pools
+            // connections sends its next request into a closed one.
+            let error = ApiError::new(
                 StatusCode::PAYLOAD_TOO_LARGE,
                 "body_too_large",
                 format!("the body exceeds {MAX_BODY} bytes"),
-            )
-        } else {
-            ApiError::bad_request("unreadable_body", e.body_text())
+            );
+            return Ok(([(header::CONNECTION, "close")], error).into_response());
         }
-    })?;
+        Err(e) => return Err(ApiError::bad_request("unreadable_body", e.body_text())),
+    };
     let text = std::str::from_utf8(&body).map_err(|e| {
         ApiError::bad_request("invalid_json", format!("the body is not UTF-8: {e}"))
     })?;
