@@ -18,6 +18,7 @@ use crate::dem::integrate::{self, BadState, Domain};
 use crate::dem::neighbours::NeighbourList;
 use crate::dem::particles::Particles;
 use crate::dem::placement;
+use crate::dem::sweep;
 use crate::error::SimError;
 use crate::mixing::{self, LaceyIndex, MixingReport, Region};
 use crate::result::{
@@ -163,6 +164,45 @@ pub struct Simulation {
     coupling: Option<Coupling>,
     /// The run loop's state while (and after) [`Simulation::run`] runs.
     progress: Option<RunProgress>,
+    /// What the last step left for deciding whether the next can run in one
+    /// sweep ([`crate::dem::sweep`]); `None` after the particles were
+    /// edited or read back.
+    drift_bound: Option<DriftBound>,
+    /// How a swept step cuts the blocks into chunks.
+    sweep_plan: sweep::SweepPlan,
+    step_mode: StepMode,
+    /// Steps that ran in one sweep (not stored in checkpoints).
+    swept_steps: u64,
+}
+
+/// A bound on where the next drift can take the particles: no particle is
+/// farther than `moved` from its place at the last list build, and a step
+/// of `dt` drifts none farther than `speed · dt`.
+#[derive(Debug, Clone, Copy)]
+struct DriftBound {
+    /// m.
+    moved: f64,
+    /// m/s.
+    speed: f64,
+    /// s.
+    dt: f64,
+}
+
+/// How a DEM step visits the particles. Both ways give the same bits; they
+/// differ in speed only.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum StepMode {
+    /// One sweep ([`crate::dem::sweep`]) where it pays: always on one
+    /// thread, on several threads for beds of at least
+    /// [`sweep::PARALLEL_MIN_BLOCKS`] blocks; the staged step otherwise.
+    #[default]
+    Auto,
+    /// One sweep whenever no rebuild can fall due (tests use it to reach
+    /// the parallel sweep on small beds).
+    Swept,
+    /// Always the staged step: drift, pairs, assembly, each over all
+    /// particles.
+    Staged,
 }
 
 impl Simulation {
@@ -223,6 +263,10 @@ impl Simulation {
             timers: StageTimers::default(),
             coupling: None,
             progress: None,
+            drift_bound: None,
+            sweep_plan: sweep::SweepPlan::default(),
+            step_mode: StepMode::Auto,
+            swept_steps: 0,
         }
     }
 
@@ -243,6 +287,7 @@ impl Simulation {
     /// Rebuilds the neighbour list and recomputes forces at the current state
     /// (after the particles were edited through [`Simulation::particles_mut`]).
     pub fn refresh_forces(&mut self, settling: bool) {
+        self.drift_bound = None;
         self.particles.refresh_contact_view();
         let dt = self.dt_for(settling);
         self.rebuild_neighbours(dt);
@@ -299,10 +344,30 @@ impl Simulation {
         &self.particles
     }
 
+    /// Chooses how the DEM step visits the particles (default
+    /// [`StepMode::Auto`]); every mode gives the same bits.
+    pub fn set_step_mode(&mut self, mode: StepMode) {
+        self.step_mode = mode;
+    }
+
+    /// Steps so far that ran in one sweep ([`crate::dem::sweep`]) rather
+    /// than staged (counted since this simulation was made or read back).
+    pub fn swept_steps(&self) -> u64 {
+        self.swept_steps
+    }
+
+    /// Chunks the last swept step cut the blocks into (one per sweep run
+    /// side by side; 0 before the first swept step).
+    pub fn sweep_chunks(&self) -> usize {
+        self.sweep_plan.chunk_count()
+    }
+
     /// Mutable particle state: the coupling writes `external_force` here;
     /// tests use it to inject faults. Call [`Simulation::refresh_forces`]
-    /// after moving particles by hand.
+    /// after moving particles by hand. (The next step is then staged: the
+    /// bound a swept step needs no longer holds.)
     pub fn particles_mut(&mut self) -> &mut Particles {
+        self.drift_bound = None;
         &mut self.particles
     }
 
@@ -412,6 +477,10 @@ impl Simulation {
     /// The pipeline of one step; `settling` selects the settling contact table and step.
     fn advance(&mut self, settling: bool) -> Result<(), SimError> {
         let dt = self.dt_for(settling);
+        if self.sweep_is_safe(dt) {
+            self.swept_steps += 1;
+            return self.advance_in_one_sweep(settling, dt);
+        }
 
         // 1. Integration: half kick and drift; guards on the new state.
         let t0 = Instant::now();
@@ -427,6 +496,7 @@ impl Simulation {
 
         // 2. Neighbours: rebuild the Verlet list once the skin is used up.
         let t1 = Instant::now();
+        let builds_before = self.neighbours.builds;
         if self.neighbours.needs_rebuild(moved) {
             self.rebuild_neighbours(dt);
         }
@@ -467,6 +537,15 @@ impl Simulation {
             &mut self.near_walls,
             true,
         );
+        self.drift_bound = Some(DriftBound {
+            moved: if self.neighbours.builds == builds_before {
+                moved
+            } else {
+                0.0
+            },
+            speed: report.next_speed,
+            dt,
+        });
         if let Some(v) = pair.or(report.overlap) {
             return Err(self.overlap_error(v));
         }
@@ -479,6 +558,79 @@ impl Simulation {
             self.timers.neighbours += t2 - t1;
             self.timers.contacts += t3 - t2;
             self.timers.pair_forces += t_pair - t2;
+        }
+        Ok(())
+    }
+
+    /// True if a step of `dt` is to run in one sweep: the step mode wants it
+    /// and the last step's bound
+    /// shows that no particle can end its drift more than half a skin from
+    /// where the list was built (so no rebuild falls due after the drift).
+    /// The margin of 1e-9 of the skin is far above the rounding of the
+    /// bound's few operations.
+    fn sweep_is_safe(&self, dt: f64) -> bool {
+        let wanted = match self.step_mode {
+            StepMode::Staged => false,
+            StepMode::Swept => true,
+            StepMode::Auto => {
+                sweep::pays(self.neighbours.blocks.len(), rayon::current_num_threads())
+            }
+        };
+        wanted
+            && self.drift_bound.is_some_and(|b| {
+                b.dt == dt
+                    && !self.neighbours.start.is_empty()
+                    && b.moved + b.speed * dt < 0.5 * self.neighbours.skin * (1.0 - 1e-9)
+            })
+    }
+
+    /// [`Simulation::advance`] when [`Simulation::sweep_is_safe`]: the same
+    /// stages, block by block in one sweep ([`crate::dem::sweep`]).
+    fn advance_in_one_sweep(&mut self, settling: bool, dt: f64) -> Result<(), SimError> {
+        let table: &ContactTable = if settling {
+            &self.scene.settle_contact
+        } else {
+            &self.scene.contact
+        };
+        let assembly = Assembly {
+            model: &self.model,
+            table,
+            walls: &self.walls,
+            gravity: self.scene.gravity,
+            dt,
+            damping: if settling {
+                1.0 / SETTLE_DAMPING_TIME
+            } else {
+                0.0
+            },
+        };
+        let r = sweep::step(
+            &assembly,
+            &mut self.particles,
+            &mut self.neighbours,
+            &mut self.near_walls,
+            &mut self.sweep_plan,
+            &self.domain,
+        );
+        debug_assert!(!self.neighbours.needs_rebuild(r.moved));
+        self.drift_bound = Some(DriftBound {
+            moved: r.moved,
+            speed: r.assembly.next_speed,
+            dt,
+        });
+        if let Some(bad) = r.bad {
+            return Err(self.bad_state_error(bad));
+        }
+        if let Some(v) = r.pair.or(r.assembly.overlap) {
+            return Err(self.overlap_error(v));
+        }
+        if let Some(slot) = r.assembly.non_finite {
+            return Err(self.bad_state_error(BadState::NonFinite(slot, "force")));
+        }
+        if !settling {
+            self.timers.integration += r.drift_time;
+            self.timers.contacts += r.pair_time + r.assembly_time;
+            self.timers.pair_forces += r.pair_time;
         }
         Ok(())
     }

@@ -7,6 +7,7 @@ use common::{base_case, pools, scene};
 use nalgebra::Vector3;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
+use spout_solver::simulation::StepMode;
 use spout_solver::{SimError, Simulation};
 
 /// 1000 elastic (e = 1), frictionless particles with random velocities in a
@@ -121,6 +122,87 @@ fn one_and_two_threads_give_identical_states() {
     );
     assert_eq!(builds_a, builds_b);
     assert!(a == b, "states differ between 1 and 2 threads");
+}
+
+/// The step in one sweep (`dem::sweep`, here cut into chunks that run side
+/// by side on 2 threads, and in one chunk on 1 thread) gives, bit for bit,
+/// the staged step's states: a stirred binary bed of 12,000 particles (12
+/// blocks of rows) with contacts, wall contacts, rebuilds and reorders.
+#[test]
+fn the_swept_step_gives_the_staged_steps_bits() {
+    let mut case = base_case();
+    case["species"] = serde_json::json!([
+        {"name": "flotsam", "diameter": 0.0015, "density": 1000.0, "count": 8000},
+        {"name": "jetsam", "diameter": 0.002, "density": 2500.0, "count": 4000}
+    ]);
+    case["initial"] = "mixed".into();
+    case["bed"]["width"] = 0.1.into();
+    case["bed"]["height"] = 0.3.into();
+    let scene = scene(case);
+    let (one, two) = pools();
+    let run = |pool: &rayon::ThreadPool, mode: StepMode| {
+        pool.install(|| {
+            let mut sim = Simulation::new(scene.clone());
+            sim.set_step_mode(mode);
+            let mut rng = ChaCha8Rng::seed_from_u64(5);
+            for v in sim.particles_mut().velocity.iter_mut() {
+                *v = Vector3::new(
+                    rng.gen_range(-0.5..0.5),
+                    rng.gen_range(-0.5..0.5),
+                    rng.gen_range(-0.5..0.5),
+                );
+            }
+            sim.refresh_forces(false);
+            for _ in 0..600 {
+                sim.step().expect("step");
+            }
+            let p = sim.particles();
+            let state: Vec<[u64; 10]> = (0..p.len())
+                .map(|i| {
+                    let (x, v, w) = (p.position[i], p.velocity[i], p.angular_velocity[i]);
+                    [
+                        p.id[i] as u64,
+                        x.x.to_bits(),
+                        x.y.to_bits(),
+                        x.z.to_bits(),
+                        v.x.to_bits(),
+                        v.y.to_bits(),
+                        v.z.to_bits(),
+                        w.x.to_bits(),
+                        w.y.to_bits(),
+                        w.z.to_bits(),
+                    ]
+                })
+                .collect();
+            (
+                state,
+                sim.neighbours().builds,
+                sim.swept_steps(),
+                sim.sweep_chunks(),
+            )
+        })
+    };
+    let (staged, builds, swept_none, _) = run(&two, StepMode::Staged);
+    let (swept2, builds2, swept_two, chunks_two) = run(&two, StepMode::Swept);
+    let (swept1, _, swept_one, chunks_one) = run(&one, StepMode::Auto);
+    assert_eq!(swept_none, 0);
+    // Most steps ran in one sweep, in several chunks on 2 threads; the
+    // lists were rebuilt several times (those steps are staged).
+    assert!(builds > 3, "builds {builds}");
+    assert!(
+        swept_two > 400 && swept_one > 400,
+        "swept {swept_two}, {swept_one} of 600"
+    );
+    assert!(
+        chunks_two >= 2 && chunks_one == 1,
+        "chunks {chunks_two}, {chunks_one}"
+    );
+    assert_eq!(builds, builds2);
+    assert!(
+        staged == swept2,
+        "2 threads: swept and staged states differ"
+    );
+    assert!(staged == swept1, "1 thread: swept and staged states differ");
 }
 
 #[test]

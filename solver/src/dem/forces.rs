@@ -35,7 +35,7 @@ const RUN: usize = 8;
 /// The deepest overlap beyond [`MAX_OVERLAP`], if any: (slot, other slot or [`WALL`], ratio).
 pub type OverlapViolation = Option<(u32, u32, f64)>;
 
-fn worst(a: OverlapViolation, b: OverlapViolation) -> OverlapViolation {
+pub(crate) fn worst(a: OverlapViolation, b: OverlapViolation) -> OverlapViolation {
     match (a, b) {
         (Some(x), Some(y)) => Some(if (y.0, y.1) < (x.0, x.1) { y } else { x }),
         (x, None) => x,
@@ -44,13 +44,16 @@ fn worst(a: OverlapViolation, b: OverlapViolation) -> OverlapViolation {
 }
 
 /// Read-only state the pair loop needs.
-struct PairInput<'a, M: ContactModel> {
-    model: &'a M,
-    table: &'a ContactTable,
-    body: &'a [ContactBody],
-    start: &'a [u32],
-    neighbour: &'a [u32],
-    dt: f64,
+pub(crate) struct PairInput<'a, M: ContactModel> {
+    pub model: &'a M,
+    pub table: &'a ContactTable,
+    /// The contact records of slots `body_first..` (the pair loop indexes
+    /// it with slot − `body_first`).
+    pub body: &'a [ContactBody],
+    pub body_first: usize,
+    pub start: &'a [u32],
+    pub neighbour: &'a [u32],
+    pub dt: f64,
 }
 
 /// Computes every listed pair's contact force into the blocks'
@@ -66,6 +69,7 @@ pub fn pair_forces<M: ContactModel>(
         model,
         table,
         body: &particles.contact_view,
+        body_first: 0,
         start: &list.start,
         neighbour: &list.neighbour,
         dt,
@@ -115,14 +119,14 @@ fn transpose(rows: [[f64; LANES]; LANES]) -> [Lanes; LANES] {
 }
 
 /// One block of rows; `spring` holds the springs of its pairs.
-fn block<M: ContactModel>(
+pub(crate) fn block<M: ContactModel>(
     input: &PairInput<'_, M>,
     blk: &mut RowBlock,
     spring: &mut [Vector3<f64>],
 ) -> OverlapViolation {
     let (r0, r1) = (blk.r0 as usize, blk.r1 as usize);
     let base = input.start[r0] as usize;
-    let body = input.body;
+    let (body, off) = (input.body, input.body_first);
 
     // Pass 1: which listed pairs touch? About half do, so "touching?" is a
     // coin toss for the branch predictor: the test is branch-free and only
@@ -132,13 +136,14 @@ fn block<M: ContactModel>(
     let mut count = 0;
     let (touch_pair, touch_row) = (&mut blk.touch_pair, &mut blk.touch_row);
     for i in r0..r1 {
-        let [xi, yi, zi, ri] = body[i].rows()[0];
+        let [xi, yi, zi, ri] = body[i - off].rows()[0];
         let (k0, k1) = (input.start[i] as usize, input.start[i + 1] as usize);
         for (k, &j) in (k0..k1).zip(input.neighbour[k0..k1].iter()) {
-            debug_assert!((j as usize) < body.len() && count < touch_pair.len() - 1);
-            // SAFETY: the list holds particle slots only (j < n), and
-            // `count` ≤ the block's pairs < the touch lists' length.
-            let [xj, yj, zj, rj] = unsafe { body.get_unchecked(j as usize) }.rows()[0];
+            debug_assert!((j as usize - off) < body.len() && count < touch_pair.len() - 1);
+            // SAFETY: the list holds particle slots only, within the rows
+            // the block reaches (j − off < body.len()), and `count` ≤ the
+            // block's pairs < the touch lists' length.
+            let [xj, yj, zj, rj] = unsafe { body.get_unchecked(j as usize - off) }.rows()[0];
             let reach = ri + rj;
             let (dx, dy, dz) = (xj - xi, yj - yi, zj - zi);
             let apart = dx * dx + dy * dy + dz * dz >= reach * reach;
@@ -210,7 +215,7 @@ fn contacts<M: ContactModel>(
     count: usize,
     params: impl Fn(&[&ContactBody; LANES], &[&ContactBody; LANES]) -> LaneParams,
 ) -> OverlapViolation {
-    let (r0, body, dt) = (blk.r0 as usize, input.body, input.dt);
+    let (r0, body, off, dt) = (blk.r0 as usize, input.body, input.body_first, input.dt);
     let mut violation = None;
     let mut g = 0;
     while g < count {
@@ -224,13 +229,18 @@ fn contacts<M: ContactModel>(
             row[l] = blk.touch_row[m] as usize;
             other[l] = input.neighbour[pair[l]] as usize;
         }
-        debug_assert!(other.iter().chain(&row).all(|&j| j < body.len()));
+        debug_assert!(
+            other
+                .iter()
+                .chain(&row)
+                .all(|&j| j >= off && j - off < body.len())
+        );
         debug_assert!(pair.iter().all(|&k| k >= base && k - base < spring.len()));
         // Gather the two bodies of every lane: each body row is one 4-wide
         // load, and a 4×4 transpose turns four rows into per-quantity lanes.
         // SAFETY: rows and partners are particle slots (< n), pairs are the block's own.
-        let bi: [&ContactBody; LANES] = row.map(|i| unsafe { body.get_unchecked(i) });
-        let bj: [&ContactBody; LANES] = other.map(|j| unsafe { body.get_unchecked(j) });
+        let bi: [&ContactBody; LANES] = row.map(|i| unsafe { body.get_unchecked(i - off) });
+        let bj: [&ContactBody; LANES] = other.map(|j| unsafe { body.get_unchecked(j - off) });
         let [xi, yi, zi, ri] = transpose(bi.map(|b| b.rows()[0]));
         let [xj, yj, zj, rj] = transpose(bj.map(|b| b.rows()[0]));
         let [vxi, vyi, vzi, _] = transpose(bi.map(|b| b.rows()[1]));
@@ -344,6 +354,10 @@ pub struct Assembly<'a, M: ContactModel> {
 pub struct AssemblyReport {
     pub overlap: OverlapViolation,
     pub non_finite: Option<u32>,
+    /// The largest speed a next step of the same dt will drift a particle
+    /// with, max |v + F/m·dt/2|, m/s: that drift moves no particle farther
+    /// than `next_speed · dt`.
+    pub next_speed: f64,
 }
 
 /// Sums the pair forces collected by [`pair_forces`], wall contacts, gravity
@@ -382,7 +396,7 @@ pub fn assemble<M: ContactModel>(
     near.built_for = Some(list.builds);
     let (at_build, skin) = (&list.position_at_build, list.skin);
     debug_assert_eq!(blocks.len(), force.len().div_ceil(ROW_BLOCK));
-    let (overlap, non_finite) = (
+    let (overlap, non_finite, next2) = (
         force.par_chunks_mut(ROW_BLOCK),
         torque.par_chunks_mut(ROW_BLOCK),
         wall_force.par_chunks_mut(ROW_BLOCK),
@@ -407,61 +421,141 @@ pub fn assemble<M: ContactModel>(
                 let (body, species, mass, inv_mass, inv_inertia, external) = inputs;
                 let own = &blocks[b];
                 let r0 = b * ROW_BLOCK;
-                if !fresh {
-                    let at_build = &at_build[r0..r0 + body.len()];
-                    near_walls(a.walls, at_build, body, skin, touching, springs, candidates);
-                }
-                let sources = &blocks[own.first_source as usize..b];
-                // 1. The pair sums of each particle.
-                for (o, (f, t)) in f.iter_mut().zip(t.iter_mut()).enumerate() {
-                    (*f, *t) = collect(own, sources, r0 + o);
-                }
-                // 2. Wall contacts: force into `wf`, torque added to `t`.
-                let overlap = walls(
+                assemble_rows(
                     a,
-                    r0,
-                    WallRows {
-                        body,
-                        species,
-                        candidates,
+                    own,
+                    &blocks[own.first_source as usize..b],
+                    AssembleRows {
+                        force: f,
                         torque: t,
                         wall_force: wf,
-                        springs,
-                        touching,
+                        wall_spring: springs,
+                        wall_contacts: touching,
+                        velocity: v,
+                        angular_velocity: w,
+                        candidates,
+                        contact_view: body,
+                        species,
+                        mass,
+                        inv_mass,
+                        inv_inertia,
+                        external_force: external,
+                        position_at_build: (!fresh).then(|| &at_build[r0..r0 + body.len()]),
                     },
-                );
-                // 3. Gravity, the external force, damping and the half kick.
-                let mut bad = None;
-                let rows = f.iter_mut().zip(t.iter_mut()).zip(wf.iter());
-                let state = v.iter_mut().zip(w.iter_mut()).zip(body);
-                let props = mass.iter().zip(inv_mass).zip(inv_inertia).zip(external);
-                for (o, (((f, t), fw), (((v, w), body), (((&m, &im), &ii), ext)))) in
-                    rows.zip(state.zip(props)).enumerate()
-                {
-                    *f = *f + fw + a.gravity * m + ext;
-                    if a.damping > 0.0 {
-                        *f -= body.velocity * (m * a.damping);
-                        *t -= body.angular_velocity * (a.damping / ii);
-                    }
-                    if let Some(half) = half {
-                        *v += *f * (im * half);
-                        *w += *t * (ii * half);
-                        if bad.is_none() && !(v.sum() + w.sum()).is_finite() {
-                            bad = Some((r0 + o) as u32);
-                        }
-                    }
-                }
-                (overlap, bad)
+                    skin,
+                    half,
+                )
             },
         )
         .reduce(
-            || (None, None),
-            |a, b| (worst(a.0, b.0), a.1.min(b.1).or(a.1).or(b.1)),
+            || (None, None, 0.0),
+            |a, b| (worst(a.0, b.0), a.1.min(b.1).or(a.1).or(b.1), a.2.max(b.2)),
         );
     AssemblyReport {
         overlap,
         non_finite,
+        next_speed: next2.sqrt(),
     }
+}
+
+/// One block of rows as [`assemble_rows`] reads and writes it.
+pub(crate) struct AssembleRows<'a> {
+    pub force: &'a mut [Vector3<f64>],
+    pub torque: &'a mut [Vector3<f64>],
+    pub wall_force: &'a mut [Vector3<f64>],
+    pub wall_spring: &'a mut [[Vector3<f64>; WALLS]],
+    pub wall_contacts: &'a mut [u8],
+    pub velocity: &'a mut [Vector3<f64>],
+    pub angular_velocity: &'a mut [Vector3<f64>],
+    /// The block's candidate wall contacts ([`NearWalls`]).
+    pub candidates: &'a mut Vec<u16>,
+    pub contact_view: &'a [ContactBody],
+    pub species: &'a [u8],
+    pub mass: &'a [f64],
+    pub inv_mass: &'a [f64],
+    pub inv_inertia: &'a [f64],
+    pub external_force: &'a [Vector3<f64>],
+    /// The centres at the last list build, if the candidates must be remade.
+    pub position_at_build: Option<&'a [Vector3<f64>]>,
+}
+
+/// [`assemble`] on the block `own` (its accumulators and those of
+/// `sources`, the earlier blocks that reach it, in block order): the
+/// deepest overlap beyond the limit, the first particle whose velocity is
+/// not finite after the kick, and the largest squared speed a next step
+/// of `a.dt` will drift a particle with, |v + F/m·dt/2|² (m²/s²).
+#[inline(always)]
+pub(crate) fn assemble_rows<M: ContactModel>(
+    a: &Assembly<'_, M>,
+    own: &RowBlock,
+    sources: &[RowBlock],
+    rows: AssembleRows<'_>,
+    skin: f64,
+    half: Option<f64>,
+) -> (OverlapViolation, Option<u32>, f64) {
+    let AssembleRows {
+        force: f,
+        torque: t,
+        wall_force: wf,
+        wall_spring: springs,
+        wall_contacts: touching,
+        velocity: v,
+        angular_velocity: w,
+        candidates,
+        contact_view: body,
+        species,
+        mass,
+        inv_mass,
+        inv_inertia,
+        external_force: external,
+        position_at_build,
+    } = rows;
+    let r0 = own.r0 as usize;
+    if let Some(at_build) = position_at_build {
+        near_walls(a.walls, at_build, body, skin, touching, springs, candidates);
+    }
+    // 1. The pair sums of each particle.
+    for (o, (f, t)) in f.iter_mut().zip(t.iter_mut()).enumerate() {
+        (*f, *t) = collect(own, sources, r0 + o);
+    }
+    // 2. Wall contacts: force into `wf`, torque added to `t`.
+    let overlap = walls(
+        a,
+        r0,
+        WallRows {
+            body,
+            species,
+            candidates,
+            torque: t,
+            wall_force: wf,
+            springs,
+            touching,
+        },
+    );
+    // 3. Gravity, the external force, damping and the half kick; the speed
+    //    of the next drift, v + F/m·dt/2.
+    let (mut bad, mut next2, next_half) = (None, 0.0f64, 0.5 * a.dt);
+    let rows = f.iter_mut().zip(t.iter_mut()).zip(wf.iter());
+    let state = v.iter_mut().zip(w.iter_mut()).zip(body);
+    let props = mass.iter().zip(inv_mass).zip(inv_inertia).zip(external);
+    for (o, (((f, t), fw), (((v, w), body), (((&m, &im), &ii), ext)))) in
+        rows.zip(state.zip(props)).enumerate()
+    {
+        *f = *f + fw + a.gravity * m + ext;
+        if a.damping > 0.0 {
+            *f -= body.velocity * (m * a.damping);
+            *t -= body.angular_velocity * (a.damping / ii);
+        }
+        if let Some(half) = half {
+            *v += *f * (im * half);
+            *w += *t * (ii * half);
+            if bad.is_none() && !(v.sum() + w.sum()).is_finite() {
+                bad = Some((r0 + o) as u32);
+            }
+        }
+        next2 = next2.max((*v + *f * (im * next_half)).norm_squared());
+    }
+    (overlap, bad, next2)
 }
 
 /// The pair force and torque on particle `i`: its own block's accumulator,
@@ -708,8 +802,8 @@ pub fn box_walls(width: f64, height: f64, depth: f64, slab: bool, lid: bool) -> 
 #[derive(Debug, Clone, Default)]
 pub struct NearWalls {
     /// `NeighbourList::builds` when these were made.
-    built_for: Option<u64>,
-    blocks: Vec<Vec<u16>>,
+    pub(crate) built_for: Option<u64>,
+    pub(crate) blocks: Vec<Vec<u16>>,
 }
 
 /// Fills `out` with the candidate wall contacts of one block of rows

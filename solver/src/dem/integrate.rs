@@ -13,7 +13,7 @@
 use nalgebra::Vector3;
 use rayon::prelude::*;
 
-use crate::dem::particles::Particles;
+use crate::dem::particles::{ContactBody, Particles};
 
 /// A particle the drift found in a bad state: (slot, kind).
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -31,7 +31,7 @@ impl BadState {
     }
 }
 
-fn first(a: Option<BadState>, b: Option<BadState>) -> Option<BadState> {
+pub(crate) fn first(a: Option<BadState>, b: Option<BadState>) -> Option<BadState> {
     match (a, b) {
         (Some(x), Some(y)) => Some(if y.slot() < x.slot() { y } else { x }),
         (x, None) => x,
@@ -97,7 +97,6 @@ pub fn kick_drift(
     domain: &Domain,
     dt: f64,
 ) -> (f64, Option<BadState>) {
-    let half = 0.5 * dt;
     let Particles {
         inv_mass,
         inv_inertia,
@@ -129,27 +128,79 @@ pub fn kick_drift(
         .into_par_iter()
         .enumerate()
         .map(|(c, (x, v, w, body, (f, t, im, ii, x0)))| {
-            let mut max2 = 0.0f64;
-            let mut bad = None;
-            let rows = x.iter_mut().zip(v).zip(w).zip(body);
-            let inputs = f.iter().zip(t).zip(im).zip(ii).zip(x0);
-            for (o, ((((x, v), w), body), ((((f, t), im), ii), x0))) in rows.zip(inputs).enumerate()
-            {
-                let dv = f * (im * half);
-                let dw = t * (ii * half);
-                *v += dv;
-                *w += dw;
-                *x += *v * dt;
-                body.position = *x;
-                body.velocity = *v + dv;
-                body.angular_velocity = *w + dw;
-                max2 = max2.max((*x - x0).norm_squared());
-                if bad.is_none() {
-                    bad = check(c * CHUNK + o, x, v, w, f, domain);
-                }
-            }
-            (max2, bad)
+            drift_rows(
+                c * CHUNK,
+                DriftRows {
+                    position: x,
+                    velocity: v,
+                    angular_velocity: w,
+                    contact_view: body,
+                    force: f,
+                    torque: t,
+                    inv_mass: im,
+                    inv_inertia: ii,
+                    position_at_build: x0,
+                },
+                domain,
+                dt,
+            )
         })
         .reduce(|| (0.0, None), |a, b| (a.0.max(b.0), first(a.1, b.1)));
     (max2.sqrt(), bad)
+}
+
+/// The rows of particles `first..first + len` as the drift reads and writes them.
+pub(crate) struct DriftRows<'a> {
+    pub position: &'a mut [Vector3<f64>],
+    pub velocity: &'a mut [Vector3<f64>],
+    pub angular_velocity: &'a mut [Vector3<f64>],
+    pub contact_view: &'a mut [ContactBody],
+    pub force: &'a [Vector3<f64>],
+    pub torque: &'a [Vector3<f64>],
+    pub inv_mass: &'a [f64],
+    pub inv_inertia: &'a [f64],
+    pub position_at_build: &'a [Vector3<f64>],
+}
+
+/// Half kick and drift of the rows starting at slot `first` (see
+/// [`kick_drift`]): the largest squared displacement since the list build
+/// (m²) and the first bad particle.
+#[inline(always)]
+pub(crate) fn drift_rows(
+    first_slot: usize,
+    rows: DriftRows<'_>,
+    domain: &Domain,
+    dt: f64,
+) -> (f64, Option<BadState>) {
+    let half = 0.5 * dt;
+    let DriftRows {
+        position: x,
+        velocity: v,
+        angular_velocity: w,
+        contact_view: body,
+        force: f,
+        torque: t,
+        inv_mass: im,
+        inv_inertia: ii,
+        position_at_build: x0,
+    } = rows;
+    let mut max2 = 0.0f64;
+    let mut bad = None;
+    let rows = x.iter_mut().zip(v).zip(w).zip(body);
+    let inputs = f.iter().zip(t).zip(im).zip(ii).zip(x0);
+    for (o, ((((x, v), w), body), ((((f, t), im), ii), x0))) in rows.zip(inputs).enumerate() {
+        let dv = f * (im * half);
+        let dw = t * (ii * half);
+        *v += dv;
+        *w += dw;
+        *x += *v * dt;
+        body.position = *x;
+        body.velocity = *v + dv;
+        body.angular_velocity = *w + dw;
+        max2 = max2.max((*x - x0).norm_squared());
+        if bad.is_none() {
+            bad = check(first_slot + o, x, v, w, f, domain);
+        }
+    }
+    (max2, bad)
 }

@@ -13,3 +13,4 @@ pub mod integrate;
 pub mod neighbours;
 pub mod particles;
 pub mod placement;
+pub mod sweep;
