@@ -9,7 +9,7 @@ use clap::Subcommand;
 use serde::Serialize;
 use spout_solver::checkpoint::Checkpoint;
 use spout_solver::result::SettleReport;
-use spout_solver::simulation::StageTimers;
+use spout_solver::simulation::{StageTimers, StepMode};
 use spout_solver::{Case, Scene, Simulation};
 
 use crate::alloc;
@@ -42,6 +42,9 @@ pub enum BenchCommand {
         /// bit those of a run that settled the bed itself.
         #[arg(long)]
         settled_cache: bool,
+        /// How the step visits the particles (all give the same bits).
+        #[arg(long, value_enum, default_value_t = StepModeArg::Auto)]
+        step_mode: StepModeArg,
     },
     /// Neighbour-list rebuilds alone on the settled DEM bed (the bed of `bench
     /// dem`, from the same cache): before each timed build every particle
@@ -57,20 +60,29 @@ pub enum BenchCommand {
     Report(crate::perf_report::ReportArgs),
     /// DEM cost per particle-step and memory per particle at several sizes:
     /// one settled block of 5,000 copied side by side (the bed widens, its
-    /// height stays that of the 24,500 bed), timed over S steps per size.
+    /// height stays that of the 24,500 bed), the sizes timed in turn in
+    /// rounds (so they meet the same host states).
     Scaling {
         /// Sizes, multiples of 5,000 (comma-separated).
         #[arg(long, value_delimiter = ',', default_value = "5000,20000,80000,320000")]
         particles: Vec<usize>,
-        /// Timed steps per size.
-        #[arg(long, default_value_t = 2000)]
-        steps: u64,
+        /// Rounds: in each, every size runs one timed window, the sizes in
+        /// turn (each size's figure is the median of its rounds).
+        #[arg(long, default_value_t = 10)]
+        rounds: usize,
+        /// Particle-steps per size per round (rounded up to whole steps).
+        #[arg(long, default_value_t = 5_000_000)]
+        window: u64,
         /// Solver threads.
         #[arg(long, default_value_t = 1)]
         threads: usize,
-        /// Timed runs per size (the median is reported).
-        #[arg(long, default_value_t = 1)]
-        runs: usize,
+        /// How the step visits the particles (all give the same bits).
+        #[arg(long, value_enum, default_value_t = StepModeArg::Auto)]
+        step_mode: StepModeArg,
+        /// Also time every size with the staged step forced (each round runs
+        /// both, back to back) and report the ratio.
+        #[arg(long)]
+        compare_staged: bool,
         /// Print one JSON line instead of text.
         #[arg(long)]
         json: bool,
@@ -100,22 +112,65 @@ struct DemBench {
     settle_at_rest: bool,
     settle_max_speed: f64,
     settle_cached: bool,
+    /// Share of the timed steps that ran in one sweep (`dem::sweep`).
+    swept_step_fraction: f64,
     /// Wall seconds per stage, summed over every repeat: half kick + drift,
     /// neighbour rebuilds, pair forces, force assembly (+ second half kick).
     /// Comparing 1 and 2 threads shows which stage scales.
     stage_s: StageSeconds,
 }
 
+/// `--step-mode`: how the DEM step visits the particles
+/// (`spout_solver::simulation::StepMode`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum StepModeArg {
+    /// One sweep where it pays (always on one thread, on more threads for
+    /// beds of 64 blocks of 1024 particles or more), staged otherwise.
+    Auto,
+    /// One sweep whenever no rebuild falls due.
+    Swept,
+    /// Drift, pairs and assembly each over all particles.
+    Staged,
+}
+
+impl From<StepModeArg> for StepMode {
+    fn from(m: StepModeArg) -> StepMode {
+        match m {
+            StepModeArg::Auto => StepMode::Auto,
+            StepModeArg::Swept => StepMode::Swept,
+            StepModeArg::Staged => StepMode::Staged,
+        }
+    }
+}
+
 /// Wall seconds per stage of the DEM step between two readings of the timers.
-#[derive(Serialize)]
+#[derive(Debug, Clone, Default, Serialize)]
 pub struct StageSeconds {
-    integration: f64,
-    neighbours: f64,
-    pair_forces: f64,
-    assembly: f64,
+    pub integration: f64,
+    pub neighbours: f64,
+    pub pair_forces: f64,
+    pub assembly: f64,
 }
 
 impl StageSeconds {
+    /// Adds `o`'s times to these.
+    pub fn add(&mut self, o: &StageSeconds) {
+        self.integration += o.integration;
+        self.neighbours += o.neighbours;
+        self.pair_forces += o.pair_forces;
+        self.assembly += o.assembly;
+    }
+
+    /// Every stage's time multiplied by `factor`.
+    pub fn scaled(&self, factor: f64) -> StageSeconds {
+        StageSeconds {
+            integration: self.integration * factor,
+            neighbours: self.neighbours * factor,
+            pair_forces: self.pair_forces * factor,
+            assembly: self.assembly * factor,
+        }
+    }
+
     /// The time each stage took between the readings `t0` and `t1`.
     pub fn between(t0: &StageTimers, t1: &StageTimers) -> StageSeconds {
         let secs = |d: std::time::Duration| d.as_secs_f64();
@@ -160,6 +215,7 @@ pub fn run(which: BenchCommand) -> Result<()> {
             json,
             repeats,
             settled_cache,
+            step_mode,
         } => {
             let case = dem_case(particles);
             let cache = settled_cache.then(|| cache_path(&case)).flatten();
@@ -173,8 +229,10 @@ pub fn run(which: BenchCommand) -> Result<()> {
             let heap_before = alloc::live_bytes();
             let (mut sim, settle, settle_cached) = settled_bed(scene, cache.as_deref())?;
             let heap = alloc::live_bytes().saturating_sub(heap_before);
+            sim.set_step_mode(step_mode.into());
             let report = pool.install(|| -> Result<DemBench> {
                 let builds_before = sim.neighbours().builds;
+                let swept_before = sim.swept_steps();
                 let timers_before = sim.timers();
                 let mut allocs = 0;
                 let mut runs = Vec::with_capacity(repeats.max(1));
@@ -190,6 +248,7 @@ pub fn run(which: BenchCommand) -> Result<()> {
                     runs.push((wall, process_cpu_seconds() - cpu0));
                 }
                 let wall_s_repeats: Vec<f64> = runs.iter().map(|r| r.0).collect();
+                let wall_s_repeats_len = wall_s_repeats.len();
                 runs.sort_by(|a, b| a.0.total_cmp(&b.0));
                 let (wall, cpu) = runs[runs.len() / 2];
                 let n = sim.particles().len();
@@ -215,6 +274,8 @@ pub fn run(which: BenchCommand) -> Result<()> {
                     settle_at_rest: settle.at_rest,
                     settle_max_speed: settle.max_speed,
                     settle_cached,
+                    swept_step_fraction: (sim.swept_steps() - swept_before) as f64
+                        / (steps.max(1) as f64 * wall_s_repeats_len as f64),
                     stage_s,
                 })
             })?;
@@ -251,11 +312,21 @@ pub fn run(which: BenchCommand) -> Result<()> {
         }
         BenchCommand::Scaling {
             particles,
-            steps,
+            rounds,
+            window,
             threads,
-            runs,
+            step_mode,
+            compare_staged,
             json,
-        } => crate::scaling::run(&particles, steps, threads, runs, json),
+        } => crate::scaling::run(
+            &particles,
+            rounds,
+            window,
+            threads,
+            step_mode.into(),
+            compare_staged,
+            json,
+        ),
     }
 }
 

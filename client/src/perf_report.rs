@@ -75,10 +75,10 @@ fn benches(args: &ReportArgs) -> Vec<Bench> {
         (
             vec!["--particles", "1000", "--steps", "20"],
             vec!["--spin-up", "0.005", "--duration", "0.005"],
-            vec!["--particles", "5000", "--steps", "10"],
+            vec!["--particles", "5000", "--rounds", "2", "--window", "50000"],
         )
     } else {
-        (vec![], vec![], vec!["--runs", "3", "--steps", "1000"])
+        (vec![], vec![], vec![])
     };
     let mut out = Vec::new();
     for threads in ["1", "2"] {

@@ -18,6 +18,7 @@ use anyhow::{Context, Result, bail};
 use serde::Serialize;
 use spout_solver::Simulation;
 use spout_solver::dem::particles::Particles;
+use spout_solver::simulation::StepMode;
 
 use crate::alloc;
 use crate::bench::{StageSeconds, dem_case, process_cpu_seconds};
@@ -37,14 +38,19 @@ struct SizeRow {
     particles: usize,
     blocks: usize,
     width_m: f64,
+    /// Timed steps per round (every round's window of this size).
+    steps_per_round: u64,
+    /// Timed steps over all rounds.
     steps: u64,
     threads: usize,
+    /// Wall seconds of all timed steps.
     wall_s: f64,
-    /// Process CPU seconds of the timed steps.
+    /// Process CPU seconds of all timed steps.
     cpu_s: f64,
     particle_steps_per_s: f64,
+    /// Median over the rounds of wall ns per particle-step.
     ns_per_particle_step: f64,
-    /// CPU ns per particle-step (all threads together).
+    /// CPU ns per particle-step over all rounds (all threads together).
     cpu_ns_per_particle_step: f64,
     bytes_per_particle: f64,
     neighbour_builds: u64,
@@ -52,10 +58,24 @@ struct SizeRow {
     contacts_per_particle: f64,
     /// Largest particle speed after the timed steps, m/s (the bed should be at rest).
     max_speed_end: f64,
-    /// ns per particle-step of every run (the row is the run of median wall time).
-    runs_ns_per_particle_step: Vec<f64>,
-    /// Wall seconds per stage of this run's timed steps (which stage grows with N).
+    /// Wall ns per particle-step of each round, in round order.
+    rounds_ns_per_particle_step: Vec<f64>,
+    /// Wall seconds per stage over all timed steps (which stage grows with N).
     stage_s: StageSeconds,
+    /// Stage times per particle-step, ns (from `stage_s`).
+    stage_ns_per_particle_step: StageSeconds,
+    /// Share of the timed steps that ran in one sweep (`dem::sweep`).
+    swept_step_fraction: f64,
+    /// With `--compare-staged`: the median ns per particle-step of the
+    /// staged windows (the same bed, the same rounds, staged step forced).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    staged_ns_per_particle_step: Option<f64>,
+    /// With `--compare-staged`: the median over the rounds of (default
+    /// window) / (staged window), the two windows run back to back.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    over_staged: Option<f64>,
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    rounds_over_staged: Vec<f64>,
 }
 
 #[derive(Serialize)]
@@ -65,9 +85,18 @@ struct Scaling {
     settle_wall_s: f64,
     settle_time: f64,
     settle_at_rest: bool,
+    rounds: usize,
+    /// Particle-steps each size runs per round.
+    window_particle_steps: u64,
     sizes: Vec<SizeRow>,
-    /// max/min − 1 of ns per particle-step over the sizes (wall time).
+    /// max/min − 1 of wall ns per particle-step over the sizes within each
+    /// round, in round order.
+    rounds_spread: Vec<f64>,
+    /// The median of `rounds_spread`: the figure against the target (the
+    /// sizes compared on the same host state).
     ns_per_particle_step_spread: f64,
+    /// max/min − 1 of the sizes' medians (`ns_per_particle_step`).
+    spread_of_medians: f64,
     /// Whether the spread is within 25%.
     within_target: bool,
 }
@@ -95,13 +124,30 @@ fn tile(block: &Particles, blocks: usize, width: f64) -> Particles {
     p
 }
 
-/// A tiled bed of `n` particles, warmed up, then `steps` timed steps.
-fn time_size(
+/// One size: its tiled, warmed-up simulation and what its timed windows added up.
+struct Size {
+    sim: Simulation,
+    blocks: usize,
+    steps_per_round: u64,
+    bytes_per_particle: f64,
+    builds_before: u64,
+    wall_s: f64,
+    cpu_s: f64,
+    rounds_ns: Vec<f64>,
+    /// Steps of the timed windows that ran in one sweep.
+    swept: u64,
+    stages: StageSeconds,
+    /// With `--compare-staged`: ns per particle-step of the staged windows.
+    staged_ns: Vec<f64>,
+}
+
+/// A tiled bed of `n` particles, warmed up (untimed).
+fn prepare(
     block: &Simulation,
     block_scene: &spout_solver::Scene,
     n: usize,
-    steps: u64,
-) -> Result<SizeRow> {
+    window: u64,
+) -> Result<Size> {
     let blocks = n / BLOCK;
     let block_width = block_scene.width;
     let heap_before = alloc::live_bytes();
@@ -114,39 +160,118 @@ fn time_size(
         sim.step().context("warm-up step")?;
     }
     let heap = alloc::live_bytes().saturating_sub(heap_before);
-    let builds_before = sim.neighbours().builds;
-    let timers_before = sim.timers();
-    let cpu0 = process_cpu_seconds();
-    let started = Instant::now();
-    for _ in 0..steps {
-        sim.step().context("benchmark step")?;
-    }
-    let wall = started.elapsed().as_secs_f64();
-    let cpu = process_cpu_seconds() - cpu0;
-    let count = sim.particles().len();
-    let ps = (count as u64 * steps) as f64;
-    Ok(SizeRow {
-        particles: count,
+    Ok(Size {
         blocks,
-        width_m: sim.scene().width,
-        steps,
-        threads: rayon::current_num_threads(),
-        wall_s: wall,
-        cpu_s: cpu,
-        particle_steps_per_s: ps / wall,
-        ns_per_particle_step: wall * 1e9 / ps,
-        cpu_ns_per_particle_step: cpu * 1e9 / ps,
-        bytes_per_particle: heap as f64 / count as f64,
-        neighbour_builds: sim.neighbours().builds - builds_before,
-        pairs_per_particle: sim.neighbours().pairs() as f64 / count as f64,
-        contacts_per_particle: sim.neighbours().contacts() as f64 / count as f64,
-        max_speed_end: sim.max_speed(),
-        runs_ns_per_particle_step: Vec::new(),
-        stage_s: StageSeconds::between(&timers_before, &sim.timers()),
+        steps_per_round: window.div_ceil(n as u64).max(1),
+        bytes_per_particle: heap as f64 / n as f64,
+        builds_before: sim.neighbours().builds,
+        sim,
+        wall_s: 0.0,
+        cpu_s: 0.0,
+        rounds_ns: Vec::new(),
+        swept: 0,
+        stages: StageSeconds::default(),
+        staged_ns: Vec::new(),
     })
 }
 
-pub fn run(sizes: &[usize], steps: u64, threads: usize, runs: usize, json: bool) -> Result<()> {
+/// One timed window of `size`: its steps per round.
+/// One timed window of `size`: its steps per round, counted as a window of
+/// the staged step (`--compare-staged`) or of the default step.
+fn time_window(size: &mut Size, staged: bool) -> Result<()> {
+    let timers0 = size.sim.timers();
+    let swept0 = size.sim.swept_steps();
+    let cpu0 = process_cpu_seconds();
+    let started = Instant::now();
+    for _ in 0..size.steps_per_round {
+        size.sim.step().context("benchmark step")?;
+    }
+    let wall = started.elapsed().as_secs_f64();
+    let cpu = process_cpu_seconds() - cpu0;
+    let ps = (size.sim.particles().len() as u64 * size.steps_per_round) as f64;
+    if staged {
+        size.staged_ns.push(wall * 1e9 / ps);
+    } else {
+        size.cpu_s += cpu;
+        size.wall_s += wall;
+        size.rounds_ns.push(wall * 1e9 / ps);
+        size.swept += size.sim.swept_steps() - swept0;
+        size.stages
+            .add(&StageSeconds::between(&timers0, &size.sim.timers()));
+    }
+    Ok(())
+}
+
+fn median(v: &[f64]) -> f64 {
+    let mut s = v.to_vec();
+    s.sort_by(f64::total_cmp);
+    match s.len() {
+        0 => f64::NAN,
+        n if n % 2 == 1 => s[n / 2],
+        n => 0.5 * (s[n / 2 - 1] + s[n / 2]),
+    }
+}
+
+/// max/min − 1 of `v`.
+fn spread(v: impl Iterator<Item = f64>) -> f64 {
+    let (lo, hi) = v.fold((f64::INFINITY, 0.0f64), |(a, b), x| (a.min(x), b.max(x)));
+    hi / lo - 1.0
+}
+
+fn row(size: &Size, threads: usize) -> SizeRow {
+    let sim = &size.sim;
+    let count = sim.particles().len();
+    let rounds = size.rounds_ns.len() as u64;
+    let steps = size.steps_per_round * rounds;
+    let ps = (count as u64 * steps) as f64;
+    let stage_s = size.stages.clone();
+    let ratios: Vec<f64> = size
+        .rounds_ns
+        .iter()
+        .zip(&size.staged_ns)
+        .map(|(a, b)| a / b)
+        .collect();
+    SizeRow {
+        particles: count,
+        blocks: size.blocks,
+        width_m: sim.scene().width,
+        steps_per_round: size.steps_per_round,
+        steps,
+        threads,
+        wall_s: size.wall_s,
+        cpu_s: size.cpu_s,
+        particle_steps_per_s: ps / size.wall_s,
+        ns_per_particle_step: median(&size.rounds_ns),
+        cpu_ns_per_particle_step: size.cpu_s * 1e9 / ps,
+        bytes_per_particle: size.bytes_per_particle,
+        neighbour_builds: sim.neighbours().builds - size.builds_before,
+        pairs_per_particle: sim.neighbours().pairs() as f64 / count as f64,
+        contacts_per_particle: sim.neighbours().contacts() as f64 / count as f64,
+        max_speed_end: sim.max_speed(),
+        rounds_ns_per_particle_step: size.rounds_ns.clone(),
+        stage_ns_per_particle_step: stage_s.scaled(1e9 / ps),
+        stage_s,
+        swept_step_fraction: size.swept as f64 / steps as f64,
+        staged_ns_per_particle_step: (!size.staged_ns.is_empty()).then(|| median(&size.staged_ns)),
+        over_staged: (!ratios.is_empty()).then(|| median(&ratios)),
+        rounds_over_staged: ratios,
+    }
+}
+
+/// Times every size in `rounds` rounds; in each round every size runs
+/// `window` particle-steps (rounded up to whole steps), the sizes in turn
+/// (the first size of round r is size r mod sizes). This host's speed
+/// drifts by 30–40% over minutes, so sizes timed one after the other would
+/// meet different host states; within a round they meet about the same.
+pub fn run(
+    sizes: &[usize],
+    rounds: usize,
+    window: u64,
+    threads: usize,
+    mode: StepMode,
+    compare_staged: bool,
+    json: bool,
+) -> Result<()> {
     if sizes.is_empty() {
         bail!("--particles needs at least one size");
     }
@@ -154,6 +279,9 @@ pub fn run(sizes: &[usize], steps: u64, threads: usize, runs: usize, json: bool)
         if n == 0 || !n.is_multiple_of(BLOCK) {
             bail!("--particles: {n} is not a positive multiple of the {BLOCK}-particle block");
         }
+    }
+    if rounds == 0 || window == 0 {
+        bail!("--rounds and --window must be at least 1");
     }
     let block_width = BENCH_WIDTH * BLOCK as f64 / BENCH_PARTICLES;
     let mut block_case = dem_case(BLOCK);
@@ -182,67 +310,96 @@ pub fn run(sizes: &[usize], steps: u64, threads: usize, runs: usize, json: bool)
         .num_threads(threads.max(1))
         .build()
         .context("starting the solver threads")?;
-    let mut rows = Vec::new();
+    let mut timed = Vec::new();
     for &n in sizes {
-        let mut timed: Vec<SizeRow> = Vec::new();
-        for _ in 0..runs.max(1) {
-            timed.push(pool.install(|| time_size(&block, &block_scene, n, steps))?);
+        eprintln!("{n} particles: tiling and {WARMUP_STEPS} warm-up steps");
+        let mut size = pool.install(|| prepare(&block, &block_scene, n, window))?;
+        size.sim.set_step_mode(mode);
+        timed.push(size);
+    }
+    let k = timed.len();
+    let mut rounds_spread = Vec::new();
+    for r in 0..rounds {
+        for s in 0..k {
+            let size = &mut timed[(r + s) % k];
+            if compare_staged {
+                // Both modes in turn, the first alternating between rounds.
+                let staged_first = r % 2 == 1;
+                for staged in [staged_first, !staged_first] {
+                    size.sim
+                        .set_step_mode(if staged { StepMode::Staged } else { mode });
+                    pool.install(|| time_window(size, staged))?;
+                }
+                size.sim.set_step_mode(mode);
+            } else {
+                pool.install(|| time_window(size, false))?;
+            }
         }
-        // The run of median wall time stands for the size; all runs are listed.
-        let walls: Vec<f64> = timed.iter().map(|r| r.ns_per_particle_step).collect();
-        timed.sort_by(|a, b| a.wall_s.total_cmp(&b.wall_s));
-        let mut row = timed.swap_remove(timed.len() / 2);
-        row.runs_ns_per_particle_step = walls;
-        if !json {
+        let spread_r = spread(timed.iter().filter_map(|t| t.rounds_ns.last().copied()));
+        eprintln!("round {}/{rounds}: spread {:.1}%", r + 1, 100.0 * spread_r);
+        rounds_spread.push(spread_r);
+    }
+    let threads = pool.current_num_threads();
+    let rows: Vec<SizeRow> = timed.iter().map(|t| row(t, threads)).collect();
+    if !json {
+        for row in &rows {
+            let st = &row.stage_ns_per_particle_step;
             println!(
-                "DEM scaling: {:>7} particles ({:>2} blocks, W = {:.3} m), {} steps, {} thread(s): \
-                 {:.3} s wall (cpu {:.3} s), {:.1} ns/particle-step, {:.0} B/particle, \
-                 {} rebuilds, {:.2} listed pairs/particle, max speed {:.1e} m/s",
+                "DEM scaling: {:>7} particles ({:>2} blocks, W = {:.3} m), {} rounds of {} steps, {} thread(s): \
+                 median {:.1} ns/particle-step (cpu {:.1}; pairs {:.1}, assembly {:.1}, integration {:.1}, \
+                 neighbours {:.1}), {:.0} B/particle, {} rebuilds, {:.2} listed pairs/particle, max speed {:.1e} m/s",
                 row.particles,
                 row.blocks,
                 row.width_m,
-                row.steps,
+                rounds,
+                row.steps_per_round,
                 row.threads,
-                row.wall_s,
-                row.cpu_s,
                 row.ns_per_particle_step,
+                row.cpu_ns_per_particle_step,
+                st.pair_forces,
+                st.assembly,
+                st.integration,
+                st.neighbours,
                 row.bytes_per_particle,
                 row.neighbour_builds,
                 row.pairs_per_particle,
                 row.max_speed_end
             );
-        } else {
-            // Progress on stderr: the JSON line comes at the end.
-            eprintln!(
-                "{} particles: {:.1} ns/particle-step (median of {})",
-                row.particles,
-                row.ns_per_particle_step,
-                row.runs_ns_per_particle_step.len()
+            println!(
+                "             {:.0}% of the steps in one sweep{}",
+                100.0 * row.swept_step_fraction,
+                match (row.staged_ns_per_particle_step, row.over_staged) {
+                    (Some(st), Some(q)) => format!(
+                        "; staged step {st:.1} ns/particle-step, this step / staged {q:.3} (median of the rounds)"
+                    ),
+                    _ => String::new(),
+                }
             );
         }
-        rows.push(row);
     }
-    let ns: Vec<f64> = rows.iter().map(|r| r.ns_per_particle_step).collect();
-    let (lo, hi) = ns
-        .iter()
-        .fold((f64::INFINITY, 0.0f64), |(a, b), &x| (a.min(x), b.max(x)));
-    let spread = hi / lo - 1.0;
+    let spread_rounds = median(&rounds_spread);
     let report = Scaling {
         block_particles: BLOCK,
         block_width_m: block_width,
         settle_wall_s: settle.wall_s,
         settle_time: settle.time,
         settle_at_rest: settle.at_rest,
+        rounds,
+        window_particle_steps: window,
+        spread_of_medians: spread(rows.iter().map(|r| r.ns_per_particle_step)),
         sizes: rows,
-        ns_per_particle_step_spread: spread,
-        within_target: spread <= SPREAD_TARGET,
+        rounds_spread,
+        ns_per_particle_step_spread: spread_rounds,
+        within_target: spread_rounds <= SPREAD_TARGET,
     };
     if json {
         println!("{}", serde_json::to_string(&report)?);
     } else {
         println!(
-            "spread of ns/particle-step over the sizes: {:.1}% (target <= {:.0}%: {})",
-            100.0 * spread,
+            "spread of ns/particle-step over the sizes (median of the rounds): {:.1}% \
+             (spread of the medians {:.1}%; target <= {:.0}%: {})",
+            100.0 * spread_rounds,
+            100.0 * report.spread_of_medians,
             100.0 * SPREAD_TARGET,
             if report.within_target {
                 "met"
