@@ -101,13 +101,33 @@ struct Scaling {
     within_target: bool,
 }
 
-/// The settled block's particles copied `blocks` times along x, `width` apart.
+/// The settled block's particles copied `blocks` times along x, `width`
+/// apart, every second copy mirrored (x → width − x), so that at each seam
+/// a side of the block that rested on a wall meets its own mirror image:
+/// each particle there faces its twin, as it faced the wall, and the seam
+/// stays at rest. (Plain copies put one packing's wall face against the
+/// other's, whose particles sit at other heights and depths: the seams
+/// then rearrange, and the tiled beds crept at up to 0.07 m/s while the
+/// single block rested, which made the larger beds dearer for reasons
+/// that have nothing to do with their size.)
 fn tile(block: &Particles, blocks: usize, width: f64) -> Particles {
     let mut p = Particles::default();
     for b in 0..blocks {
-        let dx = b as f64 * width;
+        let (dx, mirrored) = (b as f64 * width, b % 2 == 1);
         for i in 0..block.len() {
-            let mut x = block.position[i];
+            let (mut x, mut v, mut w) = (
+                block.position[i],
+                block.velocity[i],
+                block.angular_velocity[i],
+            );
+            if mirrored {
+                // A reflection in x: x and v_x change sign, and so do the
+                // y and z components of the angular velocity (a pseudovector).
+                x.x = width - x.x;
+                v.x = -v.x;
+                w.y = -w.y;
+                w.z = -w.z;
+            }
             x.x += dx;
             p.push(
                 block.species[i],
@@ -117,8 +137,8 @@ fn tile(block: &Particles, blocks: usize, width: f64) -> Particles {
                 x,
             );
             let last = p.len() - 1;
-            p.velocity[last] = block.velocity[i];
-            p.angular_velocity[last] = block.angular_velocity[i];
+            p.velocity[last] = v;
+            p.angular_velocity[last] = w;
         }
     }
     p
