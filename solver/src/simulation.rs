@@ -563,11 +563,11 @@ impl Simulation {
     }
 
     /// True if a step of `dt` is to run in one sweep: the step mode wants it
-    /// and the last step's bound
-    /// shows that no particle can end its drift more than half a skin from
-    /// where the list was built (so no rebuild falls due after the drift).
-    /// The margin of 1e-9 of the skin is far above the rounding of the
-    /// bound's few operations.
+    /// and the last step's bound shows that no particle can end its drift
+    /// more than half a skin from where the list was built (so no rebuild
+    /// falls due after the drift). The margin of 1e-9 of the skin is far
+    /// above the rounding of the bound's few operations; a NaN anywhere in
+    /// the bound fails the test, and the staged step's guards then stop the run.
     fn sweep_is_safe(&self, dt: f64) -> bool {
         let wanted = match self.step_mode {
             StepMode::Staged => false,
