@@ -175,6 +175,33 @@ pub struct Simulation {
     swept_steps: u64,
 }
 
+/// What the force assembly needs of the scene: the settling contact table
+/// and background damping while `settling`, the run's otherwise.
+fn assembly<'a>(
+    scene: &'a Scene,
+    model: &'a LinearSpringDashpot,
+    walls: &'a [Wall],
+    settling: bool,
+    dt: f64,
+) -> Assembly<'a, LinearSpringDashpot> {
+    Assembly {
+        model,
+        table: if settling {
+            &scene.settle_contact
+        } else {
+            &scene.contact
+        },
+        walls,
+        gravity: scene.gravity,
+        dt,
+        damping: if settling {
+            1.0 / SETTLE_DAMPING_TIME
+        } else {
+            0.0
+        },
+    }
+}
+
 /// A bound on where the next drift can take the particles: no particle is
 /// farther than `moved` from its place at the last list build, and a step
 /// of `dt` drifts none farther than `speed · dt`.
@@ -303,18 +330,7 @@ impl Simulation {
             &mut self.neighbours,
             dt,
         );
-        let assembly = Assembly {
-            model: &self.model,
-            table,
-            walls: &self.walls,
-            gravity: self.scene.gravity,
-            dt,
-            damping: if settling {
-                1.0 / SETTLE_DAMPING_TIME
-            } else {
-                0.0
-            },
-        };
+        let assembly = assembly(&self.scene, &self.model, &self.walls, settling, dt);
         forces::assemble(
             &assembly,
             &mut self.particles,
@@ -516,18 +532,7 @@ impl Simulation {
             dt,
         );
         let t_pair = Instant::now();
-        let assembly = Assembly {
-            model: &self.model,
-            table,
-            walls: &self.walls,
-            gravity: self.scene.gravity,
-            dt,
-            damping: if settling {
-                1.0 / SETTLE_DAMPING_TIME
-            } else {
-                0.0
-            },
-        };
+        let assembly = assembly(&self.scene, &self.model, &self.walls, settling, dt);
         // 4. Integration: the second half kick runs inside the assembly sweep
         //    (`kick = true`), so the particles are visited once.
         let report = forces::assemble(
@@ -587,23 +592,7 @@ impl Simulation {
     /// [`Simulation::advance`] when [`Simulation::sweep_is_safe`]: the same
     /// stages, block by block in one sweep ([`crate::dem::sweep`]).
     fn advance_in_one_sweep(&mut self, settling: bool, dt: f64) -> Result<(), SimError> {
-        let table: &ContactTable = if settling {
-            &self.scene.settle_contact
-        } else {
-            &self.scene.contact
-        };
-        let assembly = Assembly {
-            model: &self.model,
-            table,
-            walls: &self.walls,
-            gravity: self.scene.gravity,
-            dt,
-            damping: if settling {
-                1.0 / SETTLE_DAMPING_TIME
-            } else {
-                0.0
-            },
-        };
+        let assembly = assembly(&self.scene, &self.model, &self.walls, settling, dt);
         let r = sweep::step(
             &assembly,
             &mut self.particles,
