@@ -127,10 +127,10 @@ fn reach(blocks: &[RowBlock], b: usize) -> usize {
         .clamp(b + 1, blocks.len())
 }
 
-/// Cuts the blocks into `count` chunks of about equal size, or `None` if
-/// some chunk's pairs would reach past the next chunk's end or a block's
-/// accumulators came from beyond the chunk before (then the caller takes
-/// fewer chunks).
+/// Cuts the blocks into `count` chunks of about equal work, or `None` if a
+/// chunk would be empty, some chunk's pairs would reach past the next
+/// chunk's end, or the blocks of a chunk fed by earlier chunks' pairs
+/// would not all come first in it (then the caller takes fewer chunks).
 fn chunks(blocks: &[RowBlock], start: &[u32], count: usize) -> Option<Vec<Chunk>> {
     let nb = blocks.len();
     // Work of a block: its listed pairs plus two per row (a listed pair
@@ -544,5 +544,87 @@ pub fn step<M: ContactModel + Sync>(
         drift_time: share(found.drift),
         pair_time: share(found.pairs),
         assembly_time: share(found.assembly),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// `nb` blocks of full rows, four listed pairs per row; block b's
+    /// accumulators reach `reach_rows[b]` rows past its end and it is fed
+    /// from block `first_source[b]` on.
+    fn blocks(reach_rows: &[usize], first_source: &[u32]) -> (Vec<RowBlock>, Vec<u32>) {
+        let nb = reach_rows.len();
+        let blocks = (0..nb)
+            .map(|b| RowBlock {
+                r0: (b * ROW_BLOCK) as u32,
+                r1: ((b + 1) * ROW_BLOCK) as u32,
+                first_source: first_source[b],
+                acc: vec![crate::dem::neighbours::Accumulator::ZERO; ROW_BLOCK + reach_rows[b]],
+                ..Default::default()
+            })
+            .collect();
+        let start = (0..=nb * ROW_BLOCK).map(|i| 4 * i as u32).collect();
+        (blocks, start)
+    }
+
+    #[test]
+    fn chunks_have_their_heads_and_deferred_blocks() {
+        // Every block reaches 300 rows into the next (the last none).
+        let reach_rows = [300, 300, 300, 300, 300, 300, 300, 0];
+        let first_source = [0, 0, 1, 2, 3, 4, 5, 6];
+        let (b, start) = blocks(&reach_rows, &first_source);
+        let plan = chunks(&b, &start, 2).expect("two chunks");
+        assert_eq!(plan.len(), 2);
+        assert_eq!(
+            (
+                plan[0].blocks.clone(),
+                plan[0].head_end,
+                plan[0].deferred_end
+            ),
+            (0..4, 0, 0)
+        );
+        // Block 3 reaches into block 4 (the head); block 4 is fed by block 3.
+        assert_eq!(
+            (
+                plan[1].blocks.clone(),
+                plan[1].head_end,
+                plan[1].deferred_end
+            ),
+            (4..8, 5, 5)
+        );
+        // Equal work: with 28 listed pairs per row in block 0 (4 elsewhere)
+        // the first chunk is blocks 0 and 1 (30,720 + 6,144 of 73,728).
+        let dense: Vec<u32> = (0..start.len())
+            .map(|i| if i <= ROW_BLOCK { 28 * i } else { 4 * i + 24 * ROW_BLOCK } as u32)
+            .collect();
+        let plan = chunks(&b, &dense, 2).expect("two chunks");
+        assert_eq!(
+            (
+                plan[0].blocks.clone(),
+                plan[1].head_end,
+                plan[1].deferred_end
+            ),
+            (0..2, 3, 3)
+        );
+    }
+
+    #[test]
+    fn chunks_that_cannot_be_swept_apart_are_refused() {
+        // Block 1 reaches three blocks ahead: past the end of a two-block chunk.
+        let (b, start) = blocks(
+            &[300, 3000, 300, 300, 300, 300, 300, 0],
+            &[0, 0, 1, 1, 1, 4, 5, 6],
+        );
+        assert!(chunks(&b, &start, 4).is_none());
+        assert!(chunks(&b, &start, 2).is_some());
+        // Block 6 is fed from the first chunk, after block 5, which is not.
+        let (b, start) = blocks(
+            &[300, 300, 300, 2500, 300, 300, 300, 0],
+            &[0, 0, 1, 2, 3, 4, 3, 6],
+        );
+        assert!(chunks(&b, &start, 2).is_none());
+        assert_eq!(chunks(&b, &start, 1).expect("one chunk").len(), 1);
     }
 }
