@@ -149,7 +149,7 @@ pub fn kick_drift(
     (max2.sqrt(), bad)
 }
 
-/// The rows of particles `first..first + len` as the drift reads and writes them.
+/// A run of consecutive particles' rows as the drift reads and writes them.
 pub(crate) struct DriftRows<'a> {
     pub position: &'a mut [Vector3<f64>],
     pub velocity: &'a mut [Vector3<f64>],
@@ -162,7 +162,7 @@ pub(crate) struct DriftRows<'a> {
     pub position_at_build: &'a [Vector3<f64>],
 }
 
-/// Half kick and drift of the rows starting at slot `first` (see
+/// Half kick and drift of the rows starting at slot `first_slot` (see
 /// [`kick_drift`]): the largest squared displacement since the list build
 /// (m²) and the first bad particle.
 #[inline(always)]

@@ -121,10 +121,14 @@ struct Chunk {
 /// The blocks whose rows block `b`'s pairs reach: `b` up to its farthest
 /// partner's block.
 fn reach(blocks: &[RowBlock], b: usize) -> usize {
-    let blk = &blocks[b];
+    reach_of(&blocks[b], b, blocks.len())
+}
+
+/// [`reach`] of block `b`, record `blk`, among `nb` blocks.
+fn reach_of(blk: &RowBlock, b: usize, nb: usize) -> usize {
     (blk.r0 as usize + blk.acc.len())
         .div_ceil(ROW_BLOCK)
-        .clamp(b + 1, blocks.len())
+        .clamp(b + 1, nb)
 }
 
 /// Cuts the blocks into `count` chunks of about equal work, or `None` if a
@@ -372,9 +376,7 @@ impl<M: ContactModel + Sync> Shared<'_, M> {
     unsafe fn reach(&self, b: usize) -> usize {
         // SAFETY: `b` is a block (in bounds), only read here.
         let blk = unsafe { &*self.blocks.add(b) };
-        (blk.r0 as usize + blk.acc.len())
-            .div_ceil(ROW_BLOCK)
-            .clamp(b + 1, self.n.div_ceil(ROW_BLOCK))
+        reach_of(blk, b, self.n.div_ceil(ROW_BLOCK))
     }
 }
 
