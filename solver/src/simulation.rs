@@ -42,6 +42,10 @@ pub const MAX_SETTLE_SPEED: f64 = 0.5 * 9.81 * SETTLE_DAMPING_TIME;
 const SETTLE_CHECK_EVERY: u64 = 200;
 /// Steps between polls of the observer's cancel flag.
 const CANCEL_POLL_EVERY: u64 = 64;
+/// Rounding of one drift, as a fraction of the largest box size: a centre
+/// |x| ≤ box size moved by d lands within ε·|x| of x + d per component, so
+/// within √3·ε·|x| in all (2ε bounds it with room to spare).
+const DRIFT_ROUNDING: f64 = 2.0 * f64::EPSILON;
 
 /// What the observer sees at every sample.
 #[derive(Debug, Clone, PartialEq)]
@@ -173,6 +177,10 @@ pub struct Simulation {
     step_mode: StepMode,
     /// Steps that ran in one sweep (not stored in checkpoints).
     swept_steps: u64,
+    /// The particles' external forces may be nonzero: the case has a gas,
+    /// the particles came with such forces, or they were handed out by
+    /// [`Simulation::particles_mut`] (see [`Assembly::external`]).
+    external_forces: bool,
 }
 
 /// What the force assembly needs of the scene: the settling contact table
@@ -183,6 +191,7 @@ fn assembly<'a>(
     walls: &'a [Wall],
     settling: bool,
     dt: f64,
+    external: bool,
 ) -> Assembly<'a, LinearSpringDashpot> {
     Assembly {
         model,
@@ -199,6 +208,7 @@ fn assembly<'a>(
         } else {
             0.0
         },
+        external,
     }
 }
 
@@ -275,7 +285,13 @@ impl Simulation {
             slab,
             closed_top: scene.closed_top,
         };
+        let external_forces = scene.coupling.is_some()
+            || particles
+                .external_force
+                .iter()
+                .any(|f| *f != Vector3::zeros());
         Simulation {
+            external_forces,
             neighbours: NeighbourList::new(scene.skin.skin(0.0, scene.dt)),
             scene,
             particles,
@@ -330,7 +346,14 @@ impl Simulation {
             &mut self.neighbours,
             dt,
         );
-        let assembly = assembly(&self.scene, &self.model, &self.walls, settling, dt);
+        let assembly = assembly(
+            &self.scene,
+            &self.model,
+            &self.walls,
+            settling,
+            dt,
+            self.external_forces,
+        );
         forces::assemble(
             &assembly,
             &mut self.particles,
@@ -384,6 +407,7 @@ impl Simulation {
     /// bound a swept step needs no longer holds.)
     pub fn particles_mut(&mut self) -> &mut Particles {
         self.drift_bound = None;
+        self.external_forces = true;
         &mut self.particles
     }
 
@@ -493,9 +517,9 @@ impl Simulation {
     /// The pipeline of one step; `settling` selects the settling contact table and step.
     fn advance(&mut self, settling: bool) -> Result<(), SimError> {
         let dt = self.dt_for(settling);
-        if self.sweep_is_safe(dt) {
+        if let Some(moved) = self.swept_drift_bound(dt) {
             self.swept_steps += 1;
-            return self.advance_in_one_sweep(settling, dt);
+            return self.advance_in_one_sweep(settling, dt, moved);
         }
 
         // 1. Integration: half kick and drift; guards on the new state.
@@ -532,7 +556,14 @@ impl Simulation {
             dt,
         );
         let t_pair = Instant::now();
-        let assembly = assembly(&self.scene, &self.model, &self.walls, settling, dt);
+        let assembly = assembly(
+            &self.scene,
+            &self.model,
+            &self.walls,
+            settling,
+            dt,
+            self.external_forces,
+        );
         // 4. Integration: the second half kick runs inside the assembly sweep
         //    (`kick = true`), so the particles are visited once.
         let report = forces::assemble(
@@ -567,13 +598,18 @@ impl Simulation {
         Ok(())
     }
 
-    /// True if a step of `dt` is to run in one sweep: the step mode wants it
-    /// and the last step's bound shows that no particle can end its drift
-    /// more than half a skin from where the list was built (so no rebuild
-    /// falls due after the drift). The margin of 1e-9 of the skin is far
-    /// above the rounding of the bound's few operations; a NaN anywhere in
-    /// the bound fails the test, and the staged step's guards then stop the run.
-    fn sweep_is_safe(&self, dt: f64) -> bool {
+    /// If a step of `dt` is to run in one sweep, a bound on how far the
+    /// particles will have moved since the list build after its drift, m:
+    /// the step mode wants a sweep and the last step's bound (carried on
+    /// through swept steps, measured anew by staged ones) shows that no
+    /// particle can end the drift more than half a skin from where the
+    /// list was built, so no rebuild falls due. The bound adds, per step,
+    /// the rounding of a drift (at most ε·|x| per component,
+    /// [`DRIFT_ROUNDING`] of the largest box size); the margin of 1e-9 of
+    /// the skin is far above the rounding of the bound's own operations. A
+    /// NaN anywhere in the bound fails the test, and the staged step's
+    /// guards then stop the run.
+    fn swept_drift_bound(&self, dt: f64) -> Option<f64> {
         let wanted = match self.step_mode {
             StepMode::Staged => false,
             StepMode::Swept => true,
@@ -581,18 +617,34 @@ impl Simulation {
                 sweep::pays(self.neighbours.blocks.len(), rayon::current_num_threads())
             }
         };
-        wanted
-            && self.drift_bound.is_some_and(|b| {
-                b.dt == dt
-                    && !self.neighbours.start.is_empty()
-                    && b.moved + b.speed * dt < 0.5 * self.neighbours.skin * (1.0 - 1e-9)
-            })
+        let b = self.drift_bound.filter(|b| wanted && b.dt == dt)?;
+        let box_size = self
+            .scene
+            .width
+            .max(self.scene.height)
+            .max(self.scene.depth);
+        let moved = b.moved + b.speed * dt + DRIFT_ROUNDING * box_size;
+        (!self.neighbours.start.is_empty() && moved < 0.5 * self.neighbours.skin * (1.0 - 1e-9))
+            .then_some(moved)
     }
 
-    /// [`Simulation::advance`] when [`Simulation::sweep_is_safe`]: the same
+    /// [`Simulation::advance`] when [`Simulation::swept_drift_bound`] allows: the same
     /// stages, block by block in one sweep ([`crate::dem::sweep`]).
-    fn advance_in_one_sweep(&mut self, settling: bool, dt: f64) -> Result<(), SimError> {
-        let assembly = assembly(&self.scene, &self.model, &self.walls, settling, dt);
+    /// `moved` is [`Simulation::swept_drift_bound`]'s bound, m.
+    fn advance_in_one_sweep(
+        &mut self,
+        settling: bool,
+        dt: f64,
+        moved: f64,
+    ) -> Result<(), SimError> {
+        let assembly = assembly(
+            &self.scene,
+            &self.model,
+            &self.walls,
+            settling,
+            dt,
+            self.external_forces,
+        );
         let r = sweep::step(
             &assembly,
             &mut self.particles,
@@ -601,9 +653,8 @@ impl Simulation {
             &mut self.sweep_plan,
             &self.domain,
         );
-        debug_assert!(!self.neighbours.needs_rebuild(r.moved));
         self.drift_bound = Some(DriftBound {
-            moved: r.moved,
+            moved,
             speed: r.assembly.next_speed,
             dt,
         });

@@ -347,6 +347,12 @@ pub struct Assembly<'a, M: ContactModel> {
     /// Background viscous damping rate 1/τ, 1/s: adds −m v/τ and −I ω/τ
     /// (settling only; zero during a run).
     pub damping: f64,
+    /// The particles' `external_force` may be nonzero (a gas coupling, or
+    /// forces set by hand). When false the assembly does not read it: the
+    /// sum it would add is all zeros, and adding +0.0 or −0.0 after the
+    /// gravity term (which holds a +0.0 in every component gravity has not)
+    /// changes no bit.
+    pub external: bool,
 }
 
 /// What [`assemble`] found: the deepest overlap beyond the limit and the
@@ -439,7 +445,7 @@ pub fn assemble<M: ContactModel>(
                         mass,
                         inv_mass,
                         inv_inertia,
-                        external_force: external,
+                        external_force: a.external.then_some(external),
                         position_at_build: (!fresh).then(|| &at_build[r0..r0 + body.len()]),
                     },
                     skin,
@@ -474,7 +480,8 @@ pub(crate) struct AssembleRows<'a> {
     pub mass: &'a [f64],
     pub inv_mass: &'a [f64],
     pub inv_inertia: &'a [f64],
-    pub external_force: &'a [Vector3<f64>],
+    /// The external force, if it may be nonzero ([`Assembly::external`]).
+    pub external_force: Option<&'a [Vector3<f64>]>,
     /// The centres at the last list build, if the candidates must be remade.
     pub position_at_build: Option<&'a [Vector3<f64>]>,
 }
@@ -537,11 +544,14 @@ pub(crate) fn assemble_rows<M: ContactModel>(
     let (mut bad, mut next2, next_half) = (None, 0.0f64, 0.5 * a.dt);
     let rows = f.iter_mut().zip(t.iter_mut()).zip(wf.iter());
     let state = v.iter_mut().zip(w.iter_mut()).zip(body);
-    let props = mass.iter().zip(inv_mass).zip(inv_inertia).zip(external);
-    for (o, (((f, t), fw), (((v, w), body), (((&m, &im), &ii), ext)))) in
+    let props = mass.iter().zip(inv_mass).zip(inv_inertia);
+    for (o, (((f, t), fw), (((v, w), body), ((&m, &im), &ii)))) in
         rows.zip(state.zip(props)).enumerate()
     {
-        *f = *f + fw + a.gravity * m + ext;
+        *f = *f + fw + a.gravity * m;
+        if let Some(external) = external {
+            *f += external[o];
+        }
         if a.damping > 0.0 {
             *f -= body.velocity * (m * a.damping);
             *t -= body.angular_velocity * (a.damping / ii);
@@ -876,6 +886,7 @@ mod tests {
             gravity: Vector3::zeros(),
             dt: 1e-5,
             damping: 0.0,
+            external: false,
         };
         let r = 1e-3;
         // Walls: 0 left, 1 right, 2 bottom, 3 back, 4 front.

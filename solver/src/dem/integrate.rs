@@ -139,7 +139,7 @@ pub fn kick_drift(
                     torque: t,
                     inv_mass: im,
                     inv_inertia: ii,
-                    position_at_build: x0,
+                    position_at_build: Some(x0),
                 },
                 domain,
                 dt,
@@ -159,12 +159,14 @@ pub(crate) struct DriftRows<'a> {
     pub torque: &'a [Vector3<f64>],
     pub inv_mass: &'a [f64],
     pub inv_inertia: &'a [f64],
-    pub position_at_build: &'a [Vector3<f64>],
+    /// The centres at the last list build, to measure the displacement
+    /// (`None`: not measured, the caller has a bound).
+    pub position_at_build: Option<&'a [Vector3<f64>]>,
 }
 
 /// Half kick and drift of the rows starting at slot `first_slot` (see
 /// [`kick_drift`]): the largest squared displacement since the list build
-/// (m²) and the first bad particle.
+/// (m²; 0 if `position_at_build` is `None`) and the first bad particle.
 #[inline(always)]
 pub(crate) fn drift_rows(
     first_slot: usize,
@@ -187,19 +189,39 @@ pub(crate) fn drift_rows(
     let mut max2 = 0.0f64;
     let mut bad = None;
     let rows = x.iter_mut().zip(v).zip(w).zip(body);
-    let inputs = f.iter().zip(t).zip(im).zip(ii).zip(x0);
-    for (o, ((((x, v), w), body), ((((f, t), im), ii), x0))) in rows.zip(inputs).enumerate() {
-        let dv = f * (im * half);
-        let dw = t * (ii * half);
-        *v += dv;
-        *w += dw;
-        *x += *v * dt;
-        body.position = *x;
-        body.velocity = *v + dv;
-        body.angular_velocity = *w + dw;
-        max2 = max2.max((*x - x0).norm_squared());
-        if bad.is_none() {
-            bad = check(first_slot + o, x, v, w, f, domain);
+    let inputs = f.iter().zip(t).zip(im).zip(ii);
+    // The same row twice, with and without the displacement (one loop
+    // each, so the one without reads nothing of the build).
+    macro_rules! row {
+        ($o:expr, $x:expr, $v:expr, $w:expr, $body:expr, $f:expr, $t:expr, $im:expr, $ii:expr) => {{
+            let (x, v, w, body, f) = ($x, $v, $w, $body, $f);
+            let dv = f * ($im * half);
+            let dw = $t * ($ii * half);
+            *v += dv;
+            *w += dw;
+            *x += *v * dt;
+            body.position = *x;
+            body.velocity = *v + dv;
+            body.angular_velocity = *w + dw;
+            if bad.is_none() {
+                bad = check(first_slot + $o, x, v, w, f, domain);
+            }
+            x
+        }};
+    }
+    match x0 {
+        Some(x0) => {
+            for (o, ((((x, v), w), body), ((((f, t), im), ii), x0))) in
+                rows.zip(inputs.zip(x0)).enumerate()
+            {
+                let x = row!(o, x, v, w, body, f, t, im, ii);
+                max2 = max2.max((*x - x0).norm_squared());
+            }
+        }
+        None => {
+            for (o, ((((x, v), w), body), (((f, t), im), ii))) in rows.zip(inputs).enumerate() {
+                row!(o, x, v, w, body, f, t, im, ii);
+            }
         }
     }
     (max2, bad)

@@ -24,7 +24,11 @@
 //! A step can run this way only when no neighbour rebuild can fall due
 //! after its drift (a rebuild comes between the drift and the pairs): the
 //! caller checks that first, with the bound
-//! [`crate::dem::forces::AssemblyReport::next_speed`].
+//! [`crate::dem::forces::AssemblyReport::next_speed`]. The drift here does
+//! not measure how far the particles have moved since the list was built
+//! (that would read the centres at the build, 24 bytes per particle): the
+//! caller carries the bound on from step to step instead, and the next
+//! staged step measures again.
 
 use std::ops::Range;
 use std::time::{Duration, Instant};
@@ -61,8 +65,6 @@ pub fn pays(blocks: usize, threads: usize) -> bool {
 
 /// What one swept step found, as the staged step's stages report it.
 pub struct SweepReport {
-    /// Largest displacement since the last list build after the drift, m.
-    pub moved: f64,
     /// The first particle the drift's guards stopped.
     pub bad: Option<BadState>,
     /// The deepest pair overlap beyond the limit.
@@ -79,7 +81,6 @@ pub struct SweepReport {
 /// least-slot choice).
 #[derive(Default)]
 struct Found {
-    max2: f64,
     next2: f64,
     bad: Option<BadState>,
     pair: OverlapViolation,
@@ -92,7 +93,6 @@ struct Found {
 
 impl Found {
     fn merge(mut self, o: Found) -> Found {
-        self.max2 = self.max2.max(o.max2);
         self.next2 = self.next2.max(o.next2);
         self.bad = integrate::first(self.bad, o.bad);
         self.pair = forces::worst(self.pair, o.pair);
@@ -253,13 +253,13 @@ impl<M: ContactModel + Sync> Shared<'_, M> {
                     torque: std::slice::from_raw_parts(self.torque.add(s), len),
                     inv_mass: &self.inv_mass[r.clone()],
                     inv_inertia: &self.inv_inertia[r.clone()],
-                    position_at_build: &self.position_at_build[r],
+                    position_at_build: None,
                 },
                 self.domain,
                 self.a.dt,
             )
         };
-        found.max2 = found.max2.max(m2);
+        debug_assert_eq!(m2, 0.0);
         found.bad = integrate::first(found.bad, bad);
     }
 
@@ -327,7 +327,7 @@ impl<M: ContactModel + Sync> Shared<'_, M> {
                     mass: &self.mass[r.clone()],
                     inv_mass: &self.inv_mass[r.clone()],
                     inv_inertia: &self.inv_inertia[r.clone()],
-                    external_force: &self.external_force[r.clone()],
+                    external_force: self.a.external.then(|| &self.external_force[r.clone()]),
                     position_at_build: (!self.fresh).then(|| &self.position_at_build[r]),
                 },
                 self.skin,
@@ -535,7 +535,6 @@ pub fn step<M: ContactModel + Sync>(
         }
     };
     SweepReport {
-        moved: found.max2.sqrt(),
         bad: found.bad,
         pair: found.pair,
         assembly: AssemblyReport {
