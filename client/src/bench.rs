@@ -43,7 +43,7 @@ pub enum BenchCommand {
         #[arg(long)]
         settled_cache: bool,
         /// How the step visits the particles (all give the same bits).
-        #[arg(long, value_enum, default_value_t = StepModeArg::Auto)]
+        #[arg(long, value_enum, default_value_t = StepModeArg::Swept)]
         step_mode: StepModeArg,
     },
     /// Neighbour-list rebuilds alone on the settled DEM bed (the bed of `bench
@@ -77,7 +77,7 @@ pub enum BenchCommand {
         #[arg(long, default_value_t = 1)]
         threads: usize,
         /// How the step visits the particles (all give the same bits).
-        #[arg(long, value_enum, default_value_t = StepModeArg::Auto)]
+        #[arg(long, value_enum, default_value_t = StepModeArg::Swept)]
         step_mode: StepModeArg,
         /// Also time every size with the staged step forced (each round runs
         /// both, back to back) and report the ratio.
@@ -114,6 +114,8 @@ struct DemBench {
     settle_cached: bool,
     /// Share of the timed steps that ran in one sweep (`dem::sweep`).
     swept_step_fraction: f64,
+    /// Blocks of 1024 rows in the sweep's ring of contact records (0: none).
+    sweep_ring_blocks: usize,
     /// Wall seconds per stage, summed over every repeat: half kick + drift,
     /// neighbour rebuilds, pair forces, force assembly (+ second half kick).
     /// Comparing 1 and 2 threads shows which stage scales.
@@ -124,10 +126,7 @@ struct DemBench {
 /// (`spout_solver::simulation::StepMode`).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
 pub enum StepModeArg {
-    /// One sweep where it pays (always on one thread, on more threads for
-    /// beds of 64 blocks of 1024 particles or more), staged otherwise.
-    Auto,
-    /// One sweep whenever no rebuild falls due.
+    /// One sweep whenever no rebuild falls due (staged otherwise).
     Swept,
     /// Drift, pairs and assembly each over all particles.
     Staged,
@@ -136,7 +135,6 @@ pub enum StepModeArg {
 impl From<StepModeArg> for StepMode {
     fn from(m: StepModeArg) -> StepMode {
         match m {
-            StepModeArg::Auto => StepMode::Auto,
             StepModeArg::Swept => StepMode::Swept,
             StepModeArg::Staged => StepMode::Staged,
         }
@@ -228,7 +226,6 @@ pub fn run(which: BenchCommand) -> Result<()> {
                 .context("starting the solver threads")?;
             let heap_before = alloc::live_bytes();
             let (mut sim, settle, settle_cached) = settled_bed(scene, cache.as_deref())?;
-            let heap = alloc::live_bytes().saturating_sub(heap_before);
             sim.set_step_mode(step_mode.into());
             let report = pool.install(|| -> Result<DemBench> {
                 let builds_before = sim.neighbours().builds;
@@ -254,6 +251,9 @@ pub fn run(which: BenchCommand) -> Result<()> {
                 let n = sim.particles().len();
                 let ps = (n as u64 * steps) as f64;
                 let stage_s = StageSeconds::between(&timers_before, &sim.timers());
+                // What the bed holds after its steps (the sweep's plan and
+                // ring are made at the first swept step).
+                let heap = alloc::live_bytes().saturating_sub(heap_before);
                 Ok(DemBench {
                     particles: n,
                     steps,
@@ -276,6 +276,7 @@ pub fn run(which: BenchCommand) -> Result<()> {
                     settle_cached,
                     swept_step_fraction: (sim.swept_steps() - swept_before) as f64
                         / (steps.max(1) as f64 * wall_s_repeats_len as f64),
+                    sweep_ring_blocks: sim.sweep_ring_blocks(),
                     stage_s,
                 })
             })?;

@@ -66,6 +66,8 @@ struct SizeRow {
     stage_ns_per_particle_step: StageSeconds,
     /// Share of the timed steps that ran in one sweep (`dem::sweep`).
     swept_step_fraction: f64,
+    /// Blocks of 1024 rows in the sweep's ring of contact records (0: none).
+    sweep_ring_blocks: usize,
     /// With `--compare-staged`: the median ns per particle-step of the
     /// staged windows (the same bed, the same rounds, staged step forced).
     #[serde(skip_serializing_if = "Option::is_none")]
@@ -272,6 +274,7 @@ fn row(size: &Size, threads: usize) -> SizeRow {
         stage_ns_per_particle_step: stage_s.scaled(1e9 / ps),
         stage_s,
         swept_step_fraction: size.swept as f64 / steps as f64,
+        sweep_ring_blocks: sim.sweep_ring_blocks(),
         staged_ns_per_particle_step: (!size.staged_ns.is_empty()).then(|| median(&size.staged_ns)),
         over_staged: (!ratios.is_empty()).then(|| median(&ratios)),
         rounds_over_staged: ratios,

@@ -229,13 +229,10 @@ struct DriftBound {
 /// differ in speed only.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub enum StepMode {
-    /// One sweep ([`crate::dem::sweep`]) where it pays: always on one
-    /// thread, on several threads for beds of at least
-    /// [`sweep::PARALLEL_MIN_BLOCKS`] blocks; the staged step otherwise.
+    /// One sweep ([`crate::dem::sweep`]) whenever no rebuild can fall due,
+    /// the staged step otherwise. It paid at every bed size measured, on 1
+    /// and 2 threads (docs/performance.md).
     #[default]
-    Auto,
-    /// One sweep whenever no rebuild can fall due (tests use it to reach
-    /// the parallel sweep on small beds).
     Swept,
     /// Always the staged step: drift, pairs, assembly, each over all
     /// particles.
@@ -308,7 +305,7 @@ impl Simulation {
             progress: None,
             drift_bound: None,
             sweep_plan: sweep::SweepPlan::default(),
-            step_mode: StepMode::Auto,
+            step_mode: StepMode::Swept,
             swept_steps: 0,
         }
     }
@@ -384,7 +381,7 @@ impl Simulation {
     }
 
     /// Chooses how the DEM step visits the particles (default
-    /// [`StepMode::Auto`]); every mode gives the same bits.
+    /// [`StepMode::Swept`]); every mode gives the same bits.
     pub fn set_step_mode(&mut self, mode: StepMode) {
         self.step_mode = mode;
     }
@@ -395,10 +392,15 @@ impl Simulation {
         self.swept_steps
     }
 
-    /// Chunks the last swept step cut the blocks into (one per sweep run
-    /// side by side; 0 before the first swept step).
-    pub fn sweep_chunks(&self) -> usize {
-        self.sweep_plan.chunk_count()
+    /// Threads the last swept step ran on (0 before the first swept step).
+    pub fn sweep_threads(&self) -> usize {
+        self.sweep_plan.threads()
+    }
+
+    /// Blocks of 1024 rows the one-chunk sweep's ring of contact records
+    /// holds (0 when the sweep writes the particles' contact view).
+    pub fn sweep_ring_blocks(&self) -> usize {
+        self.sweep_plan.ring_blocks()
     }
 
     /// Mutable particle state: the coupling writes `external_force` here;
@@ -610,13 +612,7 @@ impl Simulation {
     /// NaN anywhere in the bound fails the test, and the staged step's
     /// guards then stop the run.
     fn swept_drift_bound(&self, dt: f64) -> Option<f64> {
-        let wanted = match self.step_mode {
-            StepMode::Staged => false,
-            StepMode::Swept => true,
-            StepMode::Auto => {
-                sweep::pays(self.neighbours.blocks.len(), rayon::current_num_threads())
-            }
-        };
+        let wanted = self.step_mode == StepMode::Swept;
         let b = self.drift_bound.filter(|b| wanted && b.dt == dt)?;
         let box_size = self
             .scene
@@ -1229,8 +1225,14 @@ impl Simulation {
     /// Between steps — at a sample, or after [`Simulation::run`] returned —
     /// [`Simulation::from_state`] of it continues bit for bit.
     pub fn state(&self) -> SimulationState {
+        // The contact records as of now, not as an earlier step left them
+        // (the swept step writes its own ring): no step reads them before
+        // its drift rewrites them, but the state is then one whatever the
+        // step mode.
+        let mut particles = self.particles.clone();
+        particles.refresh_contact_view();
         SimulationState {
-            particles: self.particles.clone(),
+            particles,
             neighbours: self.neighbours.clone(),
             settled: self.settled,
             settling: self.settling.clone(),

@@ -124,8 +124,8 @@ fn one_and_two_threads_give_identical_states() {
     assert!(a == b, "states differ between 1 and 2 threads");
 }
 
-/// The step in one sweep (`dem::sweep`, here cut into chunks that run side
-/// by side on 2 threads, and in one chunk on 1 thread) gives, bit for bit,
+/// The step in one sweep (`dem::sweep`, here shared out block by block on
+/// 2 threads, and on 1 thread with its ring of contact records) gives, bit for bit,
 /// the staged step's states: a stirred binary bed of 12,000 particles (12
 /// blocks of rows) with contacts, wall contacts, rebuilds and reorders.
 #[test]
@@ -178,24 +178,27 @@ fn the_swept_step_gives_the_staged_steps_bits() {
                 state,
                 sim.neighbours().builds,
                 sim.swept_steps(),
-                sim.sweep_chunks(),
+                sim.sweep_threads(),
+                sim.sweep_ring_blocks(),
             )
         })
     };
-    let (staged, builds, swept_none, _) = run(&two, StepMode::Staged);
-    let (swept2, builds2, swept_two, chunks_two) = run(&two, StepMode::Swept);
-    let (swept1, _, swept_one, chunks_one) = run(&one, StepMode::Auto);
+    let (staged, builds, swept_none, _, _) = run(&two, StepMode::Staged);
+    let (swept2, builds2, swept_two, threads_two, ring_two) = run(&two, StepMode::Swept);
+    let (swept1, _, swept_one, threads_one, ring_one) = run(&one, StepMode::Swept);
     assert_eq!(swept_none, 0);
-    // Most steps ran in one sweep, in several chunks on 2 threads; the
-    // lists were rebuilt several times (those steps are staged).
+    // Most steps ran in one sweep, shared out on 2 threads, and on 1 thread
+    // with the contact records in a ring; the lists were rebuilt several
+    // times (those steps are staged).
     assert!(builds > 3, "builds {builds}");
     assert!(
         swept_two > 400 && swept_one > 400,
         "swept {swept_two}, {swept_one} of 600"
     );
+    assert_eq!((threads_two, threads_one), (2, 1));
     assert!(
-        chunks_two >= 2 && chunks_one == 1,
-        "chunks {chunks_two}, {chunks_one}"
+        ring_two == 0 && ring_one > 0 && ring_one < 12,
+        "ring {ring_two}, {ring_one} blocks"
     );
     assert_eq!(builds, builds2);
     assert!(

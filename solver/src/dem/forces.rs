@@ -43,14 +43,55 @@ pub(crate) fn worst(a: OverlapViolation, b: OverlapViolation) -> OverlapViolatio
     }
 }
 
+/// Where the pair loop finds the contact record of a slot.
+pub(crate) trait Bodies: Copy {
+    /// The record of slot `j`.
+    ///
+    /// # Safety
+    /// `j` is one of the rows the block being computed reaches (its own or
+    /// a listed partner's), all of which the records hold.
+    unsafe fn at(&self, j: usize) -> &ContactBody;
+}
+
+/// The records of slots `first..first + rows.len()`, in order.
+#[derive(Clone, Copy)]
+pub(crate) struct SliceBodies<'a> {
+    pub rows: &'a [ContactBody],
+    pub first: usize,
+}
+
+impl Bodies for SliceBodies<'_> {
+    #[inline(always)]
+    unsafe fn at(&self, j: usize) -> &ContactBody {
+        debug_assert!(j >= self.first && j - self.first < self.rows.len());
+        // SAFETY: by the caller's promise, j − first is in bounds.
+        unsafe { self.rows.get_unchecked(j - self.first) }
+    }
+}
+
+/// The records in a ring of a power of two of slots: slot `j` at `j & mask`
+/// (the one-sweep step's, [`crate::dem::sweep`]).
+#[derive(Clone, Copy)]
+pub(crate) struct RingBodies<'a> {
+    pub ring: &'a [ContactBody],
+    pub mask: usize,
+}
+
+impl Bodies for RingBodies<'_> {
+    #[inline(always)]
+    unsafe fn at(&self, j: usize) -> &ContactBody {
+        debug_assert!(self.ring.len() == self.mask + 1);
+        // SAFETY: j & mask < ring.len() = mask + 1.
+        unsafe { self.ring.get_unchecked(j & self.mask) }
+    }
+}
+
 /// Read-only state the pair loop needs.
-pub(crate) struct PairInput<'a, M: ContactModel> {
+pub(crate) struct PairInput<'a, M: ContactModel, B: Bodies> {
     pub model: &'a M,
     pub table: &'a ContactTable,
-    /// The contact records of slots `body_first..` (the pair loop indexes
-    /// it with slot − `body_first`).
-    pub body: &'a [ContactBody],
-    pub body_first: usize,
+    /// The contact records.
+    pub body: B,
     pub start: &'a [u32],
     pub neighbour: &'a [u32],
     pub dt: f64,
@@ -68,8 +109,10 @@ pub fn pair_forces<M: ContactModel>(
     let input = PairInput {
         model,
         table,
-        body: &particles.contact_view,
-        body_first: 0,
+        body: SliceBodies {
+            rows: &particles.contact_view,
+            first: 0,
+        },
         start: &list.start,
         neighbour: &list.neighbour,
         dt,
@@ -79,7 +122,7 @@ pub fn pair_forces<M: ContactModel>(
 
 /// Splits the blocks (and their springs) in halves down to one block per task.
 fn blocks<M: ContactModel>(
-    input: &PairInput<'_, M>,
+    input: &PairInput<'_, M, SliceBodies<'_>>,
     blocks_: &mut [RowBlock],
     spring: &mut [Vector3<f64>],
 ) -> OverlapViolation {
@@ -119,14 +162,14 @@ fn transpose(rows: [[f64; LANES]; LANES]) -> [Lanes; LANES] {
 }
 
 /// One block of rows; `spring` holds the springs of its pairs.
-pub(crate) fn block<M: ContactModel>(
-    input: &PairInput<'_, M>,
+pub(crate) fn block<M: ContactModel, B: Bodies>(
+    input: &PairInput<'_, M, B>,
     blk: &mut RowBlock,
     spring: &mut [Vector3<f64>],
 ) -> OverlapViolation {
     let (r0, r1) = (blk.r0 as usize, blk.r1 as usize);
     let base = input.start[r0] as usize;
-    let (body, off) = (input.body, input.body_first);
+    let body = input.body;
 
     // Pass 1: which listed pairs touch? About half do, so "touching?" is a
     // coin toss for the branch predictor: the test is branch-free and only
@@ -136,14 +179,15 @@ pub(crate) fn block<M: ContactModel>(
     let mut count = 0;
     let (touch_pair, touch_row) = (&mut blk.touch_pair, &mut blk.touch_row);
     for i in r0..r1 {
-        let [xi, yi, zi, ri] = body[i - off].rows()[0];
+        // SAFETY: the block's own row.
+        let [xi, yi, zi, ri] = unsafe { body.at(i) }.rows()[0];
         let (k0, k1) = (input.start[i] as usize, input.start[i + 1] as usize);
         for (k, &j) in (k0..k1).zip(input.neighbour[k0..k1].iter()) {
-            debug_assert!((j as usize - off) < body.len() && count < touch_pair.len() - 1);
+            debug_assert!(count < touch_pair.len() - 1);
             // SAFETY: the list holds particle slots only, within the rows
-            // the block reaches (j − off < body.len()), and `count` ≤ the
-            // block's pairs < the touch lists' length.
-            let [xj, yj, zj, rj] = unsafe { body.get_unchecked(j as usize - off) }.rows()[0];
+            // the block reaches, and `count` ≤ the block's pairs < the
+            // touch lists' length.
+            let [xj, yj, zj, rj] = unsafe { body.at(j as usize) }.rows()[0];
             let reach = ri + rj;
             let (dx, dy, dz) = (xj - xi, yj - yi, zj - zi);
             let apart = dx * dx + dy * dy + dz * dz >= reach * reach;
@@ -207,15 +251,15 @@ pub(crate) fn block<M: ContactModel>(
 /// Pass 2 of [`block`]: the contact law on its `count` touching pairs, with
 /// `params` giving the pair parameters of a group of lanes.
 #[inline(always)]
-fn contacts<M: ContactModel>(
-    input: &PairInput<'_, M>,
+fn contacts<M: ContactModel, B: Bodies>(
+    input: &PairInput<'_, M, B>,
     blk: &mut RowBlock,
     spring: &mut [Vector3<f64>],
     base: usize,
     count: usize,
     params: impl Fn(&[&ContactBody; LANES], &[&ContactBody; LANES]) -> LaneParams,
 ) -> OverlapViolation {
-    let (r0, body, off, dt) = (blk.r0 as usize, input.body, input.body_first, input.dt);
+    let (r0, body, dt) = (blk.r0 as usize, input.body, input.dt);
     let mut violation = None;
     let mut g = 0;
     while g < count {
@@ -229,18 +273,12 @@ fn contacts<M: ContactModel>(
             row[l] = blk.touch_row[m] as usize;
             other[l] = input.neighbour[pair[l]] as usize;
         }
-        debug_assert!(
-            other
-                .iter()
-                .chain(&row)
-                .all(|&j| j >= off && j - off < body.len())
-        );
         debug_assert!(pair.iter().all(|&k| k >= base && k - base < spring.len()));
         // Gather the two bodies of every lane: each body row is one 4-wide
         // load, and a 4×4 transpose turns four rows into per-quantity lanes.
         // SAFETY: rows and partners are particle slots (< n), pairs are the block's own.
-        let bi: [&ContactBody; LANES] = row.map(|i| unsafe { body.get_unchecked(i - off) });
-        let bj: [&ContactBody; LANES] = other.map(|j| unsafe { body.get_unchecked(j - off) });
+        let bi: [&ContactBody; LANES] = row.map(|i| unsafe { body.at(i) });
+        let bj: [&ContactBody; LANES] = other.map(|j| unsafe { body.at(j) });
         let [xi, yi, zi, ri] = transpose(bi.map(|b| b.rows()[0]));
         let [xj, yj, zj, rj] = transpose(bj.map(|b| b.rows()[0]));
         let [vxi, vyi, vzi, _] = transpose(bi.map(|b| b.rows()[1]));

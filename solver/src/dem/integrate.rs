@@ -139,7 +139,7 @@ pub fn kick_drift(
                     torque: t,
                     inv_mass: im,
                     inv_inertia: ii,
-                    position_at_build: Some(x0),
+                    extras: DriftExtras::Measure(x0),
                 },
                 domain,
                 dt,
@@ -159,14 +159,29 @@ pub(crate) struct DriftRows<'a> {
     pub torque: &'a [Vector3<f64>],
     pub inv_mass: &'a [f64],
     pub inv_inertia: &'a [f64],
-    /// The centres at the last list build, to measure the displacement
-    /// (`None`: not measured, the caller has a bound).
-    pub position_at_build: Option<&'a [Vector3<f64>]>,
+    pub extras: DriftExtras<'a>,
+}
+
+/// What the drift does besides the kick, the drift, the records' moving
+/// fields (position, trial velocities) and the guards.
+pub(crate) enum DriftExtras<'a> {
+    /// Measures the displacement from the centres at the last list build
+    /// (the staged step).
+    Measure(&'a [Vector3<f64>]),
+    /// Nothing (a swept step: the caller has a bound on the displacement).
+    Bounded,
+    /// As `Bounded`, and writes the records' constant fields too (radius,
+    /// species): the records go to a ring of the swept step's own
+    /// ([`crate::dem::sweep`]), whose slots held other particles before.
+    BoundedFreshRecords {
+        radius: &'a [f64],
+        species: &'a [u8],
+    },
 }
 
 /// Half kick and drift of the rows starting at slot `first_slot` (see
 /// [`kick_drift`]): the largest squared displacement since the list build
-/// (m²; 0 if `position_at_build` is `None`) and the first bad particle.
+/// (m²; 0 unless [`DriftExtras::Measure`]) and the first bad particle.
 #[inline(always)]
 pub(crate) fn drift_rows(
     first_slot: usize,
@@ -184,14 +199,14 @@ pub(crate) fn drift_rows(
         torque: t,
         inv_mass: im,
         inv_inertia: ii,
-        position_at_build: x0,
+        extras,
     } = rows;
     let mut max2 = 0.0f64;
     let mut bad = None;
     let rows = x.iter_mut().zip(v).zip(w).zip(body);
     let inputs = f.iter().zip(t).zip(im).zip(ii);
-    // The same row twice, with and without the displacement (one loop
-    // each, so the one without reads nothing of the build).
+    // The same row in each loop (one loop per kind of extra, so that
+    // none reads what it does not need).
     macro_rules! row {
         ($o:expr, $x:expr, $v:expr, $w:expr, $body:expr, $f:expr, $t:expr, $im:expr, $ii:expr) => {{
             let (x, v, w, body, f) = ($x, $v, $w, $body, $f);
@@ -206,21 +221,30 @@ pub(crate) fn drift_rows(
             if bad.is_none() {
                 bad = check(first_slot + $o, x, v, w, f, domain);
             }
-            x
+            (x, body)
         }};
     }
-    match x0 {
-        Some(x0) => {
+    match extras {
+        DriftExtras::Measure(x0) => {
             for (o, ((((x, v), w), body), ((((f, t), im), ii), x0))) in
                 rows.zip(inputs.zip(x0)).enumerate()
             {
-                let x = row!(o, x, v, w, body, f, t, im, ii);
+                let (x, _) = row!(o, x, v, w, body, f, t, im, ii);
                 max2 = max2.max((*x - x0).norm_squared());
             }
         }
-        None => {
+        DriftExtras::Bounded => {
             for (o, ((((x, v), w), body), (((f, t), im), ii))) in rows.zip(inputs).enumerate() {
                 row!(o, x, v, w, body, f, t, im, ii);
+            }
+        }
+        DriftExtras::BoundedFreshRecords { radius, species } => {
+            let constants = radius.iter().zip(species);
+            for (o, ((((x, v), w), body), ((((f, t), im), ii), (&r, &s)))) in
+                rows.zip(inputs.zip(constants)).enumerate()
+            {
+                let (_, body) = row!(o, x, v, w, body, f, t, im, ii);
+                body.set_constants(r, s);
             }
         }
     }

@@ -57,6 +57,15 @@ impl ContactBody {
         unsafe { &*(self as *const ContactBody).cast::<[[f64; 4]; 3]>() }
     }
 
+    /// Sets the fields that do not change during a run: radius (m) and species.
+    #[inline(always)]
+    pub fn set_constants(&mut self, radius: f64, species: u8) {
+        self.radius = radius;
+        self.species = species as u32;
+        self.pad_species = 0;
+        self.pad_angular = 0.0;
+    }
+
     pub fn new(
         position: Vector3<f64>,
         radius: f64,
@@ -98,7 +107,11 @@ pub struct Particles {
     /// Angular velocity, rad/s.
     pub angular_velocity: Vec<Vector3<f64>>,
     /// What the contact loops read of each particle, packed in one record
-    /// (written by the drift; see [`ContactBody`]).
+    /// (written by the drift; see [`ContactBody`]). Only the DEM step reads
+    /// it, after its drift wrote it: between steps the moving fields may be
+    /// those of an earlier step, as the one-sweep step writes its records
+    /// to a ring of its own ([`crate::dem::sweep`]);
+    /// [`Particles::refresh_contact_view`] brings them up to date.
     pub contact_view: Vec<ContactBody>,
     /// Total force of the last step (contacts + gravity + external), N.
     pub force: Vec<Vector3<f64>>,

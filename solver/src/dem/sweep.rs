@@ -12,15 +12,21 @@
 //! it, in the same order for each particle, so the results are the same
 //! bits for any number of threads.
 //!
-//! In parallel the blocks are cut into contiguous chunks, one sweep each,
-//! in three phases: (1) every chunk's head, the blocks the chunk before
-//! reaches with its pairs, is drifted; (2) every chunk sweeps its blocks,
-//! except that it leaves the assembly of the blocks whose accumulators
-//! come partly from the chunk before (the deferred blocks); (3) the
-//! deferred blocks are assembled. Within a phase the chunks touch disjoint
-//! rows, apart from the heads' contact records, which nobody writes after
-//! phase 1.
+//! On one thread the contact records go to a small ring of blocks' slots
+//! instead of the particles' contact view ([`SweepPlan`]): only the blocks
+//! drifted and not yet assembled are live, so the ring stays in cache and
+//! the records (96 bytes per particle) are not written back to memory.
 //!
+//! On several threads the blocks are handed out in order, a run of
+//! [`RUN_BLOCKS`] at a time, to whichever thread is free (a wavefront, so a
+//! thread slowed by a busy core takes fewer): for each of its blocks a
+//! thread drifts the blocks the pairs reach that nobody has drifted yet
+//! (waiting for one another thread is drifting), computes the pairs, and
+//! counts down the blocks these pairs feed; the thread that counts a block
+//! to zero assembles it. The atomics order every write before its readers
+//! (release when a block is drifted or its pairs are counted, acquire
+//! before reading).
+
 //! A step can run this way only when no neighbour rebuild can fall due
 //! after its drift (a rebuild comes between the drift and the pairs): the
 //! caller checks that first, with the bound
@@ -31,6 +37,7 @@
 //! staged step measures again.
 
 use std::ops::Range;
+use std::sync::atomic::{AtomicU8, AtomicU32, AtomicUsize, Ordering};
 use std::time::{Duration, Instant};
 
 use nalgebra::Vector3;
@@ -38,31 +45,16 @@ use rayon::prelude::*;
 
 use crate::dem::contact::ContactModel;
 use crate::dem::forces::{
-    self, AssembleRows, Assembly, AssemblyReport, NearWalls, OverlapViolation, PairInput,
+    self, AssembleRows, Assembly, AssemblyReport, Bodies, NearWalls, OverlapViolation, PairInput,
+    RingBodies, SliceBodies,
 };
-use crate::dem::integrate::{self, BadState, Domain, DriftRows};
+use crate::dem::integrate::{self, BadState, Domain, DriftExtras, DriftRows};
 use crate::dem::neighbours::{NeighbourList, ROW_BLOCK, RowBlock};
 use crate::dem::particles::{ContactBody, Particles, WALLS};
 
-/// Fewest blocks per chunk when sweeping in parallel.
-const MIN_CHUNK_BLOCKS: usize = 4;
-/// Chunks per thread when sweeping in parallel: more than one lets a thread
-/// that finishes early take another chunk (the second core of a shared
-/// machine is often not free).
-const CHUNKS_PER_THREAD: usize = 2;
-/// Fewest blocks for which the sweep pays on more than one thread. On this
-/// project's 2-core machine (32 MiB L3), measured in one process against
-/// the staged step on 2 threads: 20k–60k particles 0.97–1.04 (no gain, as
-/// the staged step's three passes still hit the L3), 80k 0.82, 320k 0.75;
-/// on one thread it pays from 20k (0.85) up and costs nothing at 5k.
-pub const PARALLEL_MIN_BLOCKS: usize = 64;
-
-/// True if a step of a bed of `blocks` blocks on `threads` threads runs
-/// faster in one sweep than staged (see [`PARALLEL_MIN_BLOCKS`]).
-pub fn pays(blocks: usize, threads: usize) -> bool {
-    threads <= 1 || blocks >= PARALLEL_MIN_BLOCKS
-}
-
+/// Blocks a thread takes at a time in a parallel sweep (consecutive, so
+/// that the records it drifts for one block's pairs serve the next).
+const RUN_BLOCKS: usize = 2;
 /// What one swept step found, as the staged step's stages report it.
 pub struct SweepReport {
     /// The first particle the drift's guards stopped.
@@ -108,16 +100,6 @@ impl Found {
     }
 }
 
-/// A chunk of blocks: `blocks`, of which `blocks.start..head_end` are the
-/// head (drifted in phase 1) and `blocks.start..deferred_end` the deferred
-/// blocks (assembled in phase 3).
-#[derive(Debug, Clone)]
-struct Chunk {
-    blocks: Range<usize>,
-    head_end: usize,
-    deferred_end: usize,
-}
-
 /// The blocks whose rows block `b`'s pairs reach: `b` up to its farthest
 /// partner's block.
 fn reach(blocks: &[RowBlock], b: usize) -> usize {
@@ -129,65 +111,6 @@ fn reach_of(blk: &RowBlock, b: usize, nb: usize) -> usize {
     (blk.r0 as usize + blk.acc.len())
         .div_ceil(ROW_BLOCK)
         .clamp(b + 1, nb)
-}
-
-/// Cuts the blocks into `count` chunks of about equal work, or `None` if a
-/// chunk would be empty, some chunk's pairs would reach past the next
-/// chunk's end, or the blocks of a chunk fed by earlier chunks' pairs
-/// would not all come first in it (then the caller takes fewer chunks).
-fn chunks(blocks: &[RowBlock], start: &[u32], count: usize) -> Option<Vec<Chunk>> {
-    let nb = blocks.len();
-    // Work of a block: its listed pairs plus two per row (a listed pair
-    // costs about half what a particle's drift and assembly cost).
-    let work = |b: &RowBlock| {
-        (start[b.r1 as usize] - start[b.r0 as usize]) as u64 + 2 * (b.r1 - b.r0) as u64
-    };
-    let total: u64 = blocks.iter().map(work).sum();
-    let mut cuts = Vec::with_capacity(count + 1);
-    let mut sum = 0u64;
-    cuts.push(0);
-    for (b, blk) in blocks.iter().enumerate() {
-        sum += work(blk);
-        if cuts.len() < count && sum * count as u64 >= total * cuts.len() as u64 {
-            cuts.push(b + 1);
-        }
-    }
-    while cuts.len() <= count {
-        cuts.push(nb);
-    }
-    let cut = |c: usize| cuts[c];
-    let mut out: Vec<Chunk> = Vec::with_capacity(count);
-    for c in 0..count {
-        let range = cut(c)..cut(c + 1);
-        let (s, e) = (range.start, range.end);
-        let head_end = if c == 0 {
-            s
-        } else {
-            (cut(c - 1)..s).map(|b| reach(blocks, b)).max().unwrap_or(s)
-        };
-        // Accumulators reach forward only, so the blocks fed from before
-        // the chunk come first.
-        let deferred_end = if c == 0 {
-            s
-        } else {
-            (s..e)
-                .take_while(|&b| (blocks[b].first_source as usize) < s)
-                .last()
-                .map_or(s, |b| b + 1)
-        };
-        if e <= s || head_end > e {
-            return None;
-        }
-        if (deferred_end..e).any(|b| (blocks[b].first_source as usize) < s) {
-            return None;
-        }
-        out.push(Chunk {
-            blocks: range,
-            head_end: head_end.max(s),
-            deferred_end,
-        });
-    }
-    Some(out)
 }
 
 /// The arrays one step writes, as raw pointers, so that the chunks can
@@ -202,6 +125,7 @@ struct Shared<'a, M: ContactModel> {
     neighbour: &'a [u32],
     position_at_build: &'a [Vector3<f64>],
     species: &'a [u8],
+    radius: &'a [f64],
     mass: &'a [f64],
     inv_mass: &'a [f64],
     inv_inertia: &'a [f64],
@@ -210,6 +134,10 @@ struct Shared<'a, M: ContactModel> {
     velocity: *mut Vector3<f64>,
     angular_velocity: *mut Vector3<f64>,
     contact_view: *mut ContactBody,
+    /// The ring the records go to ([`SweepPlan`]; `ring_mask + 1` slots),
+    /// or null: they go to `contact_view`.
+    ring: *mut ContactBody,
+    ring_mask: usize,
     force: *mut Vector3<f64>,
     torque: *mut Vector3<f64>,
     wall_force: *mut Vector3<f64>,
@@ -227,6 +155,24 @@ unsafe impl<M: ContactModel + Sync> Sync for Shared<'_, M> {}
 impl<M: ContactModel + Sync> Shared<'_, M> {
     fn rows(&self, b: usize) -> Range<usize> {
         b * ROW_BLOCK..((b + 1) * ROW_BLOCK).min(self.n)
+    }
+
+    /// Where block `k`'s contact records are this step: its slot of the
+    /// ring, or its rows of the particles' contact view.
+    ///
+    /// # Safety
+    /// `k` is a block (in bounds).
+    unsafe fn records(&self, k: usize) -> *mut ContactBody {
+        // SAFETY: the ring has a power of two of whole blocks' slots, so
+        // block k's rows start at (k·ROW_BLOCK) & mask and fit; the
+        // contact view holds every row.
+        unsafe {
+            if self.ring.is_null() {
+                self.contact_view.add(k * ROW_BLOCK)
+            } else {
+                self.ring.add((k * ROW_BLOCK) & self.ring_mask)
+            }
+        }
     }
 
     /// Half kick and drift of block `k`.
@@ -248,12 +194,19 @@ impl<M: ContactModel + Sync> Shared<'_, M> {
                         self.angular_velocity.add(s),
                         len,
                     ),
-                    contact_view: std::slice::from_raw_parts_mut(self.contact_view.add(s), len),
+                    contact_view: std::slice::from_raw_parts_mut(self.records(k), len),
                     force: std::slice::from_raw_parts(self.force.add(s), len),
                     torque: std::slice::from_raw_parts(self.torque.add(s), len),
                     inv_mass: &self.inv_mass[r.clone()],
                     inv_inertia: &self.inv_inertia[r.clone()],
-                    position_at_build: None,
+                    extras: if self.ring.is_null() {
+                        DriftExtras::Bounded
+                    } else {
+                        DriftExtras::BoundedFreshRecords {
+                            radius: &self.radius[r.clone()],
+                            species: &self.species[r],
+                        }
+                    },
                 },
                 self.domain,
                 self.a.dt,
@@ -261,6 +214,17 @@ impl<M: ContactModel + Sync> Shared<'_, M> {
         };
         debug_assert_eq!(m2, 0.0);
         found.bad = integrate::first(found.bad, bad);
+    }
+
+    fn pair_input<B: Bodies>(&self, body: B) -> PairInput<'_, M, B> {
+        PairInput {
+            model: self.a.model,
+            table: self.a.table,
+            body,
+            start: self.start,
+            neighbour: self.neighbour,
+            dt: self.a.dt,
+        }
     }
 
     /// The pairs of block `b` into its accumulators.
@@ -275,21 +239,27 @@ impl<M: ContactModel + Sync> Shared<'_, M> {
         let (r0, r1) = (blk.r0 as usize, blk.r1 as usize);
         let end = (r0 + blk.acc.len()).min(self.n);
         let springs = self.start[r0] as usize..self.start[r1] as usize;
-        let input = PairInput {
-            model: self.a.model,
-            table: self.a.table,
-            // SAFETY: rows r0..end, drifted and only read meanwhile.
-            body: unsafe { std::slice::from_raw_parts(self.contact_view.add(r0), end - r0) },
-            body_first: r0,
-            start: self.start,
-            neighbour: self.neighbour,
-            dt: self.a.dt,
-        };
         // SAFETY: the block's own springs.
         let spring = unsafe {
             std::slice::from_raw_parts_mut(self.spring.add(springs.start), springs.len())
         };
-        found.pair = forces::worst(found.pair, forces::block(&input, blk, spring));
+        let worst = if self.ring.is_null() {
+            // SAFETY: rows r0..end, drifted and only read meanwhile.
+            let rows = unsafe { std::slice::from_raw_parts(self.contact_view.add(r0), end - r0) };
+            forces::block(
+                &self.pair_input(SliceBodies { rows, first: r0 }),
+                blk,
+                spring,
+            )
+        } else {
+            // SAFETY: the whole ring, only read meanwhile; the rows the
+            // block reaches are drifted into it and no later block's rows
+            // have overwritten them (the ring's size, [`SweepPlan`]).
+            let ring = unsafe { std::slice::from_raw_parts(self.ring, self.ring_mask + 1) };
+            let mask = self.ring_mask;
+            forces::block(&self.pair_input(RingBodies { ring, mask }), blk, spring)
+        };
+        found.pair = forces::worst(found.pair, worst);
     }
 
     /// The assembly and second half kick of block `b`.
@@ -322,7 +292,7 @@ impl<M: ContactModel + Sync> Shared<'_, M> {
                         len,
                     ),
                     candidates: &mut *self.near.add(b),
-                    contact_view: std::slice::from_raw_parts(self.contact_view.add(s), len),
+                    contact_view: std::slice::from_raw_parts(self.records(b), len),
                     species: &self.species[r.clone()],
                     mass: &self.mass[r.clone()],
                     inv_mass: &self.inv_mass[r.clone()],
@@ -339,18 +309,18 @@ impl<M: ContactModel + Sync> Shared<'_, M> {
         found.next2 = found.next2.max(next2);
     }
 
-    /// Phase 2 of chunk `c`: drift (beyond the head), pairs, and the
-    /// assembly of every block but the deferred ones, in block order.
+    /// The whole step on one thread, block by block: drift up to the
+    /// farthest row the block's pairs reach, the pairs, the assembly.
     ///
     /// # Safety
-    /// Phase 1 is done, and the other chunks run their own phase 2 only.
-    unsafe fn sweep(&self, c: &Chunk, next_head: usize) -> Found {
+    /// Nothing else runs meanwhile.
+    unsafe fn sweep_alone(&self) -> Found {
         let mut found = Found::default();
-        let mut drifted = c.head_end;
-        // SAFETY (all calls): the schedule of the module doc.
-        for b in c.blocks.clone() {
+        let mut drifted = 0;
+        // SAFETY (all calls): one thread, blocks in order (module doc).
+        for b in 0..self.n.div_ceil(ROW_BLOCK) {
             let t0 = Instant::now();
-            let need = unsafe { self.reach(b) }.min(next_head);
+            let need = unsafe { self.reach(b) };
             while drifted < need {
                 unsafe { self.drift(drifted, &mut found) };
                 drifted += 1;
@@ -358,15 +328,94 @@ impl<M: ContactModel + Sync> Shared<'_, M> {
             let t1 = Instant::now();
             unsafe { self.pairs(b, &mut found) };
             let t2 = Instant::now();
-            if b >= c.deferred_end {
-                unsafe { self.assemble(b, &mut found) };
-            }
+            unsafe { self.assemble(b, &mut found) };
             let t3 = Instant::now();
             found.drift += t1 - t0;
             found.pairs += t2 - t1;
             found.assembly += t3 - t2;
         }
         found
+    }
+
+    /// One thread's share of a parallel sweep: runs of [`RUN_BLOCKS`]
+    /// blocks taken in order from `w.next` until none is left; for each
+    /// block, the drift of the rows its pairs reach (each block drifted
+    /// once, by whoever needs it first; a block being drifted by another
+    /// thread is waited for), its pairs, then the assembly of every block
+    /// whose last feeding block this was (the counts in `w.pending`).
+    ///
+    /// # Safety
+    /// `w` was [`Wavefront::reset`] for this step, and the other threads
+    /// run only this function on the same `w`.
+    unsafe fn sweep_share(&self, w: &Wavefront) -> Found {
+        let mut found = Found::default();
+        let nb = w.pending.len();
+        loop {
+            let first = w.next.fetch_add(RUN_BLOCKS, Ordering::Relaxed);
+            if first >= nb {
+                return found;
+            }
+            for b in first..(first + RUN_BLOCKS).min(nb) {
+                let t0 = Instant::now();
+                // SAFETY: only this thread writes block b's record (its pairs).
+                let need = unsafe { self.reach(b) };
+                for k in b..need {
+                    // SAFETY: see `drift_once`.
+                    unsafe { self.drift_once(k, w, &mut found) };
+                }
+                let t1 = Instant::now();
+                // SAFETY: the rows block b reaches are drifted (above) and
+                // are not written again this step; block b is this thread's.
+                unsafe { self.pairs(b, &mut found) };
+                let t2 = Instant::now();
+                for &f in w.fed_by(b) {
+                    // The thread that counts down a block's last feeder
+                    // assembles it (AcqRel: every feeder's accumulators are
+                    // visible to it).
+                    if w.pending[f as usize].fetch_sub(1, Ordering::AcqRel) == 1 {
+                        // SAFETY: every block feeding f is done; f's pairs
+                        // (among them) needed f drifted; f is assembled once.
+                        unsafe { self.assemble(f as usize, &mut found) };
+                    }
+                }
+                let t3 = Instant::now();
+                found.drift += t1 - t0;
+                found.pairs += t2 - t1;
+                found.assembly += t3 - t2;
+            }
+        }
+    }
+
+    /// Drifts block `k` unless it is drifted or being drifted; in the
+    /// latter case waits until it is.
+    ///
+    /// # Safety
+    /// As for [`Shared::sweep_share`].
+    unsafe fn drift_once(&self, k: usize, w: &Wavefront, found: &mut Found) {
+        let state = &w.drift[k];
+        if state.load(Ordering::Acquire) == DRIFTED {
+            return;
+        }
+        if state
+            .compare_exchange(NOT_DRIFTED, DRIFTING, Ordering::Acquire, Ordering::Acquire)
+            .is_ok()
+        {
+            // SAFETY: this thread won block k: nobody reads its records
+            // or positions until DRIFTED is stored, and its forces were
+            // written by the last step.
+            unsafe { self.drift(k, found) };
+            state.store(DRIFTED, Ordering::Release);
+        } else {
+            let mut spins = 0u32;
+            while state.load(Ordering::Acquire) != DRIFTED {
+                spins += 1;
+                if spins < 256 {
+                    std::hint::spin_loop();
+                } else {
+                    std::thread::yield_now();
+                }
+            }
+        }
     }
 
     /// [`reach`] of block `b`.
@@ -380,19 +429,116 @@ impl<M: ContactModel + Sync> Shared<'_, M> {
     }
 }
 
-/// How the blocks are cut into chunks, kept from step to step (remade after
-/// each list build or a change of thread count).
-#[derive(Debug, Clone, Default)]
+/// Progress of a drift in a parallel sweep ([`Wavefront::drift`]).
+const NOT_DRIFTED: u8 = 0;
+const DRIFTING: u8 = 1;
+const DRIFTED: u8 = 2;
+
+/// The bookkeeping of a parallel sweep: which blocks each block's pairs
+/// feed, and per step the blocks handed out, drifted and still waiting for
+/// feeders. Remade after each list build.
+#[derive(Debug, Default)]
+struct Wavefront {
+    /// `fed[fed_start[s]..fed_start[s + 1]]`: the blocks whose assembly
+    /// reads block s's accumulators (every b with first_source(b) ≤ s ≤ b).
+    fed_start: Vec<u32>,
+    fed: Vec<u32>,
+    /// Per block, how many blocks feed it (b − first_source(b) + 1).
+    feeders: Vec<u32>,
+    /// Per block, feeders whose pairs are not done this step.
+    pending: Vec<AtomicU32>,
+    /// Per block, [`NOT_DRIFTED`], [`DRIFTING`] or [`DRIFTED`] this step.
+    drift: Vec<AtomicU8>,
+    /// The first block not yet handed out this step.
+    next: AtomicUsize,
+}
+
+impl Wavefront {
+    fn new(blocks: &[RowBlock]) -> Wavefront {
+        let nb = blocks.len();
+        let feeders: Vec<u32> = (0..nb)
+            .map(|b| (b - blocks[b].first_source as usize + 1) as u32)
+            .collect();
+        let mut count = vec![0u32; nb + 1];
+        for (b, blk) in blocks.iter().enumerate() {
+            for s in blk.first_source as usize..=b {
+                count[s + 1] += 1;
+            }
+        }
+        let mut fed_start = count;
+        for s in 0..nb {
+            fed_start[s + 1] += fed_start[s];
+        }
+        let mut fill = fed_start.clone();
+        let mut fed = vec![0u32; fed_start[nb] as usize];
+        for (b, blk) in blocks.iter().enumerate() {
+            for s in blk.first_source as usize..=b {
+                fed[fill[s] as usize] = b as u32;
+                fill[s] += 1;
+            }
+        }
+        Wavefront {
+            fed_start,
+            fed,
+            feeders,
+            pending: (0..nb).map(|_| AtomicU32::new(0)).collect(),
+            drift: (0..nb).map(|_| AtomicU8::new(NOT_DRIFTED)).collect(),
+            next: AtomicUsize::new(0),
+        }
+    }
+
+    /// The blocks block `s` feeds, in block order.
+    fn fed_by(&self, s: usize) -> &[u32] {
+        &self.fed[self.fed_start[s] as usize..self.fed_start[s + 1] as usize]
+    }
+
+    /// Ready for a step: nothing handed out, drifted or fed.
+    fn reset(&mut self) {
+        for (p, &f) in self.pending.iter_mut().zip(&self.feeders) {
+            *p.get_mut() = f;
+        }
+        for d in self.drift.iter_mut() {
+            *d.get_mut() = NOT_DRIFTED;
+        }
+        *self.next.get_mut() = 0;
+    }
+}
+
+/// What the swept step keeps from step to step (remade after each list
+/// build or a change of thread count).
+#[derive(Debug, Default)]
 pub struct SweepPlan {
-    /// (list builds, threads) the chunks were cut for.
+    /// (list builds, threads) the plan was made for.
     made_for: Option<(u64, usize)>,
-    chunks: Vec<Chunk>,
+    /// Threads the last swept step ran on.
+    threads: usize,
+    /// On one thread, the contact records go to this ring of a power of two
+    /// of blocks' slots (block k in slot k mod the slot count) instead of
+    /// the particles' contact view: it holds the blocks drifted and not yet
+    /// assembled, so it stays in cache, and the records of a bed larger
+    /// than the caches are not written to memory every step. Empty when
+    /// the ring would be no smaller than the bed, or on several threads.
+    ring: Vec<ContactBody>,
+    /// On several threads, who does what.
+    wavefront: Wavefront,
+}
+
+impl Clone for SweepPlan {
+    /// A plan to be remade (its atomics are per step; nothing to keep).
+    fn clone(&self) -> SweepPlan {
+        SweepPlan::default()
+    }
 }
 
 impl SweepPlan {
-    /// Chunks the blocks were last cut into (0 before the first swept step).
-    pub fn chunk_count(&self) -> usize {
-        self.chunks.len()
+    /// Threads the last swept step ran on (0 before the first).
+    pub fn threads(&self) -> usize {
+        self.threads
+    }
+
+    /// Blocks' slots in the ring of contact records (0: no ring).
+    pub fn ring_blocks(&self) -> usize {
+        self.ring.len() / ROW_BLOCK
     }
 
     fn update(&mut self, list: &NeighbourList, threads: usize) {
@@ -400,23 +546,32 @@ impl SweepPlan {
             return;
         }
         let nb = list.blocks.len();
-        let want = if threads > 1 {
-            (nb / MIN_CHUNK_BLOCKS)
-                .min(CHUNKS_PER_THREAD * threads)
-                .max(1)
+        self.threads = threads;
+        // The ring: at block b the sweep has drifted up to the farthest
+        // reach of blocks 0..=b, and blocks b.. are live.
+        let slots = if threads <= 1 {
+            let (mut drifted, mut live) = (0, 1);
+            for b in 0..nb {
+                drifted = drifted.max(reach(&list.blocks, b));
+                live = live.max(drifted - b);
+            }
+            live.next_power_of_two()
         } else {
-            1
+            nb
         };
-        self.chunks = (1..=want)
-            .rev()
-            .find_map(|count| chunks(&list.blocks, &list.start, count))
-            .unwrap_or_else(|| {
-                vec![Chunk {
-                    blocks: 0..nb,
-                    head_end: 0,
-                    deferred_end: 0,
-                }]
-            });
+        if slots < nb {
+            let blank =
+                ContactBody::new(Vector3::zeros(), 0.0, Vector3::zeros(), 0, Vector3::zeros());
+            self.ring.clear();
+            self.ring.resize(slots * ROW_BLOCK, blank);
+        } else {
+            self.ring = Vec::new();
+        }
+        self.wavefront = if threads > 1 {
+            Wavefront::new(&list.blocks)
+        } else {
+            Wavefront::default()
+        };
         self.made_for = Some((list.builds, threads));
     }
 }
@@ -439,10 +594,15 @@ pub fn step<M: ContactModel + Sync>(
     let fresh = near.built_for == Some(list.builds);
     near.blocks.resize_with(nb, Vec::new);
     near.built_for = Some(list.builds);
-    plan.update(list, rayon::current_num_threads());
-    let plan = &plan.chunks;
+    let threads = rayon::current_num_threads();
+    plan.update(list, threads);
+    let (ring, ring_mask) = match plan.ring.len() {
+        0 => (std::ptr::null_mut(), 0),
+        len => (plan.ring.as_mut_ptr(), len - 1),
+    };
     let Particles {
         species,
+        radius,
         mass,
         inv_mass,
         inv_inertia,
@@ -468,6 +628,7 @@ pub fn step<M: ContactModel + Sync>(
         neighbour: &list.neighbour,
         position_at_build: &list.position_at_build,
         species,
+        radius,
         mass,
         inv_mass,
         inv_inertia,
@@ -476,6 +637,8 @@ pub fn step<M: ContactModel + Sync>(
         velocity: velocity.as_mut_ptr(),
         angular_velocity: angular_velocity.as_mut_ptr(),
         contact_view: contact_view.as_mut_ptr(),
+        ring,
+        ring_mask,
         force: force.as_mut_ptr(),
         torque: torque.as_mut_ptr(),
         wall_force: wall_force.as_mut_ptr(),
@@ -485,45 +648,18 @@ pub fn step<M: ContactModel + Sync>(
         blocks: list.blocks.as_mut_ptr(),
         near: near.blocks.as_mut_ptr(),
     };
-    let found = if plan.len() == 1 {
-        // SAFETY: one chunk, one thread: nothing runs beside it.
-        unsafe { shared.sweep(&plan[0], nb) }
+    let found = if threads <= 1 {
+        // SAFETY: one thread: nothing runs beside it.
+        unsafe { shared.sweep_alone() }
     } else {
-        let next_head = |c: usize| plan.get(c + 1).map_or(nb, |n| n.blocks.start);
-        // Phase 1: the heads. SAFETY: disjoint blocks, nothing else runs.
-        let heads = plan
-            .par_iter()
-            .map(|c| {
-                let mut found = Found::default();
-                let t0 = Instant::now();
-                for k in c.blocks.start..c.head_end {
-                    unsafe { shared.drift(k, &mut found) };
-                }
-                found.drift += t0.elapsed();
-                found
-            })
-            .reduce(Found::default, Found::merge);
-        // Phase 2: the sweeps. SAFETY: the module doc's schedule.
-        let sweeps = plan
-            .par_iter()
-            .enumerate()
-            .map(|(i, c)| unsafe { shared.sweep(c, next_head(i)) })
-            .reduce(Found::default, Found::merge);
-        // Phase 3: the deferred blocks. SAFETY: every pair is done; each
-        // block is assembled by one chunk.
-        let deferred = plan
-            .par_iter()
-            .map(|c| {
-                let mut found = Found::default();
-                let t0 = Instant::now();
-                for b in c.blocks.start..c.deferred_end {
-                    unsafe { shared.assemble(b, &mut found) };
-                }
-                found.assembly += t0.elapsed();
-                found
-            })
-            .reduce(Found::default, Found::merge);
-        heads.merge(sweeps).merge(deferred)
+        let w = &mut plan.wavefront;
+        w.reset();
+        let w = &*w;
+        // SAFETY: every thread runs its share on the same, reset wavefront.
+        (0..threads)
+            .into_par_iter()
+            .map(|_| unsafe { shared.sweep_share(w) })
+            .reduce(Found::default, Found::merge)
     };
     let wall = started.elapsed();
     let busy = (found.drift + found.pairs + found.assembly).as_secs_f64();
@@ -571,61 +707,71 @@ mod tests {
     }
 
     #[test]
-    fn chunks_have_their_heads_and_deferred_blocks() {
-        // Every block reaches 300 rows into the next (the last none).
-        let reach_rows = [300, 300, 300, 300, 300, 300, 300, 0];
-        let first_source = [0, 0, 1, 2, 3, 4, 5, 6];
-        let (b, start) = blocks(&reach_rows, &first_source);
-        let plan = chunks(&b, &start, 2).expect("two chunks");
-        assert_eq!(plan.len(), 2);
-        assert_eq!(
-            (
-                plan[0].blocks.clone(),
-                plan[0].head_end,
-                plan[0].deferred_end
-            ),
-            (0..4, 0, 0)
-        );
-        // Block 3 reaches into block 4 (the head); block 4 is fed by block 3.
-        assert_eq!(
-            (
-                plan[1].blocks.clone(),
-                plan[1].head_end,
-                plan[1].deferred_end
-            ),
-            (4..8, 5, 5)
-        );
-        // Equal work: with 28 listed pairs per row in block 0 (4 elsewhere)
-        // the first chunk is blocks 0 and 1 (30,720 + 6,144 of 73,728).
-        let dense: Vec<u32> = (0..start.len())
-            .map(|i| if i <= ROW_BLOCK { 28 * i } else { 4 * i + 24 * ROW_BLOCK } as u32)
-            .collect();
-        let plan = chunks(&b, &dense, 2).expect("two chunks");
-        assert_eq!(
-            (
-                plan[0].blocks.clone(),
-                plan[1].head_end,
-                plan[1].deferred_end
-            ),
-            (0..2, 3, 3)
-        );
-    }
-
-    #[test]
-    fn chunks_that_cannot_be_swept_apart_are_refused() {
-        // Block 1 reaches three blocks ahead: past the end of a two-block chunk.
-        let (b, start) = blocks(
+    fn the_wavefront_knows_which_blocks_each_block_feeds() {
+        // Block 1 reaches three blocks ahead (blocks 2–4 are fed by it),
+        // the others 300 rows into the next.
+        let (b, _) = blocks(
             &[300, 3000, 300, 300, 300, 300, 300, 0],
             &[0, 0, 1, 1, 1, 4, 5, 6],
         );
-        assert!(chunks(&b, &start, 4).is_none());
-        assert!(chunks(&b, &start, 2).is_some());
-        // Block 6 is fed from the first chunk, after block 5, which is not.
-        let (b, start) = blocks(
-            &[300, 300, 300, 2500, 300, 300, 300, 0],
-            &[0, 0, 1, 2, 3, 4, 3, 6],
+        let mut w = Wavefront::new(&b);
+        let fed: Vec<Vec<u32>> = (0..8).map(|s| w.fed_by(s).to_vec()).collect();
+        assert_eq!(
+            fed,
+            [
+                vec![0, 1],
+                vec![1, 2, 3, 4],
+                vec![2, 3, 4],
+                vec![3, 4],
+                vec![4, 5],
+                vec![5, 6],
+                vec![6, 7],
+                vec![7],
+            ]
         );
-        assert!(chunks(&b, &start, 2).is_none());
-        assert_eq!(chunks(&b, &start, 1).expect("one chunk").len(), 1);
+        assert_eq!(w.feeders, [1, 2, 2, 3, 4, 2, 2, 2]);
+        // Every (feeder, fed) pair once: as many as the feeders' counts.
+        assert_eq!(w.fed.len() as u32, w.feeders.iter().sum::<u32>());
+        w.next.store(5, Ordering::Relaxed);
+        w.drift[3].store(DRIFTED, Ordering::Relaxed);
+        w.pending[4].store(0, Ordering::Relaxed);
+        w.reset();
+        assert_eq!(w.next.load(Ordering::Relaxed), 0);
+        assert_eq!(w.drift[3].load(Ordering::Relaxed), NOT_DRIFTED);
+        assert_eq!(w.pending[4].load(Ordering::Relaxed), 4);
+    }
+
+    #[test]
+    fn the_ring_holds_the_blocks_drifted_and_not_yet_assembled() {
+        let list = |reach_rows: &[usize], first_source: &[u32]| {
+            let (blocks, start) = blocks(reach_rows, first_source);
+            let mut list = NeighbourList::new(1e-4);
+            (list.blocks, list.start) = (blocks, start);
+            list
+        };
+        let mut plan = SweepPlan::default();
+        // Reaching 300 rows into the next block: blocks b and b + 1 live.
+        plan.update(&list(&[300; 8], &[0, 0, 1, 2, 3, 4, 5, 6]), 1);
+        assert_eq!(plan.ring_blocks(), 2);
+        // Block 1 reaches rows of block 4: blocks 1–4 live at block 1, and
+        // 2–4 at block 2 (drifted already): four slots.
+        let far = list(
+            &[300, 3000, 300, 300, 300, 300, 300, 0],
+            &[0, 0, 1, 1, 1, 4, 5, 6],
+        );
+        plan.made_for = None;
+        plan.update(&far, 1);
+        assert_eq!(plan.ring_blocks(), 4);
+        // Several threads: no ring, a wavefront.
+        plan.made_for = None;
+        plan.update(&far, 2);
+        assert_eq!((plan.ring_blocks(), plan.wavefront.feeders.len()), (0, 8));
+        plan.made_for = None;
+        plan.update(&list(&[300, 300, 0], &[0, 0, 1]), 1);
+        assert_eq!(plan.ring_blocks(), 2);
+        // A ring as large as the bed is no ring.
+        plan.made_for = None;
+        plan.update(&list(&[300, 0], &[0, 0]), 1);
+        assert_eq!(plan.ring_blocks(), 0);
     }
 }
