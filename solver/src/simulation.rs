@@ -172,7 +172,7 @@ pub struct Simulation {
     /// sweep ([`crate::dem::sweep`]); `None` after the particles were
     /// edited or read back.
     drift_bound: Option<DriftBound>,
-    /// How a swept step cuts the blocks into chunks.
+    /// What the swept step keeps between steps (its ring or wavefront).
     sweep_plan: sweep::SweepPlan,
     step_mode: StepMode,
     /// Steps that ran in one sweep (not stored in checkpoints).
@@ -397,10 +397,16 @@ impl Simulation {
         self.sweep_plan.threads()
     }
 
-    /// Blocks of 1024 rows the one-chunk sweep's ring of contact records
+    /// Blocks of 1024 rows the one-thread sweep's ring of contact records
     /// holds (0 when the sweep writes the particles' contact view).
     pub fn sweep_ring_blocks(&self) -> usize {
         self.sweep_plan.ring_blocks()
+    }
+
+    /// Slots of accumulators the one-thread sweep lends the blocks in turn
+    /// (0 when the blocks use their own).
+    pub fn sweep_accumulator_slots(&self) -> usize {
+        self.sweep_plan.accumulator_slots()
     }
 
     /// Mutable particle state: the coupling writes `external_force` here;
@@ -1231,9 +1237,16 @@ impl Simulation {
         // step mode.
         let mut particles = self.particles.clone();
         particles.refresh_contact_view();
+        // Likewise the blocks' accumulators (scratch of the pair loop,
+        // refilled before they are read; the swept step lends the blocks
+        // accumulators of its own).
+        let mut neighbours = self.neighbours.clone();
+        for block in neighbours.blocks.iter_mut() {
+            block.acc.fill(crate::dem::neighbours::Accumulator::ZERO);
+        }
         SimulationState {
             particles,
-            neighbours: self.neighbours.clone(),
+            neighbours,
             settled: self.settled,
             settling: self.settling.clone(),
             settle_check_speed: self.settle_check_speed,

@@ -125,7 +125,8 @@ fn one_and_two_threads_give_identical_states() {
 }
 
 /// The step in one sweep (`dem::sweep`, here shared out block by block on
-/// 2 threads, and on 1 thread with its ring of contact records) gives, bit for bit,
+/// 2 threads, and on 1 thread with its rings of contact records and
+/// accumulators) gives, bit for bit,
 /// the staged step's states: a stirred binary bed of 12,000 particles (12
 /// blocks of rows) with contacts, wall contacts, rebuilds and reorders.
 #[test]
@@ -179,7 +180,7 @@ fn the_swept_step_gives_the_staged_steps_bits() {
                 sim.neighbours().builds,
                 sim.swept_steps(),
                 sim.sweep_threads(),
-                sim.sweep_ring_blocks(),
+                (sim.sweep_ring_blocks(), sim.sweep_accumulator_slots()),
             )
         })
     };
@@ -197,8 +198,12 @@ fn the_swept_step_gives_the_staged_steps_bits() {
     );
     assert_eq!((threads_two, threads_one), (2, 1));
     assert!(
-        ring_two == 0 && ring_one > 0 && ring_one < 12,
-        "ring {ring_two}, {ring_one} blocks"
+        ring_two == (0, 0)
+            && ring_one.0 > 0
+            && ring_one.0 < 12
+            && ring_one.1 > 0
+            && ring_one.1 < 12,
+        "ring and accumulator slots {ring_two:?}, {ring_one:?}"
     );
     assert_eq!(builds, builds2);
     assert!(

@@ -49,7 +49,7 @@ use crate::dem::forces::{
     RingBodies, SliceBodies,
 };
 use crate::dem::integrate::{self, BadState, Domain, DriftExtras, DriftRows};
-use crate::dem::neighbours::{NeighbourList, ROW_BLOCK, RowBlock};
+use crate::dem::neighbours::{Accumulator, NeighbourList, ROW_BLOCK, RowBlock};
 use crate::dem::particles::{ContactBody, Particles, WALLS};
 
 /// Blocks a thread takes at a time in a parallel sweep (consecutive, so
@@ -69,7 +69,7 @@ pub struct SweepReport {
     pub assembly_time: Duration,
 }
 
-/// One chunk's findings (merged in any order: every merge is a max or a
+/// One thread's findings (merged in any order: every merge is a max or a
 /// least-slot choice).
 #[derive(Default)]
 struct Found {
@@ -113,8 +113,8 @@ fn reach_of(blk: &RowBlock, b: usize, nb: usize) -> usize {
         .clamp(b + 1, nb)
 }
 
-/// The arrays one step writes, as raw pointers, so that the chunks can
-/// each take the rows the schedule gives them (see the module doc).
+/// The arrays one step writes, as raw pointers, so that the threads can
+/// each take the rows the wavefront gives them (see the module doc).
 struct Shared<'a, M: ContactModel> {
     a: &'a Assembly<'a, M>,
     domain: &'a Domain,
@@ -138,6 +138,10 @@ struct Shared<'a, M: ContactModel> {
     /// or null: they go to `contact_view`.
     ring: *mut ContactBody,
     ring_mask: usize,
+    /// The accumulators lent to the blocks in turn ([`SweepPlan`];
+    /// `acc_slots` of them), or null.
+    acc_ring: *mut Vec<Accumulator>,
+    acc_slots: usize,
     force: *mut Vector3<f64>,
     torque: *mut Vector3<f64>,
     wall_force: *mut Vector3<f64>,
@@ -149,7 +153,7 @@ struct Shared<'a, M: ContactModel> {
 }
 
 // SAFETY: the pointers are only dereferenced through the methods below, on
-// rows the three-phase schedule gives one chunk at a time (module doc).
+// rows the wavefront gives one thread at a time (module doc).
 unsafe impl<M: ContactModel + Sync> Sync for Shared<'_, M> {}
 
 impl<M: ContactModel + Sync> Shared<'_, M> {
@@ -172,6 +176,50 @@ impl<M: ContactModel + Sync> Shared<'_, M> {
             } else {
                 self.ring.add((k * ROW_BLOCK) & self.ring_mask)
             }
+        }
+    }
+
+    /// Lends block `b` the accumulators of its slot of the ring (taking
+    /// back first those lent to block b − slots, whose last reader is
+    /// assembled by then: the ring's size, [`SweepPlan`]).
+    ///
+    /// # Safety
+    /// One thread, blocks in order; nothing else touches the blocks' records.
+    unsafe fn lend_accumulators(&self, b: usize) {
+        if self.acc_ring.is_null() {
+            return;
+        }
+        // SAFETY: slots and blocks in bounds; exclusive by the caller's promise.
+        unsafe {
+            let slot = &mut *self.acc_ring.add(b % self.acc_slots);
+            if b >= self.acc_slots {
+                std::mem::swap(&mut (*self.blocks.add(b - self.acc_slots)).acc, slot);
+            }
+            let blk = &mut *self.blocks.add(b);
+            std::mem::swap(&mut blk.acc, slot);
+            // As long as the block's own (the pairs zero them all).
+            blk.acc.resize(slot.len(), Accumulator::ZERO);
+        }
+    }
+
+    /// Takes back the accumulators still lent at the end of the sweep.
+    ///
+    /// # Safety
+    /// As for [`Shared::lend_accumulators`], after the last block.
+    unsafe fn return_accumulators(&self) {
+        if self.acc_ring.is_null() {
+            return;
+        }
+        let nb = self.n.div_ceil(ROW_BLOCK);
+        for b in nb.saturating_sub(self.acc_slots)..nb {
+            // SAFETY: as above.
+            let (blk, slot) = unsafe {
+                (
+                    &mut *self.blocks.add(b),
+                    &mut *self.acc_ring.add(b % self.acc_slots),
+                )
+            };
+            std::mem::swap(&mut blk.acc, slot);
         }
     }
 
@@ -326,6 +374,7 @@ impl<M: ContactModel + Sync> Shared<'_, M> {
                 drifted += 1;
             }
             let t1 = Instant::now();
+            unsafe { self.lend_accumulators(b) };
             unsafe { self.pairs(b, &mut found) };
             let t2 = Instant::now();
             unsafe { self.assemble(b, &mut found) };
@@ -334,6 +383,7 @@ impl<M: ContactModel + Sync> Shared<'_, M> {
             found.pairs += t2 - t1;
             found.assembly += t3 - t2;
         }
+        unsafe { self.return_accumulators() };
         found
     }
 
@@ -519,6 +569,14 @@ pub struct SweepPlan {
     /// than the caches are not written to memory every step. Empty when
     /// the ring would be no smaller than the bed, or on several threads.
     ring: Vec<ContactBody>,
+    /// On one thread, accumulators lent to the blocks in turn (block b
+    /// borrows slot b mod the slot count from its pairs until the last
+    /// assembly that reads them, then the slot goes to a later block): the
+    /// blocks' own accumulators (48 B per row and then some, zeroed by the
+    /// pairs and read by the assembly) would stream from memory every step
+    /// in a bed larger than the caches; these stay in cache. Empty when
+    /// the slots would be no fewer than the blocks, or on several threads.
+    acc_ring: Vec<Vec<Accumulator>>,
     /// On several threads, who does what.
     wavefront: Wavefront,
 }
@@ -539,6 +597,11 @@ impl SweepPlan {
     /// Blocks' slots in the ring of contact records (0: no ring).
     pub fn ring_blocks(&self) -> usize {
         self.ring.len() / ROW_BLOCK
+    }
+
+    /// Slots of accumulators lent to the blocks in turn (0: none).
+    pub fn accumulator_slots(&self) -> usize {
+        self.acc_ring.len()
     }
 
     fn update(&mut self, list: &NeighbourList, threads: usize) {
@@ -567,6 +630,36 @@ impl SweepPlan {
         } else {
             self.ring = Vec::new();
         }
+        // The accumulators: block s's are read by the assembly of every
+        // block it feeds (first_source(f) ≤ s ≤ f), the last of which runs
+        // at iteration last_fed(s).
+        let slots = if threads <= 1 {
+            let mut last_fed: Vec<usize> = (0..nb).collect();
+            for (f, blk) in list.blocks.iter().enumerate() {
+                for last in &mut last_fed[blk.first_source as usize..f] {
+                    *last = (*last).max(f);
+                }
+            }
+            last_fed
+                .iter()
+                .enumerate()
+                .map(|(s, &f)| f - s + 1)
+                .max()
+                .unwrap_or(1)
+        } else {
+            nb
+        };
+        if slots < nb {
+            let longest = list.blocks.iter().map(|b| b.acc.len()).max().unwrap_or(0);
+            self.acc_ring.resize_with(slots, Vec::new);
+            self.acc_ring.truncate(slots);
+            for acc in self.acc_ring.iter_mut() {
+                acc.clear();
+                acc.reserve(longest);
+            }
+        } else {
+            self.acc_ring = Vec::new();
+        }
         self.wavefront = if threads > 1 {
             Wavefront::new(&list.blocks)
         } else {
@@ -577,8 +670,8 @@ impl SweepPlan {
 }
 
 /// One step (drift, pairs, assembly with the second half kick) in one
-/// sweep, in as many chunks as there are threads (fewer if the blocks are
-/// few or their pairs reach far); `plan` keeps the cut between steps.
+/// sweep, on one thread with the ring of records or on several as a
+/// wavefront; `plan` keeps what these need between steps.
 pub fn step<M: ContactModel + Sync>(
     a: &Assembly<'_, M>,
     particles: &mut Particles,
@@ -599,6 +692,10 @@ pub fn step<M: ContactModel + Sync>(
     let (ring, ring_mask) = match plan.ring.len() {
         0 => (std::ptr::null_mut(), 0),
         len => (plan.ring.as_mut_ptr(), len - 1),
+    };
+    let (acc_ring, acc_slots) = match plan.acc_ring.len() {
+        0 => (std::ptr::null_mut(), 0),
+        len => (plan.acc_ring.as_mut_ptr(), len),
     };
     let Particles {
         species,
@@ -639,6 +736,8 @@ pub fn step<M: ContactModel + Sync>(
         contact_view: contact_view.as_mut_ptr(),
         ring,
         ring_mask,
+        acc_ring,
+        acc_slots,
         force: force.as_mut_ptr(),
         torque: torque.as_mut_ptr(),
         wall_force: wall_force.as_mut_ptr(),
@@ -742,7 +841,7 @@ mod tests {
     }
 
     #[test]
-    fn the_ring_holds_the_blocks_drifted_and_not_yet_assembled() {
+    fn the_rings_hold_what_is_live_in_one_sweep() {
         let list = |reach_rows: &[usize], first_source: &[u32]| {
             let (blocks, start) = blocks(reach_rows, first_source);
             let mut list = NeighbourList::new(1e-4);
@@ -752,7 +851,7 @@ mod tests {
         let mut plan = SweepPlan::default();
         // Reaching 300 rows into the next block: blocks b and b + 1 live.
         plan.update(&list(&[300; 8], &[0, 0, 1, 2, 3, 4, 5, 6]), 1);
-        assert_eq!(plan.ring_blocks(), 2);
+        assert_eq!((plan.ring_blocks(), plan.accumulator_slots()), (2, 2));
         // Block 1 reaches rows of block 4: blocks 1–4 live at block 1, and
         // 2–4 at block 2 (drifted already): four slots.
         let far = list(
@@ -762,16 +861,27 @@ mod tests {
         plan.made_for = None;
         plan.update(&far, 1);
         assert_eq!(plan.ring_blocks(), 4);
+        // Block 1's accumulators are read up to block 4's assembly.
+        assert_eq!(plan.accumulator_slots(), 4);
+        let longest = ROW_BLOCK + 3000;
+        assert!(plan.acc_ring.iter().all(|a| a.capacity() >= longest));
         // Several threads: no ring, a wavefront.
         plan.made_for = None;
         plan.update(&far, 2);
-        assert_eq!((plan.ring_blocks(), plan.wavefront.feeders.len()), (0, 8));
+        assert_eq!(
+            (
+                plan.ring_blocks(),
+                plan.accumulator_slots(),
+                plan.wavefront.feeders.len()
+            ),
+            (0, 0, 8)
+        );
         plan.made_for = None;
         plan.update(&list(&[300, 300, 0], &[0, 0, 1]), 1);
         assert_eq!(plan.ring_blocks(), 2);
         // A ring as large as the bed is no ring.
         plan.made_for = None;
         plan.update(&list(&[300, 0], &[0, 0]), 1);
-        assert_eq!(plan.ring_blocks(), 0);
+        assert_eq!((plan.ring_blocks(), plan.accumulator_slots()), (0, 0));
     }
 }
