@@ -27,6 +27,10 @@ pub struct CoupledArgs {
     /// Print one JSON line instead of text.
     #[arg(long)]
     json: bool,
+    /// After the timed steps, this many rounds of 0.01 s windows with the
+    /// gas steps beside the DEM steps and before them (wall ratio per round).
+    #[arg(long, default_value_t = 0)]
+    compare_gas_beside: usize,
 }
 
 #[derive(Serialize)]
@@ -72,6 +76,10 @@ struct CoupledBench {
     /// solves that fell back to sparse LU, over the timed steps.
     transport_iterations_per_solve: f64,
     transport_direct_fallbacks: u64,
+    /// Per round of `--compare-gas-beside`, wall time with the gas steps
+    /// beside the DEM steps over that with them before (median below).
+    beside_over_before_rounds: Vec<f64>,
+    beside_over_before: Option<f64>,
 }
 
 pub fn run(args: CoupledArgs) -> Result<()> {
@@ -100,9 +108,7 @@ pub fn run(args: CoupledArgs) -> Result<()> {
     let spin_steps = (args.spin_up / dt).round() as u64;
     let steps = ((args.duration / dt).round() as u64).max(1);
     let report = pool.install(|| -> Result<CoupledBench> {
-        for _ in 0..spin_steps {
-            sim.step().context("spin-up step")?;
-        }
+        sim.step_many(spin_steps).context("spin-up step")?;
         let (dem0, cpl0) = (sim.timers(), sim.coupling_timers());
         let gas0 = sim.coupling().map(|c| c.gas().timers()).unwrap_or_default();
         let solves0 = sim
@@ -113,9 +119,7 @@ pub fn run(args: CoupledArgs) -> Result<()> {
         let builds0 = sim.neighbours().builds;
         let cpu0 = crate::bench::process_cpu_seconds();
         let started = Instant::now();
-        for _ in 0..steps {
-            sim.step().context("coupled step")?;
-        }
+        sim.step_many(steps).context("coupled step")?;
         let wall = started.elapsed().as_secs_f64();
         let cpu = crate::bench::process_cpu_seconds() - cpu0;
         let (dem1, cpl1) = (sim.timers(), sim.coupling_timers());
@@ -128,6 +132,22 @@ pub fn run(args: CoupledArgs) -> Result<()> {
         let neighbour_builds = sim.neighbours().builds - builds0;
         let transport_solves = (solves1.solves - solves0.solves).max(1);
 
+        // Gas steps beside the DEM steps against before them, in the same
+        // process: rounds of four 0.01 s windows (before, beside, beside,
+        // before), so a slow spell of the host falls on both.
+        let mut beside_over_before = Vec::new();
+        let window = ((0.01 / dt).round() as u64).max(1);
+        for _ in 0..args.compare_gas_beside {
+            let mut wall = [0.0; 2];
+            for beside in [false, true, true, false] {
+                sim.set_gas_beside_dem(beside);
+                let t0 = Instant::now();
+                sim.step_many(window).context("comparison step")?;
+                wall[usize::from(beside)] += t0.elapsed().as_secs_f64();
+            }
+            beside_over_before.push(wall[1] / wall[0]);
+        }
+        sim.set_gas_beside_dem(true);
         // The same particles, DEM only, holding the last fluid forces.
         let mut dem_scene = scene.clone();
         dem_scene.coupling = None;
@@ -181,6 +201,9 @@ pub fn run(args: CoupledArgs) -> Result<()> {
             transport_iterations_per_solve: (solves1.iterations - solves0.iterations) as f64
                 / transport_solves as f64,
             transport_direct_fallbacks: solves1.direct_fallbacks - solves0.direct_fallbacks,
+            beside_over_before: (!beside_over_before.is_empty())
+                .then(|| crate::scaling::median(&beside_over_before)),
+            beside_over_before_rounds: beside_over_before,
         })
     })?;
     if args.json {
@@ -224,6 +247,19 @@ pub fn run(args: CoupledArgs) -> Result<()> {
             report.steps_per_build,
             100.0 * report.share_neighbours,
         );
+        if let Some(ratio) = report.beside_over_before {
+            println!(
+                "  gas steps beside the DEM steps / before them: median {ratio:.3} over {} \
+                 rounds ({})",
+                report.beside_over_before_rounds.len(),
+                report
+                    .beside_over_before_rounds
+                    .iter()
+                    .map(|r| format!("{r:.3}"))
+                    .collect::<Vec<_>>()
+                    .join(", ")
+            );
+        }
     }
     Ok(())
 }

@@ -11,6 +11,7 @@ use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
 use crate::case::Dimension;
+use crate::coupling::porosity::PorosityReport;
 use crate::coupling::{Coupling, CouplingFailure, CouplingTimers};
 use crate::dem::contact::LinearSpringDashpot;
 use crate::dem::forces::{self, Assembly, NearWalls, WALL, Wall};
@@ -181,6 +182,9 @@ pub struct Simulation {
     /// the particles came with such forces, or they were handed out by
     /// [`Simulation::particles_mut`] (see [`Assembly::external`]).
     external_forces: bool,
+    /// Gas steps run beside the DEM steps that follow them (see
+    /// [`Simulation::step_many`]); off only to measure what that saves.
+    gas_beside_dem: bool,
 }
 
 /// What the force assembly needs of the scene: the settling contact table
@@ -289,6 +293,7 @@ impl Simulation {
                 .any(|f| *f != Vector3::zeros());
         Simulation {
             external_forces,
+            gas_beside_dem: true,
             neighbours: NeighbourList::new(scene.skin.skin(0.0, scene.dt)),
             scene,
             particles,
@@ -386,6 +391,13 @@ impl Simulation {
         self.step_mode = mode;
     }
 
+    /// Whether [`Simulation::step_many`] runs each gas step beside the DEM
+    /// steps that follow it (default) or before them; both give the same
+    /// bits (the switch is there to measure the difference).
+    pub fn set_gas_beside_dem(&mut self, beside: bool) {
+        self.gas_beside_dem = beside;
+    }
+
     /// Steps so far that ran in one sweep ([`crate::dem::sweep`]) rather
     /// than staged (counted since this simulation was made or read back).
     pub fn swept_steps(&self) -> u64 {
@@ -468,19 +480,73 @@ impl Simulation {
     /// One DEM step of the run; every `substeps` steps it first exchanges
     /// with the gas and advances the gas by one gas step.
     pub fn step(&mut self) -> Result<(), SimError> {
-        if self.scene.coupling.is_some() {
-            self.couple()?;
+        self.step_many(1)
+    }
+
+    /// `n` DEM steps (as `n` calls of [`Simulation::step`], to the bit).
+    /// The gas step of each exchange runs beside the DEM steps that follow
+    /// it up to the next exchange or the end of the `n` (`rayon::join`):
+    /// the gas step reads only what the exchange left in the coupling and
+    /// those DEM steps read nothing it writes, so on two threads the gas
+    /// step no longer leaves a core idle. The gas is up to date when this
+    /// returns. Should the gas step fail, its error is returned (at the
+    /// exchange's time) after the DEM steps beside it.
+    pub fn step_many(&mut self, n: u64) -> Result<(), SimError> {
+        let mut left = n;
+        while left > 0 {
+            let exchanged = match self.scene.coupling.is_some() {
+                true => self.prepare_exchange()?,
+                false => None,
+            };
+            // DEM steps up to the next exchange (the gas's substeps).
+            let span = match &self.coupling {
+                Some(c) => {
+                    let substeps = u64::from(c.substeps().max(1));
+                    (substeps - self.steps % substeps).min(left)
+                }
+                None => left,
+            };
+            left -= span;
+            let Some(porosity) = exchanged else {
+                self.dem_steps(span)?;
+                continue;
+            };
+            // The coupling is moved out for the join (the DEM steps do not
+            // read it) and put back before any error is returned.
+            let Some(mut coupling) = self.coupling.take() else {
+                self.dem_steps(span)?;
+                continue;
+            };
+            let t = self.time();
+            let (dem, gas) = if self.gas_beside_dem {
+                rayon::join(|| self.dem_steps(span), || coupling.advance_gas(porosity))
+            } else {
+                let gas = coupling.advance_gas(porosity);
+                (self.dem_steps(span), gas)
+            };
+            self.coupling = Some(coupling);
+            gas.map_err(|failure| Self::coupling_error(failure, t))?;
+            dem?;
         }
-        if !(self.scene.frozen && self.settled) {
-            self.advance(false)?;
-        }
-        self.steps += 1;
         Ok(())
     }
 
-    /// The coupling stage: builds the gas on first use; exchanges on every
-    /// `substeps`-th DEM step.
-    fn couple(&mut self) -> Result<(), SimError> {
+    /// `span` DEM steps without the gas.
+    fn dem_steps(&mut self, span: u64) -> Result<(), SimError> {
+        for _ in 0..span {
+            if !(self.scene.frozen && self.settled) {
+                self.advance(false)?;
+            }
+            self.steps += 1;
+        }
+        Ok(())
+    }
+
+    /// The particles' side of the coupling: builds the gas on first use;
+    /// on every `substeps`-th DEM step computes the porosity and the fluid
+    /// forces and returns what the gas step needs (`None` between
+    /// exchanges).
+    fn prepare_exchange(&mut self) -> Result<Option<PorosityReport>, SimError> {
         let t = self.time();
         if self.coupling.is_none()
             && let Some(settings) = &self.scene.coupling
@@ -490,35 +556,40 @@ impl Simulation {
             self.coupling = Some(coupling);
         }
         let Some(coupling) = self.coupling.as_mut() else {
-            return Ok(());
+            return Ok(None);
         };
         if !self.steps.is_multiple_of(coupling.substeps() as u64) {
-            return Ok(());
+            return Ok(None);
         }
-        match coupling.exchange(&mut self.particles) {
-            Ok(_) => Ok(()),
-            Err(CouplingFailure::Gas(source)) => Err(SimError::Gas { source, t }),
-            Err(CouplingFailure::GasStepTooLong { courant, dt_gas }) => {
-                Err(SimError::GasStepTooLong {
-                    courant,
-                    limit: crate::coupling::MAX_COURANT,
-                    dt_gas,
-                    t,
-                })
-            }
-            Err(CouplingFailure::PorosityFloor {
+        coupling
+            .prepare(&mut self.particles)
+            .map(Some)
+            .map_err(|failure| Self::coupling_error(failure, t))
+    }
+
+    /// The run's error for a coupling failure at time `t`, s.
+    fn coupling_error(failure: CouplingFailure, t: f64) -> SimError {
+        match failure {
+            CouplingFailure::Gas(source) => SimError::Gas { source, t },
+            CouplingFailure::GasStepTooLong { courant, dt_gas } => SimError::GasStepTooLong {
+                courant,
+                limit: crate::coupling::MAX_COURANT,
+                dt_gas,
+                t,
+            },
+            CouplingFailure::PorosityFloor {
                 cell,
                 x,
                 y,
                 porosity,
-            }) => Err(SimError::PorosityFloor {
+            } => SimError::PorosityFloor {
                 cell,
                 x,
                 y,
                 porosity,
                 floor: crate::coupling::porosity::POROSITY_FLOOR,
                 t,
-            }),
+            },
         }
     }
 
@@ -1028,8 +1099,17 @@ impl Simulation {
         }
         let mut done = self.steps - pr.steps_before;
         while status == RunStatus::Completed && done < total_steps {
-            self.step()?;
-            done += 1;
+            // The steps up to the next sample, cancel poll or the end, in
+            // one call (so the gas steps run beside the DEM steps).
+            let sample_due =
+                |steps: u64| steps as f64 * dt >= pr.next_sample as f64 * interval - 0.5 * dt;
+            let poll = CANCEL_POLL_EVERY - done % CANCEL_POLL_EVERY;
+            let mut span = 1;
+            while span < poll.min(total_steps - done) && !sample_due(self.steps + span) {
+                span += 1;
+            }
+            self.step_many(span)?;
+            done += span;
             let t = self.time();
             if t >= pr.next_sample as f64 * interval - 0.5 * dt || done == total_steps {
                 while pr.next_sample as f64 * interval - 0.5 * dt <= t {

@@ -218,3 +218,68 @@ fn jet_opens_a_spout() {
     println!("static bed {h0:.4} m: spout porosity {spout:.3}, annulus {annulus:.3}");
     assert!(spout - annulus >= 0.2, "spout {spout} vs annulus {annulus}");
 }
+
+/// `step_many(n)` runs each gas step beside the DEM steps that follow it
+/// (on two threads, side by side): it must give, to the bit, what `n` calls
+/// of `step` give on one thread, particles and gas alike, from a start
+/// between exchanges (the first span is short) and over several exchanges.
+#[test]
+fn gas_steps_beside_dem_steps_give_the_same_bits() {
+    let case = json!({
+        "name": "small spouted bed",
+        "bed": {"width": 0.03, "height": 0.12, "depth": 0.006,
+                "inlet": {"kind": "jet", "width": 0.006, "ramp": 0.01}},
+        "species": [{"name": "flotsam", "diameter": D, "density": 1200.0, "count": 200},
+                    {"name": "jetsam", "diameter": D, "density": RHO_P, "count": 200}],
+        "initial": "segregated",
+        "physics": {"gas": true, "turbulence": "k-epsilon", "saffman": true, "magnus": true},
+        "gas": {"u_over_umf": 1.5},
+        "run": {"duration": 0.05, "sample_interval": 0.01, "seed": 3}
+    });
+    let (one, two) = common::pools();
+    let settled = |pool: &rayon::ThreadPool| {
+        let mut sim = Simulation::new(common::scene(case.clone()));
+        pool.install(|| sim.settle()).expect("the bed settles");
+        sim
+    };
+    let (mut single, mut beside) = (settled(&one), settled(&two));
+    let substeps = u64::from(
+        common::scene(case.clone())
+            .coupling
+            .as_ref()
+            .map(|c| c.substeps)
+            .expect("the case has gas"),
+    );
+    assert!(substeps > 2, "the spans must be longer than one step");
+    let first = substeps / 2 + 1;
+    let rest = 5 * substeps + 3;
+    one.install(|| {
+        for _ in 0..first + rest {
+            single.step().expect("single steps");
+        }
+    });
+    two.install(|| {
+        beside.step().expect("one step");
+        beside.step_many(first - 1).expect("the first span");
+        beside.step_many(rest).expect("the rest");
+    });
+    assert_eq!(single.steps(), beside.steps());
+    let (a, b) = (single.particles(), beside.particles());
+    // Compared in place (a failure would print every particle).
+    assert!(a.position == b.position, "positions differ");
+    assert!(a.velocity == b.velocity, "velocities differ");
+    assert!(a.angular_velocity == b.angular_velocity, "spins differ");
+    let gas = |sim: &Simulation| {
+        let c = sim.coupling().expect("coupled");
+        (
+            c.exchanges(),
+            c.gas().u().to_vec(),
+            c.gas().v().to_vec(),
+            c.gas().p().to_vec(),
+        )
+    };
+    let (ga, gb) = (gas(&single), gas(&beside));
+    assert!(ga.0 >= 6, "{} exchanges", ga.0);
+    assert_eq!(ga.0, gb.0, "exchanges");
+    assert!(ga == gb, "the gas fields differ");
+}

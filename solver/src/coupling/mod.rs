@@ -410,11 +410,25 @@ impl Coupling {
     }
 
     /// One coupling step: porosity, fluid forces (written to
-    /// `particles.external_force`), their reaction, then one gas step.
+    /// `particles.external_force`), their reaction, then one gas step
+    /// ([`Coupling::prepare`] then [`Coupling::advance_gas`]).
     pub fn exchange(
         &mut self,
         particles: &mut Particles,
     ) -> Result<ExchangeReport, CouplingFailure> {
+        let porosity = self.prepare(particles)?;
+        self.advance_gas(porosity)
+    }
+
+    /// The particles' side of an exchange: porosity, fluid forces (written
+    /// to `particles.external_force`) and their reaction on the gas. What
+    /// it leaves for [`Coupling::advance_gas`] is in the coupling: the gas
+    /// step reads no particle, and the particles' next steps read nothing
+    /// the gas step writes, so the two may run side by side.
+    pub fn prepare(
+        &mut self,
+        particles: &mut Particles,
+    ) -> Result<PorosityReport, CouplingFailure> {
         let t0 = Instant::now();
         let report = porosity::compute(
             particles,
@@ -462,18 +476,27 @@ impl Coupling {
             let t_end = self.gas.time() + self.dt_gas;
             self.gas.set_inlet_fraction(t_end / self.inlet_ramp);
         }
+        self.timers.porosity += t1 - t0;
+        self.timers.forces += t1.elapsed();
+        Ok(report)
+    }
+
+    /// The gas side of an exchange: one gas step with the porosity and the
+    /// particle reaction [`Coupling::prepare`] left (`report` is what it
+    /// returned).
+    pub fn advance_gas(
+        &mut self,
+        report: PorosityReport,
+    ) -> Result<ExchangeReport, CouplingFailure> {
         let t2 = Instant::now();
         let stats = self.gas.step().map_err(CouplingFailure::Gas)?;
-        let t3 = Instant::now();
+        self.timers.gas += t2.elapsed();
         if stats.courant > MAX_COURANT {
             return Err(CouplingFailure::GasStepTooLong {
                 courant: stats.courant,
                 dt_gas: self.dt_gas,
             });
         }
-        self.timers.porosity += t1 - t0;
-        self.timers.forces += t2 - t1;
-        self.timers.gas += t3 - t2;
         self.exchanges += 1;
         self.max_continuity_residual = self.max_continuity_residual.max(stats.continuity_residual);
         let out = ExchangeReport {
@@ -548,17 +571,30 @@ impl Coupling {
         // faces' shares of particle volume (by the velocity stencils) scale
         // each face's gradient to that (at a bed's bottom and top the
         // stencils' volume differs from 1 − ε_f).
-        self.solid_u.fill(0.0);
-        self.solid_v.fill(0.0);
-        for ((su, sv), r) in self.stencils.iter().zip(&particles.radius) {
-            let volume = std::f64::consts::PI / 6.0 * (2.0 * r).powi(3) * inv_volume;
-            for &(f, w) in su {
-                self.solid_u[f] += w * volume;
-            }
-            for &(f, w) in sv {
-                self.solid_v[f] += w * volume;
-            }
-        }
+        // (The u and v faces side by side; each in particle order.)
+        let volume = |r: f64| std::f64::consts::PI / 6.0 * (2.0 * r).powi(3) * inv_volume;
+        let (stencils, radius) = (&self.stencils, &particles.radius);
+        let (solid_u, solid_v) = (&mut self.solid_u, &mut self.solid_v);
+        rayon::join(
+            || {
+                solid_u.fill(0.0);
+                for ((su, _), &r) in stencils.iter().zip(radius) {
+                    let v = volume(r);
+                    for &(f, w) in su {
+                        solid_u[f] += w * v;
+                    }
+                }
+            },
+            || {
+                solid_v.fill(0.0);
+                for ((_, sv), &r) in stencils.iter().zip(radius) {
+                    let v = volume(r);
+                    for &(f, w) in sv {
+                        solid_v[f] += w * v;
+                    }
+                }
+            },
+        );
         {
             let (eu, ev) = (self.gas.face_porosity_u(), self.gas.face_porosity_v());
             for ((grad, solid), e) in self.grad_u.iter_mut().zip(&self.solid_u).zip(eu) {
@@ -634,16 +670,28 @@ impl Coupling {
             // implicit part K_eff u as β, the rest as the source S_p.
             // The particle saw K_eff Σ w ε_f u_f / ε_p, so face f carries
             // β_f = w K_eff ε_f / (ε_p V): the exchange is exact.
-            for ((su, sv), &[b, sx, sy]) in self.stencils.iter().zip(&self.reaction) {
-                for &(f, w) in su {
-                    self.beta_u[f] += w * b * eu[f];
-                    self.src_u[f] += w * sx;
-                }
-                for &(f, w) in sv {
-                    self.beta_v[f] += w * b * ev[f];
-                    self.src_v[f] += w * sy;
-                }
-            }
+            // (The u and v faces side by side; each in particle order.)
+            let (stencils, reaction) = (&self.stencils, &self.reaction);
+            let (beta_u, src_u) = (&mut self.beta_u, &mut self.src_u);
+            let (beta_v, src_v) = (&mut self.beta_v, &mut self.src_v);
+            rayon::join(
+                || {
+                    for ((su, _), &[b, sx, _]) in stencils.iter().zip(reaction) {
+                        for &(f, w) in su {
+                            beta_u[f] += w * b * eu[f];
+                            src_u[f] += w * sx;
+                        }
+                    }
+                },
+                || {
+                    for ((_, sv), &[b, _, sy]) in stencils.iter().zip(reaction) {
+                        for &(f, w) in sv {
+                            beta_v[f] += w * b * ev[f];
+                            src_v[f] += w * sy;
+                        }
+                    }
+                },
+            );
         }
     }
 }
