@@ -4,7 +4,8 @@
 //! Runs this same binary's `bench dem` (1 and 2 threads, on the cached
 //! settled bed, three processes each, alternating: the median process is
 //! the figure), `bench coupled` (1 and 2 threads) and `bench scaling` (1
-//! thread) with `--json`, one after the other, keeps their JSON lines in
+//! thread), and `bench coupled` on the paper-scale case
+//! (examples/paper-scale.json, 2 threads) with `--json`, one after the other, keeps their JSON lines in
 //! `OUT/report.jsonl` and writes
 //! `OUT/report.md`: machine load before and after, the commit, and one row
 //! per target (DEM ≥ 10 M particle-steps/s on one thread and ≥ 1.8× that on
@@ -34,6 +35,8 @@ const DEM_PROCESSES: usize = 3;
 const PAPER_PARTICLES: f64 = 20_000.0;
 const PAPER_DURATION: f64 = 10.0;
 const PAPER_TARGET_S: f64 = 1800.0;
+/// The paper-scale case (20,000 particles, 10 s), timed on two threads.
+const PAPER_CASE: &str = "examples/paper-scale.json";
 
 /// Arguments of `spout bench report`.
 #[derive(Args)]
@@ -101,6 +104,17 @@ fn benches(args: &ReportArgs) -> Vec<Bench> {
             args: a,
         });
     }
+    // The paper-scale case itself (20,000 particles) on two threads.
+    let paper = match args.quick {
+        true => case.clone(),
+        false => PAPER_CASE.to_string(),
+    };
+    let mut a = s(&["coupled", "--json", "--threads", "2", "--case", &paper]);
+    a.extend(s(&coupled));
+    out.push(Bench {
+        label: "paper2",
+        args: a,
+    });
     let mut a = s(&["scaling", "--json", "--threads", "1"]);
     a.extend(s(&scaling));
     out.push(Bench {
@@ -281,8 +295,11 @@ pub fn table(results: &[(&str, Value)]) -> String {
         100.0 * spread,
         yes(spread <= crate::scaling::SPREAD_TARGET)
     );
-    // The paper-scale case: 20,000 particles × 10 s at the coupled case's
-    // DEM step and its 2-thread coupled rate (an estimate, not a run).
+    // The paper-scale case, 20,000 particles × 10 s: from its own 2-thread
+    // window when the report timed it, and (as before) at the coupled
+    // case's DEM step and 2-thread coupled rate; the first is the verdict.
+    let paper = get("paper2");
+    let timed = !paper.is_null();
     let dt = num(&c2, "dt_dem");
     let wall = PAPER_PARTICLES * PAPER_DURATION / dt / num(&c2, "coupled_particle_steps_per_s");
     let _ = writeln!(
@@ -290,8 +307,27 @@ pub fn table(results: &[(&str, Value)]) -> String {
         "| paper-scale case, 20,000 particles × 10 s (estimate at the coupled case's dt_dem = {:.2e} s and its 2-thread coupled rate) | {:.0} min | < 30 min | {} |",
         dt,
         wall / 60.0,
-        yes(wall < PAPER_TARGET_S)
+        if timed {
+            "–"
+        } else {
+            yes(wall < PAPER_TARGET_S)
+        }
     );
+    if timed {
+        let per_hour = num(&paper, "simulated_s_per_wall_hour");
+        let wall = PAPER_DURATION / per_hour * 3600.0;
+        let _ = writeln!(
+            t,
+            "| paper-scale case itself, {} ({} particles), 2 threads: {:.1} simulated s per wall hour over {:.3} s after a spin-up ({:.2} M particle-steps/s) | 10 s in {:.0} min | < 30 min | {} |",
+            paper.get("case").and_then(Value::as_str).unwrap_or("?"),
+            num(&paper, "particles"),
+            per_hour,
+            num(&paper, "simulated_s"),
+            num(&paper, "coupled_particle_steps_per_s") / 1e6,
+            wall / 60.0,
+            yes(wall < PAPER_TARGET_S)
+        );
+    }
     t
 }
 
@@ -381,11 +417,16 @@ mod tests {
                    "coupled_particle_steps_per_s": rate, "dem_only_particle_steps_per_s": rate / ratio,
                    "simulated_s_per_wall_hour": 10.0, "ms_per_gas_step": 1.0, "dt_dem": 1e-5})
         };
+        // The paper-scale case: 20,000 particles at dt 1e-5 s.
+        let paper = json!({"case": "paper.json", "particles": 20000, "simulated_s": 0.05,
+                           "coupled_particle_steps_per_s": rate2,
+                           "simulated_s_per_wall_hour": rate2 / 20000.0 * 1e-5 * 3600.0});
         vec![
             ("dem1", dem(r1, 1)),
             ("dem2", dem(r2, 2)),
             ("coupled1", coupled(1, rate2)),
             ("coupled2", coupled(2, rate2)),
+            ("paper2", paper),
             (
                 "scaling1",
                 json!({"ns_per_particle_step_spread": spread,
@@ -431,9 +472,14 @@ mod tests {
         let all_met = table(&results(11e6, 20e6, 0.7, 0.2, 2e7));
         assert_eq!(
             verdicts(&all_met),
-            ["yes", "yes", "–", "yes", "yes", "yes", "yes"],
+            ["yes", "yes", "–", "yes", "yes", "yes", "–", "yes"],
             "{all_met}"
         );
+        // Without the paper-scale case's own run, the estimate is the verdict.
+        let mut no_paper = results(11e6, 20e6, 0.7, 0.2, 1e7);
+        no_paper.retain(|(label, _)| *label != "paper2");
+        let t = table(&no_paper);
+        assert_eq!(verdicts(&t)[6..], ["**no**"], "{t}");
         // Two threads: 19 M at 1.73× misses (the speed-up), 17 M at 1.89× misses (the rate).
         let t = table(&results(11e6, 19e6, 0.7, 0.2, 2e7));
         assert_eq!(verdicts(&t)[1], "**no**", "{t}");
@@ -443,7 +489,7 @@ mod tests {
         let t = table(&results(11e6, 20e6, 0.5, 0.3, 1e7));
         assert_eq!(
             verdicts(&t)[3..],
-            ["**no**", "**no**", "**no**", "**no**"],
+            ["**no**", "**no**", "**no**", "–", "**no**"],
             "{t}"
         );
     }

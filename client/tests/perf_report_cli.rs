@@ -26,7 +26,10 @@ fn the_quick_report_runs_every_benchmark_and_judges_each_target() {
         .iter()
         .map(|b| b["bench"].as_str().expect("label"))
         .collect();
-    assert_eq!(labels, ["dem1", "dem2", "coupled1", "coupled2", "scaling1"]);
+    assert_eq!(
+        labels,
+        ["dem1", "dem2", "coupled1", "coupled2", "paper2", "scaling1"]
+    );
     for b in &benches {
         assert!(b["result"].is_object(), "{b}");
     }
@@ -35,8 +38,9 @@ fn the_quick_report_runs_every_benchmark_and_judges_each_target() {
     let md = std::fs::read_to_string(dir.join("report.md")).expect("report.md");
     let rows: Vec<&str> = md.lines().filter(|l| l.starts_with("| ")).collect();
     // Header plus DEM 1 and 2 threads, memory, coupled 1 and 2, scaling,
-    // paper-scale.
-    assert_eq!(rows.len(), 8, "{md}");
+    // the paper-scale estimate (no verdict once the case itself is timed)
+    // and the paper-scale case.
+    assert_eq!(rows.len(), 9, "{md}");
     // Every target row carries a verdict, and the DEM one follows its figure.
     let r1 = benches[0]["result"]["particle_steps_per_s"]
         .as_f64()
@@ -46,7 +50,17 @@ fn the_quick_report_runs_every_benchmark_and_judges_each_target() {
         dem_row.ends_with(if r1 >= 10e6 { "| yes |" } else { "| **no** |" }),
         "{dem_row}"
     );
-    for row in rows.iter().skip(1).filter(|r| !r.contains("memory")) {
+    assert!(
+        rows[7].contains("estimate") && rows[7].ends_with("| – |"),
+        "{}",
+        rows[7]
+    );
+    assert!(rows[8].contains("case itself"), "{}", rows[8]);
+    for row in rows
+        .iter()
+        .skip(1)
+        .filter(|r| !r.contains("memory") && !r.contains("estimate"))
+    {
         assert!(
             row.ends_with("| yes |") || row.ends_with("| **no** |"),
             "{row}"
