@@ -5,8 +5,8 @@
 //! settled bed, three processes each, alternating: the median process is
 //! the figure), `bench coupled` (1 and 2 threads) and `bench scaling` (1
 //! thread), and `bench coupled` on the paper-scale case
-//! (examples/paper-scale.json, 2 threads) with `--json`, one after the other, keeps their JSON lines in
-//! `OUT/report.jsonl` and writes
+//! (examples/paper-scale.json, 2 threads) with `--json`, one after the
+//! other, keeps their JSON lines in `OUT/report.jsonl` and writes
 //! `OUT/report.md`: machine load before and after, the commit, and one row
 //! per target (DEM ≥ 10 M particle-steps/s on one thread and ≥ 1.8× that on
 //! two, coupled ≥ 60% of DEM-only, cost per particle-step within 25% over
