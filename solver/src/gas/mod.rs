@@ -656,7 +656,10 @@ impl GasSolver {
         let t3 = std::time::Instant::now();
         self.timers.momentum += t1 - t0;
         self.timers.pressure += t2 - t1;
-        self.timers.turbulence += t3 - t2;
+        // A laminar gas solves no turbulence: its (empty) stage costs nothing.
+        if self.turbulence != turbulence::Turbulence::Laminar {
+            self.timers.turbulence += t3 - t2;
+        }
         self.step += 1;
         self.time += self.dt;
         let stats = self.check(refactored)?;
