@@ -185,6 +185,9 @@ pub struct Simulation {
     /// Gas steps run beside the DEM steps that follow them (see
     /// [`Simulation::step_many`]); off only to measure what that saves.
     gas_beside_dem: bool,
+    /// Gas steps that ran beside fewer DEM steps than they cover (their
+    /// `step_many` call ended before the next exchange); not checkpointed.
+    gas_steps_cut_short: u64,
 }
 
 /// What the force assembly needs of the scene: the settling contact table
@@ -294,6 +297,7 @@ impl Simulation {
         Simulation {
             external_forces,
             gas_beside_dem: true,
+            gas_steps_cut_short: 0,
             neighbours: NeighbourList::new(scene.skin.skin(0.0, scene.dt)),
             scene,
             particles,
@@ -396,6 +400,14 @@ impl Simulation {
     /// bits (the switch is there to measure the difference).
     pub fn set_gas_beside_dem(&mut self, beside: bool) {
         self.gas_beside_dem = beside;
+    }
+
+    /// Gas steps since this simulation was built (or restored) that ran
+    /// beside only some of the DEM steps they cover, because a
+    /// [`Simulation::step_many`] call ended between two exchanges (in a
+    /// run: a sample or the end off the exchange grid).
+    pub fn gas_steps_cut_short(&self) -> u64 {
+        self.gas_steps_cut_short
     }
 
     /// Steps so far that ran in one sweep ([`crate::dem::sweep`]) rather
@@ -502,7 +514,11 @@ impl Simulation {
             let span = match &self.coupling {
                 Some(c) => {
                     let substeps = u64::from(c.substeps().max(1));
-                    (substeps - self.steps % substeps).min(left)
+                    let span = (substeps - self.steps % substeps).min(left);
+                    if exchanged.is_some() && span < substeps {
+                        self.gas_steps_cut_short += 1;
+                    }
+                    span
                 }
                 None => left,
             };
@@ -529,6 +545,19 @@ impl Simulation {
             dem?;
         }
         Ok(())
+    }
+
+    /// Steps between polls of the observer's cancel flag in a run: the
+    /// first multiple of the gas's substeps from [`CANCEL_POLL_EVERY`] on
+    /// (72 for 12 substeps), so that a span of the run loop ends at an
+    /// exchange and each gas step runs beside all the DEM steps it covers.
+    fn cancel_poll_every(&self) -> u64 {
+        let substeps = self
+            .scene
+            .coupling
+            .as_ref()
+            .map_or(1, |c| u64::from(c.substeps.max(1)));
+        CANCEL_POLL_EVERY.div_ceil(substeps) * substeps
     }
 
     /// `span` DEM steps without the gas.
@@ -1098,12 +1127,15 @@ impl Simulation {
             }
         }
         let mut done = self.steps - pr.steps_before;
+        let poll_every = self.cancel_poll_every();
         while status == RunStatus::Completed && done < total_steps {
             // The steps up to the next sample, cancel poll or the end, in
-            // one call (so the gas steps run beside the DEM steps).
+            // one call (so the gas steps run beside the DEM steps; the
+            // polls fall on exchanges, so only a sample or the end between
+            // two exchanges cuts one short).
             let sample_due =
                 |steps: u64| steps as f64 * dt >= pr.next_sample as f64 * interval - 0.5 * dt;
-            let poll = CANCEL_POLL_EVERY - done % CANCEL_POLL_EVERY;
+            let poll = poll_every - self.steps % poll_every;
             let mut span = 1;
             while span < poll.min(total_steps - done) && !sample_due(self.steps + span) {
                 span += 1;
@@ -1124,7 +1156,7 @@ impl Simulation {
                     status = RunStatus::Equilibrium;
                 }
             }
-            if done.is_multiple_of(CANCEL_POLL_EVERY) && observer.cancelled() {
+            if self.steps.is_multiple_of(poll_every) && observer.cancelled() {
                 status = RunStatus::Cancelled;
             }
         }

@@ -219,13 +219,10 @@ fn jet_opens_a_spout() {
     assert!(spout - annulus >= 0.2, "spout {spout} vs annulus {annulus}");
 }
 
-/// `step_many(n)` runs each gas step beside the DEM steps that follow it
-/// (on two threads, side by side): it must give, to the bit, what `n` calls
-/// of `step` give on one thread, particles and gas alike, from a start
-/// between exchanges (the first span is short) and over several exchanges.
-#[test]
-fn gas_steps_beside_dem_steps_give_the_same_bits() {
-    let case = json!({
+/// A 400-particle binary spouted bed with k–ε and both lifts, `duration` s
+/// of run sampled every 0.01 s.
+fn small_spouted_bed(duration: f64) -> Value {
+    json!({
         "name": "small spouted bed",
         "bed": {"width": 0.03, "height": 0.12, "depth": 0.006,
                 "inlet": {"kind": "jet", "width": 0.006, "ramp": 0.01}},
@@ -234,8 +231,17 @@ fn gas_steps_beside_dem_steps_give_the_same_bits() {
         "initial": "segregated",
         "physics": {"gas": true, "turbulence": "k-epsilon", "saffman": true, "magnus": true},
         "gas": {"u_over_umf": 1.5},
-        "run": {"duration": 0.05, "sample_interval": 0.01, "seed": 3}
-    });
+        "run": {"duration": duration, "sample_interval": 0.01, "seed": 3}
+    })
+}
+
+/// `step_many(n)` runs each gas step beside the DEM steps that follow it
+/// (on two threads, side by side): it must give, to the bit, what `n` calls
+/// of `step` give on one thread, particles and gas alike, from a start
+/// between exchanges (the first span is short) and over several exchanges.
+#[test]
+fn gas_steps_beside_dem_steps_give_the_same_bits() {
+    let case = small_spouted_bed(0.05);
     let (one, two) = common::pools();
     let settled = |pool: &rayon::ThreadPool| {
         let mut sim = Simulation::new(common::scene(case.clone()));
@@ -282,4 +288,39 @@ fn gas_steps_beside_dem_steps_give_the_same_bits() {
     assert!(ga.0 >= 6, "{} exchanges", ga.0);
     assert_eq!(ga.0, gb.0, "exchanges");
     assert!(ga == gb, "the gas fields differ");
+}
+
+/// A run's spans end on the exchange grid except at a sample or the end
+/// (its cancel polls fall on exchanges): at most one gas step per sample
+/// runs beside only some of the DEM steps it covers, where polls every 64
+/// steps cut one exchange in five or six. The counter does count a
+/// `step_many` that ends between two exchanges.
+#[test]
+fn a_run_keeps_each_gas_step_beside_all_its_dem_steps() {
+    let (duration, interval) = (0.02, 0.01);
+    let scene = common::scene(small_spouted_bed(duration));
+    let substeps = u64::from(scene.coupling.as_ref().expect("gas").substeps);
+    let mut sim = Simulation::new(scene);
+    sim.run(&mut NoObserver).expect("runs");
+    let exchanges = sim.coupling().expect("coupled").exchanges();
+    assert!(
+        exchanges * substeps > 20 * 64,
+        "{exchanges} exchanges: many cancel polls"
+    );
+    let samples_and_end = (duration / interval).round() as u64 + 1;
+    let cut = sim.gas_steps_cut_short();
+    assert!(
+        cut <= samples_and_end,
+        "{cut} gas steps cut short in a run of {exchanges}"
+    );
+    let before = cut;
+    let steps = sim.steps();
+    sim.step_many(substeps - steps % substeps)
+        .expect("up to the next exchange");
+    sim.step_many(1).expect("one more step");
+    assert_eq!(
+        sim.gas_steps_cut_short(),
+        before + 1,
+        "a span of one step is short"
+    );
 }
