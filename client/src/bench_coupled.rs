@@ -76,6 +76,14 @@ struct CoupledBench {
     /// solves that fell back to sparse LU, over the timed steps.
     transport_iterations_per_solve: f64,
     transport_direct_fallbacks: u64,
+    /// Heap allocations per DEM step during the timed coupled steps.
+    allocations_per_step: f64,
+    /// Heap allocations per neighbour rebuild in the DEM-only steps (the
+    /// only ones they make), and per gas step the coupled steps made
+    /// beyond their rebuilds' (the gas and the exchange; may be slightly
+    /// negative when rebuilds differ in what they allocate).
+    allocations_per_build: f64,
+    allocations_per_gas_step: f64,
     /// Per round of `--compare-gas-beside`, wall time with the gas steps
     /// beside the DEM steps over that with them before (median below).
     beside_over_before_rounds: Vec<f64>,
@@ -118,9 +126,11 @@ pub fn run(args: CoupledArgs) -> Result<()> {
         let gas_steps0 = sim.coupling().map_or(0, |c| c.gas().steps());
         let builds0 = sim.neighbours().builds;
         let cpu0 = crate::bench::process_cpu_seconds();
+        let allocs0 = crate::alloc::allocations();
         let started = Instant::now();
         sim.step_many(steps).context("coupled step")?;
         let wall = started.elapsed().as_secs_f64();
+        let allocations = (crate::alloc::allocations() - allocs0) as f64;
         let cpu = crate::bench::process_cpu_seconds() - cpu0;
         let (dem1, cpl1) = (sim.timers(), sim.coupling_timers());
         let gas1 = sim.coupling().map(|c| c.gas().timers()).unwrap_or_default();
@@ -152,11 +162,16 @@ pub fn run(args: CoupledArgs) -> Result<()> {
         let mut dem_scene = scene.clone();
         dem_scene.coupling = None;
         let mut dem = Simulation::with_particles(dem_scene, sim.particles().clone());
+        let dem_builds0 = dem.neighbours().builds;
+        let dem_allocs0 = crate::alloc::allocations();
         let dem_started = Instant::now();
         for _ in 0..steps {
             dem.step().context("DEM-only step")?;
         }
         let dem_wall = dem_started.elapsed().as_secs_f64();
+        let dem_allocations = (crate::alloc::allocations() - dem_allocs0) as f64;
+        let allocations_per_build =
+            dem_allocations / (dem.neighbours().builds - dem_builds0).max(1) as f64;
 
         let n = sim.particles().len();
         let ps = (n as u64 * steps) as f64;
@@ -201,6 +216,11 @@ pub fn run(args: CoupledArgs) -> Result<()> {
             transport_iterations_per_solve: (solves1.iterations - solves0.iterations) as f64
                 / transport_solves as f64,
             transport_direct_fallbacks: solves1.direct_fallbacks - solves0.direct_fallbacks,
+            allocations_per_step: allocations / steps as f64,
+            allocations_per_build,
+            allocations_per_gas_step: (allocations
+                - allocations_per_build * neighbour_builds as f64)
+                / gas_steps.max(1) as f64,
             beside_over_before: (!beside_over_before.is_empty())
                 .then(|| crate::scaling::median(&beside_over_before)),
             beside_over_before_rounds: beside_over_before,
@@ -238,7 +258,9 @@ pub fn run(args: CoupledArgs) -> Result<()> {
         );
         println!(
             "  {} gas steps, {:.2} ms each; {:.1} BiCGSTAB iterations per transport solve, {} LU fallbacks; \
-             {} neighbour rebuilds (one per {:.1} DEM steps, {:.1}% of the wall time)",
+             {} neighbour rebuilds (one per {:.1} DEM steps, {:.1}% of the wall time); \
+             {:.2} heap allocations per DEM step ({:.0} per rebuild, DEM only; {:.1} per gas \
+             step beyond the rebuilds')",
             report.gas_steps,
             report.ms_per_gas_step,
             report.transport_iterations_per_solve,
@@ -246,6 +268,9 @@ pub fn run(args: CoupledArgs) -> Result<()> {
             report.neighbour_builds,
             report.steps_per_build,
             100.0 * report.share_neighbours,
+            report.allocations_per_step,
+            report.allocations_per_build,
+            report.allocations_per_gas_step,
         );
         if let Some(ratio) = report.beside_over_before {
             println!(
