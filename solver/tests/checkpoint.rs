@@ -50,10 +50,13 @@ impl Observer for TakeAt {
     }
 }
 
-/// Cancels the run (as Ctrl-C would) once a sample at or after `at` is seen.
+/// Cancels the run (as Ctrl-C would) at the second cancel poll after a
+/// sample at or after `at`: the first may fall on the sample's own step
+/// (the polls follow the exchange grid), the second is between samples.
 struct CancelAt {
     at: f64,
     raised: bool,
+    polls_since: u32,
 }
 
 impl Observer for CancelAt {
@@ -62,7 +65,10 @@ impl Observer for CancelAt {
         Control::Continue
     }
     fn cancelled(&mut self) -> bool {
-        self.raised
+        if self.raised {
+            self.polls_since += 1;
+        }
+        self.polls_since >= 2
     }
 }
 
@@ -228,6 +234,7 @@ fn a_resumed_run_is_the_run_that_never_stopped() {
         .run(&mut CancelAt {
             at: 0.4 * DURATION,
             raised: false,
+            polls_since: 0,
         })
         .expect("runs");
     assert_eq!(r_first.status, spout_solver::result::RunStatus::Cancelled);
