@@ -53,7 +53,7 @@ enum Command {
         /// Solver threads (default: all cores).
         #[arg(long)]
         threads: Option<usize>,
-        /// No progress bar.
+        /// No progress bar (nor the progress lines a run without a terminal prints instead).
         #[arg(long)]
         quiet: bool,
     },
@@ -397,20 +397,83 @@ fn cost_probe(scene: spout_solver::Scene, steps: u64) -> Result<String> {
     Ok(out)
 }
 
-/// Progress bar on stderr, driven by the run's samples.
+/// Progress bar on stderr, driven by the run's samples; without a terminal
+/// (a run logged to a file, where the bar draws nothing) plain progress
+/// lines instead.
 struct ProgressObserver {
     bar: ProgressBar,
+    lines: Option<ProgressLines>,
+}
+
+/// Plain progress lines: one at each tenth of the run and at least one a
+/// minute, each with the rate since settling and the time left at it.
+struct ProgressLines {
+    /// `run.duration`, s.
+    duration: f64,
+    next_tenth: u32,
+    last: std::time::Instant,
+    /// When settling ended (the rate counts from there).
+    run_started: std::time::Instant,
+}
+
+/// Wall time between two progress lines at most.
+const PROGRESS_LINE_EVERY: std::time::Duration = std::time::Duration::from_secs(60);
+
+impl ProgressLines {
+    fn line(&mut self, s: &Sample) -> Option<String> {
+        let tenth = (s.fraction * 10.0).floor().clamp(0.0, 10.0) as u32;
+        if tenth < self.next_tenth && self.last.elapsed() < PROGRESS_LINE_EVERY {
+            return None;
+        }
+        self.next_tenth = tenth + 1;
+        self.last = std::time::Instant::now();
+        let wall = self.run_started.elapsed().as_secs_f64();
+        let per_hour = if wall > 0.0 { s.t / wall * 3600.0 } else { 0.0 };
+        let left = if s.t > 0.0 {
+            format!(
+                ", about {:.1} min to go",
+                (self.duration - s.t).max(0.0) / s.t * wall / 60.0
+            )
+        } else {
+            String::new()
+        };
+        let mixing = s
+            .mixing_index
+            .map_or(String::new(), |m| format!(", M = {m:.3}"));
+        let dp = s
+            .pressure_drop
+            .map_or(String::new(), |p| format!(", bed pressure drop {p:.0} Pa"));
+        Some(format!(
+            "progress: t = {:.3} of {:.3} s ({:.0}%), {:.1} min since settling, {:.1} simulated s \
+             per wall hour{left}; bed height {:.4} m{mixing}{dp}",
+            s.t,
+            self.duration,
+            100.0 * s.fraction,
+            wall / 60.0,
+            per_hour,
+            s.bed_height
+        ))
+    }
 }
 
 impl Observer for ProgressObserver {
     fn settled(&mut self, report: &SettleReport) {
-        self.bar.set_message(format!(
+        let message = format!(
             "settled in {:.3} s sim ({:.1} s wall), bed {:.4} m",
             report.time, report.wall_s, report.bed_height
-        ));
+        );
+        if let Some(lines) = &mut self.lines {
+            lines.run_started = std::time::Instant::now();
+            lines.last = lines.run_started;
+            eprintln!("progress: {message}");
+        }
+        self.bar.set_message(message);
     }
 
     fn sample(&mut self, _sim: &Simulation, s: &Sample) -> Control {
+        if let Some(line) = self.lines.as_mut().and_then(|l| l.line(s)) {
+            eprintln!("{line}");
+        }
         self.bar.set_position((s.fraction * 1000.0).round() as u64);
         let mixing = s
             .mixing_index
@@ -452,7 +515,17 @@ fn run(path: &Path, out: &Path, threads: Option<usize>, quiet: bool) -> Result<(
         scene.particle_count()
     ));
     bar.enable_steady_tick(std::time::Duration::from_millis(200));
-    let mut observer = ProgressObserver { bar: bar.clone() };
+    use std::io::IsTerminal;
+    let lines = (!quiet && !std::io::stderr().is_terminal()).then(|| ProgressLines {
+        duration: scene.duration,
+        next_tenth: 0,
+        last: std::time::Instant::now(),
+        run_started: std::time::Instant::now(),
+    });
+    let mut observer = ProgressObserver {
+        bar: bar.clone(),
+        lines,
+    };
     let pool = pool(threads)?;
     let (result, state) = pool.install(|| {
         let mut sim = Simulation::new(scene);

@@ -1,0 +1,119 @@
+//! `spout run` end to end through the binary on a tiny bed: the result files,
+//! and the plain progress lines a run logged to a file gets instead of the
+//! bar (stderr is a pipe here, not a terminal).
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+use serde_json::{Value, json};
+
+fn temp_dir(tag: &str) -> PathBuf {
+    let nanos = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map(|d| d.subsec_nanos())
+        .unwrap_or(0);
+    let dir = std::env::temp_dir().join(format!("spout-run-{tag}-{}-{nanos}", std::process::id()));
+    std::fs::create_dir_all(&dir).expect("temp dir");
+    dir
+}
+
+fn spout(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_spout"))
+        .args(args)
+        .output()
+        .expect("spout runs")
+}
+
+/// A DEM-only binary bed of 60 particles, 0.02 s sampled every 0.001 s.
+fn write_case(dir: &Path) -> String {
+    let case = json!({
+        "name": "tiny",
+        "bed": {"width": 0.03, "height": 0.1, "depth": 0.008},
+        "species": [
+            {"name": "flotsam", "diameter": 0.002, "density": 1000.0, "count": 30},
+            {"name": "jetsam", "diameter": 0.002, "density": 2000.0, "count": 30}
+        ],
+        "physics": {"gas": false},
+        "mixing": {"cells": [2, 3], "min_particles": 5},
+        "run": {"duration": 0.02, "sample_interval": 0.001}
+    });
+    let path = dir.join("case.json");
+    std::fs::write(&path, case.to_string()).expect("case written");
+    path.display().to_string()
+}
+
+/// The fraction done in a progress line, %.
+fn percent(line: &str) -> f64 {
+    let open = line.find('(').unwrap_or_else(|| panic!("{line}"));
+    let close = line[open..].find("%)").unwrap_or_else(|| panic!("{line}")) + open;
+    line[open + 1..close]
+        .parse()
+        .unwrap_or_else(|e| panic!("{line}: {e}"))
+}
+
+#[test]
+fn a_run_without_a_terminal_logs_its_progress_by_tenths() {
+    let dir = temp_dir("lines");
+    let case = write_case(&dir);
+    let out = dir.join("out");
+    let run = spout(&[
+        "run",
+        &case,
+        "--out",
+        &out.display().to_string(),
+        "--threads",
+        "1",
+    ]);
+    let stderr = String::from_utf8_lossy(&run.stderr);
+    assert!(run.status.success(), "{stderr}");
+
+    let result: Value = serde_json::from_str(
+        &std::fs::read_to_string(out.join("result.json")).expect("result.json"),
+    )
+    .expect("result.json parses");
+    let simulated = result["simulated_time"].as_f64().expect("simulated_time");
+    // Whole DEM steps: within one step (microseconds) of the duration.
+    assert!((simulated - 0.02).abs() < 2e-5, "{simulated}");
+    for file in [
+        "particles_final.csv",
+        "particles_final.vtk",
+        "bed_height.csv",
+        "bed_height.svg",
+    ] {
+        assert!(out.join(file).is_file(), "{file} missing");
+    }
+
+    assert!(
+        stderr
+            .lines()
+            .any(|l| l.starts_with("progress: settled in")),
+        "no settling line:\n{stderr}"
+    );
+    let lines: Vec<&str> = stderr
+        .lines()
+        .filter(|l| l.starts_with("progress: t = "))
+        .collect();
+    // One line at the first sample in each tenth of the run, 0% to 100%
+    // (the run is far shorter than the minute that would add lines).
+    assert_eq!(lines.len(), 11, "{stderr}");
+    let done: Vec<f64> = lines.iter().map(|l| percent(l)).collect();
+    for (k, p) in done.iter().enumerate() {
+        let tenth = (p / 10.0 + 1e-9).floor() as usize;
+        assert_eq!(tenth, k, "line {k} at {p}%:\n{stderr}");
+    }
+    assert!(
+        lines[1..]
+            .iter()
+            .all(|l| l.contains("simulated s per wall hour")
+                && l.contains("min to go")
+                && l.contains("M = "))
+    );
+    assert!(stderr.contains("done: 0.020 s simulated"), "{stderr}");
+
+    // --quiet: neither bar nor lines.
+    let quiet = spout(&["run", &case, "--out", &out.display().to_string(), "--quiet"]);
+    let stderr = String::from_utf8_lossy(&quiet.stderr);
+    assert!(quiet.status.success(), "{stderr}");
+    assert!(!stderr.contains("progress:"), "{stderr}");
+    let _ = std::fs::remove_dir_all(&dir);
+}
