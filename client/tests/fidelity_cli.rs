@@ -2,38 +2,13 @@
 //! bed of examples/fidelity-quick.json, one seed, a few settings; checks the
 //! CSV columns, one row per setting, the Pareto flags and the chart.
 
+mod common;
+
+use common::{num, read_csv};
+
 use std::collections::HashMap;
 use std::path::Path;
 use std::process::Command;
-
-fn read_csv(path: &Path) -> (Vec<String>, Vec<HashMap<String, String>>) {
-    let text = std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
-    let mut lines = text.lines();
-    let header: Vec<String> = lines
-        .next()
-        .expect("header")
-        .split(',')
-        .map(String::from)
-        .collect();
-    let rows = lines
-        .map(|l| {
-            let cells: Vec<&str> = l.split(',').collect();
-            assert_eq!(cells.len(), header.len(), "{l}");
-            header
-                .iter()
-                .cloned()
-                .zip(cells.iter().map(|c| c.to_string()))
-                .collect()
-        })
-        .collect();
-    (header, rows)
-}
-
-fn num(row: &HashMap<String, String>, col: &str) -> f64 {
-    row[col]
-        .parse()
-        .unwrap_or_else(|_| panic!("{col} = {:?} is not a number", row[col]))
-}
 
 #[test]
 fn the_quick_fidelity_study_writes_one_row_per_setting_and_a_true_pareto_front() {

@@ -1,20 +1,14 @@
 //! The `spout` binary's server commands against an in-process spout-server
 //! on 127.0.0.1:0 with a temp database.
 
-use std::path::{Path, PathBuf};
+mod common;
+
+use common::{temp_dir, text};
+
+use std::path::Path;
 use std::process::{Command, Output};
 
 use serde_json::{Value, json};
-
-fn temp_dir(tag: &str) -> PathBuf {
-    let nanos = std::time::SystemTime::now()
-        .duration_since(std::time::UNIX_EPOCH)
-        .map(|d| d.subsec_nanos())
-        .unwrap_or(0);
-    let dir = std::env::temp_dir().join(format!("spout-cli-{tag}-{}-{nanos}", std::process::id()));
-    std::fs::create_dir_all(&dir).expect("temp dir");
-    dir
-}
 
 async fn spout(server: &str, args: &[&str]) -> Output {
     let server = server.to_string();
@@ -28,10 +22,6 @@ async fn spout(server: &str, args: &[&str]) -> Output {
     })
     .await
     .expect("join")
-}
-
-fn text(bytes: &[u8]) -> String {
-    String::from_utf8_lossy(bytes).to_string()
 }
 
 fn write_case(dir: &Path, name: &str, case: &Value) -> String {

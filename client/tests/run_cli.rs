@@ -2,27 +2,13 @@
 //! and the plain progress lines a run logged to a file gets instead of the
 //! bar (stderr is a pipe here, not a terminal).
 
-use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
+mod common;
+
+use common::{spout, temp_dir};
+
+use std::path::Path;
 
 use serde_json::{Value, json};
-
-fn temp_dir(tag: &str) -> PathBuf {
-    let nanos = std::time::SystemTime::now()
-        .duration_since(std::time::UNIX_EPOCH)
-        .map(|d| d.subsec_nanos())
-        .unwrap_or(0);
-    let dir = std::env::temp_dir().join(format!("spout-run-{tag}-{}-{nanos}", std::process::id()));
-    std::fs::create_dir_all(&dir).expect("temp dir");
-    dir
-}
-
-fn spout(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_spout"))
-        .args(args)
-        .output()
-        .expect("spout runs")
-}
 
 /// A DEM-only binary bed of 60 particles, 0.02 s sampled every 0.001 s.
 fn write_case(dir: &Path) -> String {

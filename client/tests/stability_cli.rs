@@ -2,38 +2,11 @@
 //! of the stability maps (the fast points), checked against the guards and
 //! case validation. See docs/stability.md.
 
-use std::collections::HashMap;
+mod common;
+
+use common::{num, read_csv};
+
 use std::process::Command;
-
-/// Rows of a map CSV as column → value maps (`#` lines are comments).
-fn read_csv(path: &std::path::Path) -> Vec<HashMap<String, String>> {
-    let text = std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
-    let mut lines = text.lines().filter(|l| !l.starts_with('#'));
-    let header: Vec<String> = lines
-        .next()
-        .expect("header")
-        .split(',')
-        .map(String::from)
-        .collect();
-    lines
-        .map(|l| {
-            // The last column (reason) may hold commas: split at most header.len() - 1 times.
-            let cells: Vec<&str> = l.splitn(header.len(), ',').collect();
-            assert_eq!(cells.len(), header.len(), "{l}");
-            header
-                .iter()
-                .cloned()
-                .zip(cells.iter().map(|c| c.to_string()))
-                .collect()
-        })
-        .collect()
-}
-
-fn num(row: &HashMap<String, String>, col: &str) -> f64 {
-    row[col]
-        .parse()
-        .unwrap_or_else(|_| panic!("{col} = {:?} is not a number", row[col]))
-}
 
 #[test]
 fn the_quick_stability_map_has_no_silent_failure_where_a_user_can_go() {
@@ -62,7 +35,7 @@ fn the_quick_stability_map_has_no_silent_failure_where_a_user_can_go() {
 
     // DEM: every point that is not stable has dt > t_c/5, so case validation
     // rejects it; no point validation accepts fails, silently or otherwise.
-    let dem = read_csv(&dir.join("dem.csv"));
+    let dem = read_csv(&dir.join("dem.csv")).1;
     assert!(dem.len() >= 10, "{} DEM points", dem.len());
     for p in &dem {
         let accepted = p["validation_accepts"] == "true";
@@ -90,7 +63,7 @@ fn the_quick_stability_map_has_no_silent_failure_where_a_user_can_go() {
     // laminar model at a resolved, slow jet (at spouting speeds it fails
     // whatever the step, see docs/stability.md).
     for model in ["k_epsilon", "laminar"] {
-        let gas = read_csv(&dir.join(format!("gas_{model}.csv")));
+        let gas = read_csv(&dir.join(format!("gas_{model}.csv"))).1;
         assert!(gas.len() >= 4, "{model}: {} points", gas.len());
         for p in &gas {
             let in_scope = match model {
@@ -110,7 +83,7 @@ fn the_quick_stability_map_has_no_silent_failure_where_a_user_can_go() {
     // Porosity cells: a fluidized bed at 2 u_mf carries its buoyant weight
     // (within 10%) at every cell size validation accepts, down to its limit
     // of 1.5 d; the gas conserves mass there.
-    let porosity = read_csv(&dir.join("porosity.csv"));
+    let porosity = read_csv(&dir.join("porosity.csv")).1;
     assert!(porosity.len() >= 2, "{} porosity points", porosity.len());
     for p in &porosity {
         let accepted = p["validation_accepts"] == "true";

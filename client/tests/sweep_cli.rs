@@ -1,28 +1,14 @@
 //! `spout sweep` and `spout compare-beds` end to end through the binary, on
 //! tiny beds (tens of particles, 0.02 s) so the whole file runs in seconds.
 
-use std::path::{Path, PathBuf};
+mod common;
+
+use common::{read, spout, temp_dir, text};
+
+use std::path::Path;
 use std::process::{Command, Output};
 
 use serde_json::{Value, json};
-
-fn temp_dir(tag: &str) -> PathBuf {
-    let nanos = std::time::SystemTime::now()
-        .duration_since(std::time::UNIX_EPOCH)
-        .map(|d| d.subsec_nanos())
-        .unwrap_or(0);
-    let dir =
-        std::env::temp_dir().join(format!("spout-sweep-{tag}-{}-{nanos}", std::process::id()));
-    std::fs::create_dir_all(&dir).expect("temp dir");
-    dir
-}
-
-fn spout(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_spout"))
-        .args(args)
-        .output()
-        .expect("spout runs")
-}
 
 /// `spout sweep SWEEP --out OUT --server URL` on a blocking thread, so a
 /// server in this test's runtime keeps answering it.
@@ -52,14 +38,6 @@ async fn get_json(http: &reqwest::Client, url: String) -> Value {
         .json()
         .await
         .unwrap_or_else(|e| panic!("JSON of {url}: {e}"))
-}
-
-fn text(bytes: &[u8]) -> String {
-    String::from_utf8_lossy(bytes).to_string()
-}
-
-fn read(path: &Path) -> String {
-    std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()))
 }
 
 /// A DEM-only binary bed of 60 particles, 0.02 s.

@@ -2,53 +2,15 @@
 //! averages with a known peak, half-width and convergence, and a tiny run
 //! that is checkpointed, refused without `--resume`, then extended.
 
-use std::collections::HashMap;
-use std::path::{Path, PathBuf};
-use std::process::Command;
+mod common;
+
+use common::{num, read_csv, spout, temp_dir};
+
+use std::path::Path;
 
 use serde_json::json;
 
 const HEIGHTS: [f64; 6] = [0.15, 0.30, 0.45, 0.60, 0.75, 0.80];
-
-fn tmp(name: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("spout-yue-{name}-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).expect("temp dir");
-    dir
-}
-
-fn spout(args: &[&str]) -> std::process::Output {
-    Command::new(env!("CARGO_BIN_EXE_spout"))
-        .args(args)
-        .output()
-        .expect("spout runs")
-}
-
-fn read_summary(path: &Path) -> Vec<HashMap<String, String>> {
-    let text = std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
-    let mut lines = text.lines();
-    let header: Vec<String> = lines
-        .next()
-        .expect("header")
-        .split(',')
-        .map(String::from)
-        .collect();
-    lines
-        .map(|l| {
-            header
-                .iter()
-                .cloned()
-                .zip(l.split(',').map(String::from))
-                .collect()
-        })
-        .collect()
-}
-
-fn num(row: &HashMap<String, String>, col: &str) -> f64 {
-    row[col]
-        .parse()
-        .unwrap_or_else(|_| panic!("{col} = {:?} is not a number", row[col]))
-}
 
 fn gauss(x: f64, peak: f64, sigma: f64) -> f64 {
     peak * (-0.5 * (x / sigma).powi(2)).exp()
@@ -62,7 +24,7 @@ fn gauss(x: f64, peak: f64, sigma: f64) -> f64 {
 /// differ by 2·0.2/2.2 = 18 % and the check must fail.
 #[test]
 fn the_comparison_recovers_a_known_peak_half_width_and_convergence() {
-    let dir = tmp("compare");
+    let dir = temp_dir("compare");
     let reference = dir.join("reference");
     std::fs::create_dir_all(&reference).expect("dir");
     for h in HEIGHTS {
@@ -121,7 +83,7 @@ fn the_comparison_recovers_a_known_peak_half_width_and_convergence() {
         out.to_str().expect("utf-8"),
     ]);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    let rows = read_summary(&out.join("summary.csv"));
+    let rows = read_csv(&out.join("summary.csv")).1;
     assert_eq!(rows.len(), 6);
     let peak_sim = (0..nx).map(speed_at).fold(0.0, f64::max);
     let hwhm = |sigma: f64| sigma * (2.0 * 2f64.ln()).sqrt();
@@ -160,7 +122,7 @@ fn the_comparison_recovers_a_known_peak_half_width_and_convergence() {
         );
         assert!(num(row, "rms_m_per_s") > 0.01);
     }
-    let wall = read_summary(&out.join("summary_wall_layer.csv"));
+    let wall = read_csv(&out.join("summary_wall_layer.csv")).1;
     assert_eq!(wall.len(), 6);
     for (row, depth) in wall.iter().zip(&rows) {
         assert!(
@@ -212,7 +174,7 @@ fn the_comparison_recovers_a_known_peak_half_width_and_convergence() {
         &format!("slower={}", slower.display()),
     ]);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    let rows = read_summary(&variants.join("variants.csv"));
+    let rows = read_csv(&variants.join("variants.csv")).1;
     assert_eq!(rows.len(), 12);
     for row in &rows {
         let expected = if row["variant"] == "base" { 1.0 } else { 0.75 } * peak_sim;
@@ -245,7 +207,7 @@ fn the_comparison_recovers_a_known_peak_half_width_and_convergence() {
 /// comparison runs on its result with the real reference data.
 #[test]
 fn a_tiny_run_checkpoints_refuses_to_clobber_and_resumes() {
-    let dir = tmp("run");
+    let dir = temp_dir("run");
     let case = json!({
         "name": "tiny yue",
         "bed": {"width": 0.03, "height": 0.2, "depth": 0.008,
