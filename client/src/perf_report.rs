@@ -11,8 +11,11 @@
 //! per target (DEM ≥ 10 M particle-steps/s on one thread and ≥ 1.8× that on
 //! two, coupled ≥ 60% of DEM-only, cost per particle-step within 25% over
 //! the sizes, the paper-scale case under 30 minutes), each marked met or
-//! not. The prose of docs/performance.md (what the figures mean, what was
-//! tried) stays written by hand.
+//! not. The paper-scale verdict is extrapolated from a 0.05 s window of
+//! the case unless `--paper-scale-run` runs the case whole (about half an
+//! hour on 2 cores): then its wall time is the verdict. The prose of
+//! docs/performance.md (what the figures mean, what was tried) stays
+//! written by hand.
 
 use std::fmt::Write as _;
 use std::path::PathBuf;
@@ -52,6 +55,12 @@ pub struct ReportArgs {
     /// examples/fidelity-quick.json with --quick).
     #[arg(long)]
     pub case: Option<PathBuf>,
+    /// Also run the paper-scale case whole (`spout run
+    /// examples/paper-scale.json --threads 2`, its progress lines on
+    /// stderr; the coupled case with --quick) and judge the target from
+    /// its wall time rather than from the window.
+    #[arg(long)]
+    pub paper_scale_run: bool,
 }
 
 /// One benchmark: a label and its `spout bench …` arguments.
@@ -60,10 +69,10 @@ struct Bench {
     args: Vec<String>,
 }
 
-fn benches(args: &ReportArgs) -> Vec<Bench> {
-    let s = |v: &[&str]| v.iter().map(|x| x.to_string()).collect::<Vec<_>>();
-    let case = args
-        .case
+/// The coupled case of the report (examples/spouted-bed.json, or
+/// examples/fidelity-quick.json with --quick, or --case).
+fn coupled_case(args: &ReportArgs) -> String {
+    args.case
         .clone()
         .unwrap_or_else(|| {
             PathBuf::from(if args.quick {
@@ -73,7 +82,20 @@ fn benches(args: &ReportArgs) -> Vec<Bench> {
             })
         })
         .display()
-        .to_string();
+        .to_string()
+}
+
+/// The paper-scale case (the coupled case with --quick).
+fn paper_case(args: &ReportArgs) -> String {
+    match args.quick {
+        true => coupled_case(args),
+        false => PAPER_CASE.to_string(),
+    }
+}
+
+fn benches(args: &ReportArgs) -> Vec<Bench> {
+    let s = |v: &[&str]| v.iter().map(|x| x.to_string()).collect::<Vec<_>>();
+    let case = coupled_case(args);
     let (dem, coupled, scaling): (Vec<&str>, Vec<&str>, Vec<&str>) = if args.quick {
         (
             vec!["--particles", "1000", "--steps", "20"],
@@ -105,10 +127,7 @@ fn benches(args: &ReportArgs) -> Vec<Bench> {
         });
     }
     // The paper-scale case itself (20,000 particles) on two threads.
-    let paper = match args.quick {
-        true => case.clone(),
-        false => PAPER_CASE.to_string(),
-    };
+    let paper = paper_case(args);
     let mut a = s(&["coupled", "--json", "--threads", "2", "--case", &paper]);
     a.extend(s(&coupled));
     out.push(Bench {
@@ -147,6 +166,44 @@ fn run_bench(bench: &Bench) -> Result<Value> {
         .find(|l| l.trim_start().starts_with('{'))
         .with_context(|| format!("spout bench {} printed no JSON", bench.args.join(" ")))?;
     serde_json::from_str(line).with_context(|| format!("parsing {line}"))
+}
+
+/// Runs the paper-scale case whole with this binary's `spout run` on two
+/// threads (its result files in a temp folder, removed after) and returns
+/// the wall time of the whole process (settling included), s, with the
+/// answer from its result.json.
+fn run_paper_case(case: &str) -> Result<Value> {
+    let exe = std::env::current_exe().context("locating the spout binary")?;
+    let out = std::env::temp_dir().join(format!("spout-report-paper-run-{}", std::process::id()));
+    eprintln!("bench report: spout run {case} --threads 2 (the whole case)");
+    let started = std::time::Instant::now();
+    let status = Command::new(exe)
+        .args(["run", case, "--threads", "2", "--out"])
+        .arg(&out)
+        .stdout(std::process::Stdio::null())
+        .status()
+        .with_context(|| format!("running spout run {case}"))?;
+    let wall_s = started.elapsed().as_secs_f64();
+    if !status.success() {
+        bail!("spout run {case} failed ({status})");
+    }
+    let path = out.join("result.json");
+    let text =
+        std::fs::read_to_string(&path).with_context(|| format!("reading {}", path.display()))?;
+    let result: Value =
+        serde_json::from_str(&text).with_context(|| format!("parsing {}", path.display()))?;
+    let _ = std::fs::remove_dir_all(&out);
+    let mixing = &result["mixing"];
+    Ok(serde_json::json!({
+        "case": case,
+        "threads": 2,
+        "particles": result["particles"],
+        "simulated_s": result["simulated_time"],
+        "wall_s": wall_s,
+        "particle_steps_per_s": result["timing"]["particle_steps_per_s"],
+        "equilibrium_mixing_index": mixing["equilibrium"],
+        "decay_rate": mixing["decay_rate"],
+    }))
 }
 
 /// The run of median rate (`particle_steps_per_s`; the lower middle one
@@ -295,10 +352,12 @@ pub fn table(results: &[(&str, Value)]) -> String {
         100.0 * spread,
         yes(spread <= crate::scaling::SPREAD_TARGET)
     );
-    // The paper-scale case, 20,000 particles × 10 s: from its own 2-thread
-    // window when the report timed it, and (as before) at the coupled
-    // case's DEM step and 2-thread coupled rate; the first is the verdict.
+    // The paper-scale case, 20,000 particles × 10 s: run whole if the
+    // report ran it, from its own 2-thread window when the report timed
+    // it, and (as before) at the coupled case's DEM step and 2-thread
+    // coupled rate; the first there is is the verdict.
     let paper = get("paper2");
+    let whole = get("paper_run");
     let timed = !paper.is_null();
     let dt = num(&c2, "dt_dem");
     let wall = PAPER_PARTICLES * PAPER_DURATION / dt / num(&c2, "coupled_particle_steps_per_s");
@@ -318,14 +377,44 @@ pub fn table(results: &[(&str, Value)]) -> String {
         let wall = PAPER_DURATION / per_hour * 3600.0;
         let _ = writeln!(
             t,
-            "| paper-scale case itself, {} ({} particles), 2 threads: {:.1} simulated s per wall hour over {:.3} s after a spin-up ({:.2} M particle-steps/s) | 10 s in {:.0} min | < 30 min | {} |",
+            "| paper-scale case itself, {} ({} particles), 2 threads: {:.1} simulated s per wall hour over {:.3} s after a spin-up ({:.2} M particle-steps/s), extrapolated | 10 s in {:.0} min | < 30 min | {} |",
             paper.get("case").and_then(Value::as_str).unwrap_or("?"),
             num(&paper, "particles"),
             per_hour,
             num(&paper, "simulated_s"),
             num(&paper, "coupled_particle_steps_per_s") / 1e6,
             wall / 60.0,
-            yes(wall < PAPER_TARGET_S)
+            if whole.is_null() {
+                yes(wall < PAPER_TARGET_S)
+            } else {
+                "–"
+            }
+        );
+    }
+    if !whole.is_null() {
+        let wall = num(&whole, "wall_s");
+        let simulated = num(&whole, "simulated_s");
+        // A shorter case (--quick) is judged at its wall time per simulated
+        // second; the paper-scale case itself simulates the 10 s.
+        let wall_10s = wall * PAPER_DURATION / simulated;
+        let (me, decay) = (
+            num(&whole, "equilibrium_mixing_index"),
+            num(&whole, "decay_rate"),
+        );
+        let answer = match me.is_finite() && decay.is_finite() {
+            true => format!("Me = {me:.3}, λ = {decay:.2} 1/s"),
+            false => "M(t) not fitted".to_string(),
+        };
+        let _ = writeln!(
+            t,
+            "| paper-scale case run whole, {} ({} particles, 2 threads, settling included; {:.2} M particle-steps/s, {answer}) | {:.2} s in {:.0} min {:.0} s | < 30 min for 10 s | {} |",
+            whole.get("case").and_then(Value::as_str).unwrap_or("?"),
+            num(&whole, "particles"),
+            num(&whole, "particle_steps_per_s") / 1e6,
+            simulated,
+            (wall.round() / 60.0).floor(),
+            wall.round() % 60.0,
+            yes(wall_10s < PAPER_TARGET_S)
         );
     }
     t
@@ -357,6 +446,9 @@ pub fn run(args: ReportArgs) -> Result<()> {
     }
     for bench in others {
         results.push((bench.label, run_bench(&bench)?));
+    }
+    if args.paper_scale_run {
+        results.push(("paper_run", run_paper_case(&paper_case(&args))?));
     }
     let wall = started.elapsed().as_secs_f64();
     let jsonl: String = results
@@ -492,5 +584,41 @@ mod tests {
             ["**no**", "**no**", "**no**", "–", "**no**"],
             "{t}"
         );
+    }
+
+    /// A whole run of the paper-scale case is the verdict, over the window.
+    #[test]
+    fn a_whole_run_of_the_paper_scale_case_is_the_verdict() {
+        let whole = |wall_s: f64, simulated_s: f64| {
+            json!({"case": "paper.json", "particles": 20000, "simulated_s": simulated_s,
+                   "wall_s": wall_s, "particle_steps_per_s": 1.2e7,
+                   "equilibrium_mixing_index": 0.62, "decay_rate": 0.6})
+        };
+        // The window says 1000 s (met); the whole run 2056 s (34 min 16 s): not met.
+        let mut r = results(11e6, 20e6, 0.7, 0.2, 2e7);
+        r.push(("paper_run", whole(2056.0, 10.0)));
+        let t = table(&r);
+        assert_eq!(verdicts(&t)[6..], ["–", "–", "**no**"], "{t}");
+        assert!(t.contains("10.00 s in 34 min 16 s"), "{t}");
+        let mut r = results(11e6, 20e6, 0.7, 0.2, 2e7);
+        r.push(("paper_run", whole(1799.6, 10.0)));
+        assert!(table(&r).contains("10.00 s in 30 min 0 s"));
+        assert!(t.contains("Me = 0.620, λ = 0.60 1/s"), "{t}");
+        // The window says 2000 s (not met); the whole run 1750 s: met.
+        let mut r = results(11e6, 20e6, 0.7, 0.2, 1e7);
+        r.push(("paper_run", whole(1750.0, 10.0)));
+        assert_eq!(verdicts(&table(&r))[6..], ["–", "–", "yes"]);
+        // A shorter case is judged per simulated second: 100 s for 0.5 s
+        // is 2000 s for 10 s.
+        let mut r = results(11e6, 20e6, 0.7, 0.2, 2e7);
+        r.push(("paper_run", whole(100.0, 0.5)));
+        assert_eq!(verdicts(&table(&r))[8], "**no**");
+        // A run whose M(t) was not fitted says so.
+        let mut no_fit = whole(100.0, 10.0);
+        no_fit["equilibrium_mixing_index"] = Value::Null;
+        let mut r = results(11e6, 20e6, 0.7, 0.2, 2e7);
+        r.push(("paper_run", no_fit));
+        let t = table(&r);
+        assert!(t.contains("M(t) not fitted") && !t.contains("NaN"), "{t}");
     }
 }

@@ -11,7 +11,7 @@ fn the_quick_report_runs_every_benchmark_and_judges_each_target() {
     let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
     let out = Command::new(env!("CARGO_BIN_EXE_spout"))
         .current_dir(&root)
-        .args(["bench", "report", "--quick", "--out"])
+        .args(["bench", "report", "--quick", "--paper-scale-run", "--out"])
         .arg(&dir)
         .output()
         .expect("runs");
@@ -28,7 +28,15 @@ fn the_quick_report_runs_every_benchmark_and_judges_each_target() {
         .collect();
     assert_eq!(
         labels,
-        ["dem1", "dem2", "coupled1", "coupled2", "paper2", "scaling1"]
+        [
+            "dem1",
+            "dem2",
+            "coupled1",
+            "coupled2",
+            "paper2",
+            "scaling1",
+            "paper_run"
+        ]
     );
     for b in &benches {
         assert!(b["result"].is_object(), "{b}");
@@ -38,9 +46,10 @@ fn the_quick_report_runs_every_benchmark_and_judges_each_target() {
     let md = std::fs::read_to_string(dir.join("report.md")).expect("report.md");
     let rows: Vec<&str> = md.lines().filter(|l| l.starts_with("| ")).collect();
     // Header plus DEM 1 and 2 threads, memory, coupled 1 and 2, scaling,
-    // the paper-scale estimate (no verdict once the case itself is timed)
-    // and the paper-scale case.
-    assert_eq!(rows.len(), 9, "{md}");
+    // the paper-scale estimate (no verdict once the case itself is timed),
+    // the paper-scale window (no verdict once the case is run whole) and
+    // the whole run.
+    assert_eq!(rows.len(), 10, "{md}");
     // Every target row carries a verdict, and the DEM one follows its figure.
     let r1 = benches[0]["result"]["particle_steps_per_s"]
         .as_f64()
@@ -55,11 +64,20 @@ fn the_quick_report_runs_every_benchmark_and_judges_each_target() {
         "{}",
         rows[7]
     );
-    assert!(rows[8].contains("case itself"), "{}", rows[8]);
+    assert!(
+        rows[8].contains("case itself") && rows[8].ends_with("| – |"),
+        "{}",
+        rows[8]
+    );
+    // The whole run: its wall time and answer, from a real run of the case.
+    let whole = &benches[6]["result"];
+    assert!(whole["wall_s"].as_f64().expect("wall") > 0.0, "{whole}");
+    assert_eq!(whole["particles"], benches[4]["result"]["particles"]);
+    assert!(rows[9].contains("run whole"), "{}", rows[9]);
     for row in rows
         .iter()
         .skip(1)
-        .filter(|r| !r.contains("memory") && !r.contains("estimate"))
+        .filter(|r| !r.contains("memory") && !r.contains("estimate") && !r.contains("case itself"))
     {
         assert!(
             row.ends_with("| yes |") || row.ends_with("| **no** |"),
