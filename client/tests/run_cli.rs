@@ -4,25 +4,15 @@
 
 mod common;
 
-use common::{spout, temp_dir};
+use common::{spout, temp_dir, tiny_case};
 
 use std::path::Path;
 
-use serde_json::{Value, json};
+use serde_json::Value;
 
 /// A DEM-only binary bed of 60 particles, 0.02 s sampled every 0.001 s.
 fn write_case(dir: &Path) -> String {
-    let case = json!({
-        "name": "tiny",
-        "bed": {"width": 0.03, "height": 0.1, "depth": 0.008},
-        "species": [
-            {"name": "flotsam", "diameter": 0.002, "density": 1000.0, "count": 30},
-            {"name": "jetsam", "diameter": 0.002, "density": 2000.0, "count": 30}
-        ],
-        "physics": {"gas": false},
-        "mixing": {"cells": [2, 3], "min_particles": 5},
-        "run": {"duration": 0.02, "sample_interval": 0.001}
-    });
+    let case = tiny_case(0.001);
     let path = dir.join("case.json");
     std::fs::write(&path, case.to_string()).expect("case written");
     path.display().to_string()

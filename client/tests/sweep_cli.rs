@@ -3,7 +3,7 @@
 
 mod common;
 
-use common::{read, spout, temp_dir, text};
+use common::{read, spout, temp_dir, text, tiny_case};
 
 use std::path::Path;
 use std::process::{Command, Output};
@@ -40,19 +40,9 @@ async fn get_json(http: &reqwest::Client, url: String) -> Value {
         .unwrap_or_else(|e| panic!("JSON of {url}: {e}"))
 }
 
-/// A DEM-only binary bed of 60 particles, 0.02 s.
+/// A DEM-only binary bed of 60 particles, 0.02 s sampled every 0.002 s.
 fn tiny_base() -> Value {
-    json!({
-        "name": "tiny",
-        "bed": {"width": 0.03, "height": 0.1, "depth": 0.008},
-        "species": [
-            {"name": "flotsam", "diameter": 0.002, "density": 1000.0, "count": 30},
-            {"name": "jetsam", "diameter": 0.002, "density": 2000.0, "count": 30}
-        ],
-        "physics": {"gas": false},
-        "mixing": {"cells": [2, 3], "min_particles": 5},
-        "run": {"duration": 0.02, "sample_interval": 0.002}
-    })
+    tiny_case(0.002)
 }
 
 fn write(dir: &Path, name: &str, value: &Value) -> String {

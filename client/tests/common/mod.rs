@@ -7,6 +7,8 @@ use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
+use serde_json::{Value, json};
+
 /// A new, empty directory under the system temp dir, unique per process,
 /// tag and call (`spout-test-{tag}-{pid}-{nanos}`).
 pub fn temp_dir(tag: &str) -> PathBuf {
@@ -72,4 +74,21 @@ pub fn num(row: &Row, col: &str) -> f64 {
     row[col]
         .parse()
         .unwrap_or_else(|_| panic!("{col} = {:?} is not a number", row[col]))
+}
+
+/// A DEM-only binary bed of 60 particles (30 of 1000 and 30 of 2000 kg/m³,
+/// 2 mm) in 0.03 × 0.1 × 0.008 m, mixing on 2 × 3 cells, run 0.02 s and
+/// sampled every `sample_interval`, s: seconds through the binary.
+pub fn tiny_case(sample_interval: f64) -> Value {
+    json!({
+        "name": "tiny",
+        "bed": {"width": 0.03, "height": 0.1, "depth": 0.008},
+        "species": [
+            {"name": "flotsam", "diameter": 0.002, "density": 1000.0, "count": 30},
+            {"name": "jetsam", "diameter": 0.002, "density": 2000.0, "count": 30}
+        ],
+        "physics": {"gas": false},
+        "mixing": {"cells": [2, 3], "min_particles": 5},
+        "run": {"duration": 0.02, "sample_interval": sample_interval}
+    })
 }
