@@ -352,10 +352,10 @@ pub fn table(results: &[(&str, Value)]) -> String {
         100.0 * spread,
         yes(spread <= crate::scaling::SPREAD_TARGET)
     );
-    // The paper-scale case, 20,000 particles × 10 s: run whole if the
-    // report ran it, from its own 2-thread window when the report timed
-    // it, and (as before) at the coupled case's DEM step and 2-thread
-    // coupled rate; the first there is is the verdict.
+    // The paper-scale case, 20,000 particles × 10 s, up to three ways:
+    // run whole (with --paper-scale-run), from its own 2-thread window,
+    // and (as before) at the coupled case's DEM step and 2-thread coupled
+    // rate; the first of these the report has is the verdict.
     let paper = get("paper2");
     let whole = get("paper_run");
     let timed = !paper.is_null();
@@ -600,10 +600,11 @@ mod tests {
         let t = table(&r);
         assert_eq!(verdicts(&t)[6..], ["–", "–", "**no**"], "{t}");
         assert!(t.contains("10.00 s in 34 min 16 s"), "{t}");
+        assert!(t.contains("Me = 0.620, λ = 0.60 1/s"), "{t}");
+        // Minutes and seconds of the rounded wall time (not "29 min 60 s").
         let mut r = results(11e6, 20e6, 0.7, 0.2, 2e7);
         r.push(("paper_run", whole(1799.6, 10.0)));
         assert!(table(&r).contains("10.00 s in 30 min 0 s"));
-        assert!(t.contains("Me = 0.620, λ = 0.60 1/s"), "{t}");
         // The window says 2000 s (not met); the whole run 1750 s: met.
         let mut r = results(11e6, 20e6, 0.7, 0.2, 1e7);
         r.push(("paper_run", whole(1750.0, 10.0)));

@@ -78,7 +78,7 @@ pub fn num(row: &Row, col: &str) -> f64 {
 
 /// A DEM-only binary bed of 60 particles (30 of 1000 and 30 of 2000 kg/m³,
 /// 2 mm) in 0.03 × 0.1 × 0.008 m, mixing on 2 × 3 cells, run 0.02 s and
-/// sampled every `sample_interval`, s: seconds through the binary.
+/// sampled every `sample_interval`, s; it runs in seconds through the binary.
 pub fn tiny_case(sample_interval: f64) -> Value {
     json!({
         "name": "tiny",
