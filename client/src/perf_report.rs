@@ -190,19 +190,26 @@ fn run_paper_case(case: &str) -> Result<Value> {
     let path = out.join("result.json");
     let text =
         std::fs::read_to_string(&path).with_context(|| format!("reading {}", path.display()))?;
-    let result: Value =
-        serde_json::from_str(&text).with_context(|| format!("parsing {}", path.display()))?;
+    let result: spout_solver::RunResult = serde_json::from_str(&text)
+        .with_context(|| format!("{} is not a run result", path.display()))?;
     let _ = std::fs::remove_dir_all(&out);
-    let mixing = &result["mixing"];
+    let (me, decay) = match result.mixing.map(|m| m.fit) {
+        Some(spout_solver::mixing::MixingFit::Converged {
+            equilibrium,
+            decay_rate,
+            ..
+        }) => (Some(equilibrium), Some(decay_rate)),
+        _ => (None, None),
+    };
     Ok(serde_json::json!({
         "case": case,
         "threads": 2,
-        "particles": result["particles"],
-        "simulated_s": result["simulated_time"],
+        "particles": result.particles,
+        "simulated_s": result.simulated_time,
         "wall_s": wall_s,
-        "particle_steps_per_s": result["timing"]["particle_steps_per_s"],
-        "equilibrium_mixing_index": mixing["equilibrium"],
-        "decay_rate": mixing["decay_rate"],
+        "particle_steps_per_s": result.timing.particle_steps_per_s,
+        "equilibrium_mixing_index": me,
+        "decay_rate": decay,
     }))
 }
 
