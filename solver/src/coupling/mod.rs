@@ -37,7 +37,7 @@ use crate::case::Dimension;
 use crate::dem::particles::Particles;
 use crate::gas::{GasConfig, GasError, GasSolver, Grid, StepStats, Top};
 use drag::{DragInput, DragLaw};
-use porosity::{PorosityReport, bracket, cell_stencil};
+use porosity::{CellStencil, PorosityReport, bracket, cell_stencil};
 
 /// Resolved coupling settings of a scene.
 #[derive(Debug, Clone, PartialEq)]
@@ -140,8 +140,9 @@ pub struct Coupling {
     /// weight: β before the face's ε_f, kg/(m³·s), and the explicit source
     /// (S_x, S_y), N/m³ (scratch of [`Coupling::fluid_forces`]).
     reaction: Vec<[f64; 3]>,
-    /// Per particle, its u and v face stencils (scratch of [`Coupling::fluid_forces`]).
-    stencils: Vec<FaceStencils>,
+    /// Per particle, its cell, u-face and v-face stencils, built once per
+    /// exchange (scratch of [`Coupling::prepare`]).
+    stencils: Vec<ParticleStencils>,
     timers: CouplingTimers,
     clamped_cell_steps: u64,
     min_raw_porosity: f64,
@@ -150,13 +151,30 @@ pub struct Coupling {
     last: Option<ExchangeReport>,
 }
 
-/// A particle's u-face and v-face stencils (face, weight).
-type FaceStencils = ([(usize, f64); 4], [(usize, f64); 4]);
+/// A particle's stencils at one exchange: the cells it overlaps with its
+/// volume shares ([`cell_stencil`]), and its u and v faces with their
+/// interpolation weights ([`u_stencil`], [`v_stencil`]).
+#[derive(Debug, Clone, Copy, Default)]
+struct ParticleStencils {
+    cell: CellStencil,
+    u: [(usize, f64); 4],
+    v: [(usize, f64); 4],
+}
+
+impl ParticleStencils {
+    #[inline]
+    fn at(g: &Grid, x: &Vector3<f64>, r: f64) -> ParticleStencils {
+        ParticleStencils {
+            cell: cell_stencil(g, x.x, x.y, r),
+            u: u_stencil(g, x.x, x.y),
+            v: v_stencil(g, x.x, x.y),
+        }
+    }
+}
 
 /// What the fluid force on one particle reads: the gas fields of the
 /// exchange and the force laws.
 struct ParticleFields<'a> {
-    grid: Grid,
     porosity: &'a [f64],
     vorticity: &'a [f64],
     grad_u: &'a [f64],
@@ -179,27 +197,25 @@ struct ParticleFields<'a> {
 }
 
 impl ParticleFields<'_> {
-    /// The fluid force (N) on a particle with face stencils `su`, `sv`, at
-    /// `x` (m), with velocity `vp` (m/s), spin `spin` (rad/s), radius `r`
+    /// The fluid force (N) on a particle with `stencils` (where it is
+    /// this exchange), with velocity `vp` (m/s), spin `spin` (rad/s), radius `r`
     /// (m) and mass `m` (kg), and its reaction on the gas per unit stencil
     /// weight: β before the face's ε_f, kg/(m³·s), and the explicit source,
     /// N/m³ (see [`Coupling::fluid_forces`]).
     #[inline]
     fn on_particle(
         &self,
-        (su, sv): &FaceStencils,
-        x: Vector3<f64>,
+        stencils: &ParticleStencils,
         vp: Vector3<f64>,
         spin: Vector3<f64>,
         r: f64,
         m: f64,
     ) -> (Vector3<f64>, [f64; 3]) {
-        let g = &self.grid;
         let (rho, mu) = (self.gas_density, self.gas_viscosity);
         let d = 2.0 * r;
         let volume = std::f64::consts::PI / 6.0 * d * d * d;
-        let sc = cell_stencil(g, x.x, x.y, r);
-        let eps = gather(self.porosity, &sc);
+        let (sc, su, sv) = (&stencils.cell, &stencils.u, &stencils.v);
+        let eps = gather(self.porosity, sc);
         // The superficial velocity εu is what is continuous across a bed
         // surface: interpolate it and divide by the particle's porosity.
         let flux_u = gather_product(self.u, self.eu, su);
@@ -221,7 +237,7 @@ impl ParticleFields<'_> {
         };
         let mut lift_force = Vector3::zeros();
         if self.saffman || self.magnus.is_some() {
-            let omega = Vector3::new(0.0, 0.0, gather(self.vorticity, &sc));
+            let omega = Vector3::new(0.0, 0.0, gather(self.vorticity, sc));
             if self.saffman {
                 lift_force += lift::saffman_mei(slip, omega, d, rho, mu);
             }
@@ -244,6 +260,9 @@ impl ParticleFields<'_> {
         (force, [b, sx, sy])
     }
 }
+
+/// Particles per parallel chunk of the exchange's per-particle passes.
+const STENCIL_GRAIN: usize = 512;
 
 /// The four u faces (interior only: the side walls hold u = 0) around
 /// `(x, y)` and their weights.
@@ -430,8 +449,23 @@ impl Coupling {
         particles: &mut Particles,
     ) -> Result<PorosityReport, CouplingFailure> {
         let t0 = Instant::now();
-        let report = porosity::compute(
-            particles,
+        // Each particle's cell and face stencils, once per exchange (in
+        // parallel; every sum over them below runs in particle order).
+        let g = self.grid;
+        self.stencils
+            .resize(particles.len(), ParticleStencils::default());
+        self.stencils
+            .par_chunks_mut(STENCIL_GRAIN)
+            .zip(particles.position.par_chunks(STENCIL_GRAIN))
+            .zip(particles.radius.par_chunks(STENCIL_GRAIN))
+            .for_each(|((st, xs), rs)| {
+                for ((s, x), &r) in st.iter_mut().zip(xs).zip(rs) {
+                    *s = ParticleStencils::at(&g, x, r);
+                }
+            });
+        let report = porosity::accumulate(
+            self.stencils.iter().map(|s| &s.cell),
+            &particles.radius,
             &self.grid,
             self.dimension,
             self.smoothing.as_mut(),
@@ -553,19 +587,9 @@ impl Coupling {
             self.beta_u.fill(0.0);
             self.beta_v.fill(0.0);
         }
-        // Each particle's u and v face stencils, once per exchange (in
-        // parallel; the sums below run in particle order).
-        const GRAIN: usize = 512;
-        self.stencils
-            .resize(particles.len(), ([(0, 0.0); 4], [(0, 0.0); 4]));
-        self.stencils
-            .par_chunks_mut(GRAIN)
-            .zip(particles.position.par_chunks(GRAIN))
-            .for_each(|(st, xs)| {
-                for (s, x) in st.iter_mut().zip(xs) {
-                    *s = (u_stencil(&g, x.x, x.y), v_stencil(&g, x.x, x.y));
-                }
-            });
+        // The stencils are those `prepare` built for this exchange.
+        debug_assert_eq!(self.stencils.len(), particles.len());
+        const GRAIN: usize = STENCIL_GRAIN;
         // The particles' pressure-gradient force, face by face, must add up
         // to what the gas momentum leaves out there, −(1 − ε_f)∇p_f V: the
         // faces' shares of particle volume (by the velocity stencils) scale
@@ -578,18 +602,18 @@ impl Coupling {
         rayon::join(
             || {
                 solid_u.fill(0.0);
-                for ((su, _), &r) in stencils.iter().zip(radius) {
+                for (s, &r) in stencils.iter().zip(radius) {
                     let v = volume(r);
-                    for &(f, w) in su {
+                    for &(f, w) in &s.u {
                         solid_u[f] += w * v;
                     }
                 }
             },
             || {
                 solid_v.fill(0.0);
-                for ((_, sv), &r) in stencils.iter().zip(radius) {
+                for (s, &r) in stencils.iter().zip(radius) {
                     let v = volume(r);
-                    for &(f, w) in sv {
+                    for &(f, w) in &s.v {
                         solid_v[f] += w * v;
                     }
                 }
@@ -612,7 +636,6 @@ impl Coupling {
         let (u, v) = (self.gas.u(), self.gas.v());
         let (eu, ev) = (self.gas.face_porosity_u(), self.gas.face_porosity_v());
         let field = ParticleFields {
-            grid: g,
             porosity: &self.porosity,
             vorticity: &self.vorticity,
             grad_u: &self.grad_u,
@@ -637,7 +660,6 @@ impl Coupling {
         let n = particles.len();
         self.reaction.resize(n, [0.0; 3]);
         let Particles {
-            position,
             velocity,
             angular_velocity,
             radius,
@@ -645,7 +667,7 @@ impl Coupling {
             external_force,
             ..
         } = particles;
-        let (position, velocity, angular_velocity) = (&*position, &*velocity, &*angular_velocity);
+        let (velocity, angular_velocity) = (&*velocity, &*angular_velocity);
         let (radius, mass) = (&*radius, &*mass);
         let stencils = &self.stencils;
         external_force
@@ -657,7 +679,6 @@ impl Coupling {
                     let i = c * GRAIN + o;
                     (*force, *reaction) = field.on_particle(
                         &stencils[i],
-                        position[i],
                         velocity[i],
                         angular_velocity[i],
                         radius[i],
@@ -676,16 +697,16 @@ impl Coupling {
             let (beta_v, src_v) = (&mut self.beta_v, &mut self.src_v);
             rayon::join(
                 || {
-                    for ((su, _), &[b, sx, _]) in stencils.iter().zip(reaction) {
-                        for &(f, w) in su {
+                    for (s, &[b, sx, _]) in stencils.iter().zip(reaction) {
+                        for &(f, w) in &s.u {
                             beta_u[f] += w * b * eu[f];
                             src_u[f] += w * sx;
                         }
                     }
                 },
                 || {
-                    for ((_, sv), &[b, _, sy]) in stencils.iter().zip(reaction) {
-                        for &(f, w) in sv {
+                    for (s, &[b, _, sy]) in stencils.iter().zip(reaction) {
+                        for &(f, w) in &s.v {
                             beta_v[f] += w * b * ev[f];
                             src_v[f] += w * sy;
                         }

@@ -172,11 +172,46 @@ impl Smoothing {
     }
 }
 
+/// A particle's (up to) four cells and their shares of its volume
+/// ([`cell_stencil`]).
+pub type CellStencil = [(usize, f64); 4];
+
 /// Writes the cell porosity of `particles` into `porosity` (one value per
 /// cell, clamped to [[`MIN_POROSITY`], 1]), the solids fraction first
 /// smoothed by `smoothing` if given; `solid` is scratch of the same length.
+/// (Builds the particles' cell stencils on the way; the coupling, which
+/// keeps them for the fluid forces, calls [`accumulate`].)
 pub fn compute(
     particles: &Particles,
+    grid: &Grid,
+    dimension: Dimension,
+    smoothing: Option<&mut Smoothing>,
+    solid: &mut [f64],
+    porosity: &mut [f64],
+) -> PorosityReport {
+    let stencils: Vec<CellStencil> = particles
+        .position
+        .iter()
+        .zip(&particles.radius)
+        .map(|(x, r)| cell_stencil(grid, x.x, x.y, *r))
+        .collect();
+    accumulate(
+        &stencils,
+        &particles.radius,
+        grid,
+        dimension,
+        smoothing,
+        solid,
+        porosity,
+    )
+}
+
+/// [`compute`] from the particles' cell stencils (the i-th =
+/// [`cell_stencil`] of particle i, of radius `radius[i]`, m): the volumes
+/// are summed onto the cells in particle order.
+pub fn accumulate<'a>(
+    stencils: impl IntoIterator<Item = &'a CellStencil>,
+    radius: &[f64],
     grid: &Grid,
     dimension: Dimension,
     smoothing: Option<&mut Smoothing>,
@@ -193,9 +228,9 @@ pub fn compute(
         Dimension::Slab => std::f64::consts::PI / 6.0,
         Dimension::Disk => std::f64::consts::PI / 4.0,
     };
-    for (x, r) in particles.position.iter().zip(&particles.radius) {
+    for (stencil, r) in stencils.into_iter().zip(radius) {
         let amount = shape * (2.0 * r).powi(power) * norm;
-        for (c, w) in cell_stencil(grid, x.x, x.y, *r) {
+        for &(c, w) in stencil {
             solid[c] += w * amount;
         }
     }
