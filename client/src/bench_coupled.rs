@@ -166,7 +166,14 @@ pub fn run(args: CoupledArgs) -> Result<()> {
         let dem_allocs0 = crate::alloc::allocations();
         let dem_started = Instant::now();
         for _ in 0..steps {
-            dem.step().context("DEM-only step")?;
+            dem.step().with_context(|| {
+                format!(
+                    "DEM-only step (this half holds the last fluid forces fixed, so over a long \
+                     --duration ({} s here) the bed leaves the state the coupled half timed; \
+                     the default 0.05 s is short enough for the examples)",
+                    args.duration
+                )
+            })?;
         }
         let dem_wall = dem_started.elapsed().as_secs_f64();
         let dem_allocations = (crate::alloc::allocations() - dem_allocs0) as f64;
