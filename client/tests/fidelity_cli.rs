@@ -4,24 +4,20 @@
 
 mod common;
 
-use common::{num, read_csv};
+use common::{num, read, read_csv, spout, temp_dir, text};
 
 use std::collections::HashMap;
 use std::path::Path;
-use std::process::Command;
 
 #[test]
 fn the_quick_fidelity_study_writes_one_row_per_setting_and_a_true_pareto_front() {
-    let dir = std::env::temp_dir().join(format!("spout-fidelity-{}", std::process::id()));
+    let dir = temp_dir("fidelity");
     let case = Path::new(env!("CARGO_MANIFEST_DIR")).join("../examples/fidelity-quick.json");
-    let out = Command::new(env!("CARGO_BIN_EXE_spout"))
-        .args(["study", "fidelity", "--quick", "--case"])
-        .arg(&case)
-        .arg("--out")
-        .arg(&dir)
-        .output()
-        .expect("runs");
-    let stderr = String::from_utf8_lossy(&out.stderr);
+    let (case_arg, out_arg) = (case.to_str().expect("path"), dir.to_str().expect("path"));
+    let out = spout(&[
+        "study", "fidelity", "--quick", "--case", case_arg, "--out", out_arg,
+    ]);
+    let stderr = text(&out.stderr);
     assert!(out.status.success(), "{stderr}");
 
     let (header, rows) = read_csv(&dir.join("fidelity.csv"));
@@ -103,7 +99,7 @@ fn the_quick_fidelity_study_writes_one_row_per_setting_and_a_true_pareto_front()
     }
     assert!(fronts > 0, "no Pareto point at all");
 
-    let svg = std::fs::read_to_string(dir.join("fidelity.svg")).expect("svg");
+    let svg = read(&dir.join("fidelity.svg"));
     assert!(svg.starts_with("<svg") && svg.trim_end().ends_with("</svg>"));
     assert_eq!(
         svg.matches("class=\"noise-band\"").count(),
@@ -116,7 +112,7 @@ fn the_quick_fidelity_study_writes_one_row_per_setting_and_a_true_pareto_front()
             "label {name} missing"
         );
     }
-    let runs = std::fs::read_to_string(dir.join("fidelity_runs.csv")).expect("runs csv");
+    let runs = read(&dir.join("fidelity_runs.csv"));
     assert_eq!(runs.lines().count(), 1 + names.len(), "{runs}");
     let _ = std::fs::remove_dir_all(&dir);
 }
@@ -125,26 +121,23 @@ fn the_quick_fidelity_study_writes_one_row_per_setting_and_a_true_pareto_front()
 /// refused with the ladder's names.
 #[test]
 fn only_runs_the_named_settings_and_the_reference() {
-    let dir = std::env::temp_dir().join(format!("spout-fidelity-only-{}", std::process::id()));
+    let dir = temp_dir("fidelity-only");
     let case = Path::new(env!("CARGO_MANIFEST_DIR")).join("../examples/fidelity-quick.json");
+    let (case_arg, out_arg) = (case.to_str().expect("path"), dir.to_str().expect("path"));
     let run = |only: &str| {
-        Command::new(env!("CARGO_BIN_EXE_spout"))
-            .args(["study", "fidelity", "--quick", "--only", only, "--case"])
-            .arg(&case)
-            .arg("--out")
-            .arg(&dir)
-            .output()
-            .expect("runs")
+        spout(&[
+            "study", "fidelity", "--quick", "--only", only, "--case", case_arg, "--out", out_arg,
+        ])
     };
     let out = run("laminar");
-    let stderr = String::from_utf8_lossy(&out.stderr);
+    let stderr = text(&out.stderr);
     assert!(out.status.success(), "{stderr}");
     let (_, rows) = read_csv(&dir.join("fidelity.csv"));
     let names: Vec<&str> = rows.iter().map(|r| r["setting"].as_str()).collect();
     assert_eq!(names, ["reference", "laminar"]);
     let out = run("no such setting");
     assert!(!out.status.success());
-    let stderr = String::from_utf8_lossy(&out.stderr);
+    let stderr = text(&out.stderr);
     assert!(
         stderr.contains("no setting named \"no such setting\"") && stderr.contains("laminar"),
         "{stderr}"

@@ -2,12 +2,16 @@
 //! the JSON of each is kept, and the table has a row per target with a
 //! met/not-met verdict computed from the figures.
 
+mod common;
+
+use common::{read, temp_dir, text};
+
 use std::path::Path;
 use std::process::Command;
 
 #[test]
 fn the_quick_report_runs_every_benchmark_and_judges_each_target() {
-    let dir = std::env::temp_dir().join(format!("spout-perf-report-{}", std::process::id()));
+    let dir = temp_dir("perf-report");
     let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
     let out = Command::new(env!("CARGO_BIN_EXE_spout"))
         .current_dir(&root)
@@ -15,9 +19,9 @@ fn the_quick_report_runs_every_benchmark_and_judges_each_target() {
         .arg(&dir)
         .output()
         .expect("runs");
-    let stderr = String::from_utf8_lossy(&out.stderr);
+    let stderr = text(&out.stderr);
     assert!(out.status.success(), "{stderr}");
-    let jsonl = std::fs::read_to_string(dir.join("report.jsonl")).expect("report.jsonl");
+    let jsonl = read(&dir.join("report.jsonl"));
     let benches: Vec<serde_json::Value> = jsonl
         .lines()
         .map(|l| serde_json::from_str(l).expect("one JSON object per line"))
@@ -43,7 +47,7 @@ fn the_quick_report_runs_every_benchmark_and_judges_each_target() {
     }
     assert_eq!(benches[0]["result"]["threads"], 1);
     assert_eq!(benches[1]["result"]["threads"], 2);
-    let md = std::fs::read_to_string(dir.join("report.md")).expect("report.md");
+    let md = read(&dir.join("report.md"));
     let rows: Vec<&str> = md.lines().filter(|l| l.starts_with("| ")).collect();
     // Header plus DEM 1 and 2 threads, memory, coupled 1 and 2, scaling,
     // the paper-scale estimate (no verdict once the case itself is timed),

@@ -4,23 +4,19 @@
 
 mod common;
 
-use common::{num, read_csv};
-
-use std::process::Command;
+use common::{num, read_csv, spout, temp_dir, text};
 
 #[test]
 fn the_quick_stability_map_has_no_silent_failure_where_a_user_can_go() {
-    let dir = std::env::temp_dir().join(format!("spout-stability-{}", std::process::id()));
-    let out = Command::new(env!("CARGO_BIN_EXE_spout"))
-        .args(["study", "stability", "--quick", "--out"])
-        .arg(&dir)
-        .output()
-        .expect("runs");
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    let dir = temp_dir("stability");
+    let out = spout(&[
+        "study",
+        "stability",
+        "--quick",
+        "--out",
+        dir.to_str().expect("path"),
+    ]);
+    assert!(out.status.success(), "{}", text(&out.stderr));
     for file in [
         "dem.csv",
         "dem.svg",

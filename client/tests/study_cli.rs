@@ -1,15 +1,13 @@
 //! `spout correlate` and `spout design` end to end through the binary.
 
-use std::process::Command;
+mod common;
 
-fn spout() -> Command {
-    Command::new(env!("CARGO_BIN_EXE_spout"))
-}
+use common::{read, spout, temp_dir, text};
 
 #[test]
 fn correlate_writes_the_fit_and_design_inverts_it() {
-    let dir = std::env::temp_dir().join(format!("spout-study-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).expect("temp dir");
+    let dir = temp_dir("study");
+    let out_arg = dir.to_str().expect("path");
     // A noise-free sweep of the documented form (a, b, c, e, g) =
     // (0.9, -0.3, -0.25, -0.1, 2), with an extra seed column.
     let mut csv = String::from("seed,rho_star,d_star,u_star,ar,me\n");
@@ -29,51 +27,32 @@ fn correlate_writes_the_fit_and_design_inverts_it() {
     }
     let table = dir.join("sweep.csv");
     std::fs::write(&table, csv).expect("write table");
-    let out = spout()
-        .args(["correlate"])
-        .arg(&table)
-        .arg("--out")
-        .arg(&dir)
-        .output()
-        .expect("runs");
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let stdout = String::from_utf8_lossy(&out.stdout);
+    let out = spout(&["correlate", table.to_str().expect("path"), "--out", out_arg]);
+    assert!(out.status.success(), "{}", text(&out.stderr));
+    let stdout = text(&out.stdout);
     assert!(stdout.contains("b = -0.30000"), "{stdout}");
-    let json: serde_json::Value = serde_json::from_str(
-        &std::fs::read_to_string(dir.join("correlation.json")).expect("correlation.json"),
-    )
-    .expect("JSON");
+    let correlation = dir.join("correlation.json");
+    let json: serde_json::Value = serde_json::from_str(&read(&correlation)).expect("JSON");
     assert!((json["parameters"]["g"].as_f64().unwrap_or(0.0) - 2.0).abs() < 1e-6);
     assert!(json["r2"].as_f64().unwrap_or(0.0) > 0.999_999);
-    let svg = std::fs::read_to_string(dir.join("parity.svg")).expect("parity.svg");
+    let svg = read(&dir.join("parity.svg"));
     assert_eq!(svg.matches("<circle").count(), 108);
 
-    let out = spout()
-        .args([
-            "design",
-            "--target-me",
-            "0.6",
-            "--d-star",
-            "1.5",
-            "--u-star",
-            "2",
-            "--ar",
-            "1",
-        ])
-        .arg("--correlation")
-        .arg(dir.join("correlation.json"))
-        .arg("--json")
-        .output()
-        .expect("runs");
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    let out = spout(&[
+        "design",
+        "--target-me",
+        "0.6",
+        "--d-star",
+        "1.5",
+        "--u-star",
+        "2",
+        "--ar",
+        "1",
+        "--correlation",
+        correlation.to_str().expect("path"),
+        "--json",
+    ]);
+    assert!(out.status.success(), "{}", text(&out.stderr));
     let design: serde_json::Value = serde_json::from_slice(&out.stdout).expect("JSON");
     let rho = design["rho_star"]["max"].as_f64().expect("a largest rho*");
     // Analytical: 0.6 = 0.9·ρ^-0.3·1.5^-0.25·(1 − e^-2).
