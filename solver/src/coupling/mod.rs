@@ -261,7 +261,8 @@ impl ParticleFields<'_> {
     }
 }
 
-/// Particles per parallel chunk of the exchange's per-particle passes.
+/// Particles per parallel chunk of the exchange's per-particle passes
+/// (the stencils and the fluid forces).
 const STENCIL_GRAIN: usize = 512;
 
 /// The four u faces (interior only: the side walls hold u = 0) around
@@ -589,7 +590,6 @@ impl Coupling {
         }
         // The stencils are those `prepare` built for this exchange.
         debug_assert_eq!(self.stencils.len(), particles.len());
-        const GRAIN: usize = STENCIL_GRAIN;
         // The particles' pressure-gradient force, face by face, must add up
         // to what the gas momentum leaves out there, −(1 − ε_f)∇p_f V: the
         // faces' shares of particle volume (by the velocity stencils) scale
@@ -671,12 +671,12 @@ impl Coupling {
         let (radius, mass) = (&*radius, &*mass);
         let stencils = &self.stencils;
         external_force
-            .par_chunks_mut(GRAIN)
-            .zip(self.reaction.par_chunks_mut(GRAIN))
+            .par_chunks_mut(STENCIL_GRAIN)
+            .zip(self.reaction.par_chunks_mut(STENCIL_GRAIN))
             .enumerate()
             .for_each(|(c, (forces, reactions))| {
                 for (o, (force, reaction)) in forces.iter_mut().zip(reactions).enumerate() {
-                    let i = c * GRAIN + o;
+                    let i = c * STENCIL_GRAIN + o;
                     (*force, *reaction) = field.on_particle(
                         &stencils[i],
                         velocity[i],
