@@ -17,6 +17,8 @@
 //! 51, 99), ε₃D = 1 − (2/√(π√3)) (1 − ε₂D)^(3/2), which maps hexagonal disk
 //! packing onto close-packed spheres.
 
+use std::borrow::Borrow;
+
 use crate::case::Dimension;
 use crate::dem::particles::Particles;
 use crate::gas::Grid;
@@ -189,14 +191,13 @@ pub fn compute(
     solid: &mut [f64],
     porosity: &mut [f64],
 ) -> PorosityReport {
-    let stencils: Vec<CellStencil> = particles
+    let stencils = particles
         .position
         .iter()
         .zip(&particles.radius)
-        .map(|(x, r)| cell_stencil(grid, x.x, x.y, *r))
-        .collect();
+        .map(|(x, r)| cell_stencil(grid, x.x, x.y, *r));
     accumulate(
-        &stencils,
+        stencils,
         &particles.radius,
         grid,
         dimension,
@@ -209,8 +210,8 @@ pub fn compute(
 /// [`compute`] from the particles' cell stencils (the i-th =
 /// [`cell_stencil`] of particle i, of radius `radius[i]`, m): the volumes
 /// are summed onto the cells in particle order.
-pub fn accumulate<'a>(
-    stencils: impl IntoIterator<Item = &'a CellStencil>,
+pub fn accumulate(
+    stencils: impl IntoIterator<Item = impl Borrow<CellStencil>>,
     radius: &[f64],
     grid: &Grid,
     dimension: Dimension,
@@ -230,7 +231,7 @@ pub fn accumulate<'a>(
     };
     for (stencil, r) in stencils.into_iter().zip(radius) {
         let amount = shape * (2.0 * r).powi(power) * norm;
-        for &(c, w) in stencil {
+        for &(c, w) in stencil.borrow() {
             solid[c] += w * amount;
         }
     }
