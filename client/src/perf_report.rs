@@ -193,14 +193,9 @@ fn run_paper_case(case: &str) -> Result<Value> {
     let result: spout_solver::RunResult = serde_json::from_str(&text)
         .with_context(|| format!("{} is not a run result", path.display()))?;
     let _ = std::fs::remove_dir_all(&out);
-    let (me, decay) = match result.mixing.map(|m| m.fit) {
-        Some(spout_solver::mixing::MixingFit::Converged {
-            equilibrium,
-            decay_rate,
-            ..
-        }) => (Some(equilibrium), Some(decay_rate)),
-        _ => (None, None),
-    };
+    let fit = result.mixing.as_ref().map(|m| &m.fit);
+    let me = fit.and_then(|f| f.equilibrium());
+    let decay = fit.and_then(|f| f.decay_rate());
     Ok(serde_json::json!({
         "case": case,
         "threads": 2,
