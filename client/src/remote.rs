@@ -636,16 +636,20 @@ async fn demo(db: PathBuf, data_dir: PathBuf, out: PathBuf, case: Option<PathBuf
         let job = api.get_json(&format!("/v1/jobs/{id}")).await?;
         eprintln!("job {id} succeeded; {}", progress_text(&job["progress"]));
         eprintln!("wrote:");
-        for path in written {
+        for path in &written {
             eprintln!("  {}", path.display());
         }
-        eprintln!(
-            "charts: {} (Lacey index over time, with the fitted exponential when it \
-             converged) and {}; the pressure-drop chart appears once the gas phase is \
-             coupled to the particles",
-            out.join("mixing_index.svg").display(),
-            out.join("bed_height.svg").display()
-        );
+        // The charts are the SVG files the job wrote: the Lacey index (with
+        // its fitted exponential when the fit converged), the bed height
+        // and, for a coupled case, the bed pressure drop.
+        let charts: Vec<String> = written
+            .iter()
+            .filter(|p| p.extension().is_some_and(|e| e == "svg"))
+            .map(|p| p.display().to_string())
+            .collect();
+        if !charts.is_empty() {
+            eprintln!("charts: {}", charts.join(", "));
+        }
         Ok(())
     }
     .await;
