@@ -163,7 +163,7 @@ pub fn ladder(base: &Case, quick: bool) -> Result<Vec<Setting>> {
         add("Magnus law loth".into(), "lift", &|c| {
             c.physics.magnus_law = "loth".into();
         });
-        for dt_gas in [5e-5, 1e-4, 2e-4] {
+        for dt_gas in [5e-5, 1e-4, 2e-4, 5e-4] {
             add(format!("dt_gas={dt_gas:e}"), "dt_gas", &|c| {
                 c.numerics.dt_gas = Some(dt_gas)
             });
