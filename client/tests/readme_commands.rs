@@ -7,6 +7,8 @@
 //! `spout ARGS --help` exits 0 (clap stops at `--help` only once every
 //! argument before it is known and its value accepted).
 
+mod common;
+
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
@@ -80,8 +82,7 @@ struct Documented {
 /// joined; the command ends at a backtick, a shell comment, a pipe or a
 /// redirection).
 fn documented(path: &Path, root: &Path) -> Vec<Documented> {
-    let text = std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
-    let text = text.replace("\\\n", " ");
+    let text = common::read(path).replace("\\\n", " ");
     let name = path
         .strip_prefix(root)
         .unwrap_or(path)
@@ -132,7 +133,7 @@ fn default_bins(root: &Path) -> Vec<String> {
     assert!(
         out.status.success(),
         "cargo metadata: {}",
-        String::from_utf8_lossy(&out.stderr)
+        common::text(&out.stderr)
     );
     let meta: Value = serde_json::from_slice(&out.stdout).expect("cargo metadata prints JSON");
     let members = meta["workspace_default_members"]
@@ -188,19 +189,16 @@ fn the_documented_commands_name_binaries_cargo_finds_and_parse() {
         if c.bin != "spout" {
             continue;
         }
-        let out = Command::new(env!("CARGO_BIN_EXE_spout"))
-            .args(&c.args)
-            .arg("--help")
-            .current_dir(&root)
-            .output()
-            .expect("spout runs");
+        let mut args: Vec<&str> = c.args.iter().map(String::as_str).collect();
+        args.push("--help");
+        let out = common::spout(&args);
         if !out.status.success() {
             failures.push(format!(
-                "{}: `spout {} --help` exited {:?}: {}",
+                "{}: `spout {}` exited {:?}: {}",
                 c.place,
-                c.args.join(" "),
+                args.join(" "),
                 out.status.code(),
-                String::from_utf8_lossy(&out.stderr).trim()
+                common::text(&out.stderr).trim()
             ));
         }
     }
