@@ -125,7 +125,7 @@ pub fn ladder(base: &Case, quick: bool) -> Result<Vec<Setting>> {
     let fractions: &[f64] = if quick {
         &[10.0]
     } else {
-        &[30.0, 20.0, 10.0, 5.0]
+        &[30.0, 20.0, 15.0, 10.0, 5.0]
     };
     for &f in fractions {
         add(format!("dt=t_c/{f}"), "dt_dem", &|c| {
