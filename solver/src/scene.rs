@@ -18,7 +18,7 @@ pub const MAX_DIAMETER_RATIO: f64 = 4.0;
 /// fidelity study run at 10 s per run (docs/fidelity.md) found t_c/30,
 /// t_c/20, t_c/15 and t_c/10 within 0–3% of its t_c/50 reference's Me
 /// (band 2.8%): t_c/15 inside the Me, λ and Δp bands (+2.2, −2.8, +0.3%),
-/// t_c/10 on the Me band's edge, and so the defaults rung at t_c/15 (+2.8%;
+/// t_c/10 on the Me band's edge, as is the defaults rung at t_c/15 (+2.8%;
 /// −0.4% at t_c/20). On the paper-scale bed t_c/15 saves a quarter of the
 /// DEM steps at Me and λ inside the spread of three t_c/20 seeds
 /// (docs/performance.md). A single collision's restitution is then
