@@ -53,7 +53,7 @@ const DRIFT_ROUNDING: f64 = 2.0 * f64::EPSILON;
 pub struct Sample {
     /// Simulated time since the end of settling, s.
     pub t: f64,
-    /// Fraction of `run.duration` done, −.
+    /// Fraction of the run's DEM steps done (of `run.duration`), −.
     pub fraction: f64,
     /// DEM steps since the end of settling.
     pub step: u64,
@@ -1027,9 +1027,13 @@ impl Simulation {
     fn sample_now(&self, wall: &Instant, pr: &RunProgress) -> Sample {
         let t = self.time();
         let lacey = self.lacey_index();
+        // Counted in DEM steps, so that the last sample is 1 exactly (its
+        // time can fall up to half a step short of `run.duration`).
+        let total_steps = (self.scene.duration / self.scene.dt).round().max(1.0);
+        let done = self.steps.saturating_sub(pr.steps_before) as f64;
         Sample {
             t,
-            fraction: (t / self.scene.duration).min(1.0),
+            fraction: (done / total_steps).min(1.0),
             step: self.steps,
             bed_height: self.bed_height(),
             max_speed: self.max_speed(),
