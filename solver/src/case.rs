@@ -310,7 +310,7 @@ pub enum Turbulence {
 #[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Numerics {
-    /// DEM time step, s. Default: t_c/15 of the stiffest contact
+    /// DEM time step, s. Default: t_c/20 of the stiffest contact
     /// ([`crate::scene::DEFAULT_DT_FRACTION`]).
     #[serde(default)]
     pub dt_dem: Option<f64>,

@@ -15,16 +15,15 @@ pub const GRAVITY: f64 = 9.81;
 /// neighbour search is exact up to it).
 pub const MAX_DIAMETER_RATIO: f64 = 4.0;
 /// Default DEM step as a fraction of the shortest contact duration. The
-/// fidelity study run at 10 s per run (docs/fidelity.md) found t_c/30,
-/// t_c/20, t_c/15 and t_c/10 within 0–3% of its t_c/50 reference's Me
-/// (band 2.8%): t_c/15 inside the Me, λ and Δp bands (+2.2, −2.8, +0.3%),
-/// t_c/10 on the Me band's edge, as is the defaults rung at t_c/15 (+2.8%;
-/// −0.4% at t_c/20). On the paper-scale bed t_c/15 saves a quarter of the
-/// DEM steps at Me and λ inside the spread of three t_c/20 seeds
-/// (docs/performance.md). A single collision's restitution is then
-/// within the bound of `restitution_at_the_default_step` in
-/// solver/tests/dem_analytical.rs (worst case e = 0.5 on a wall).
-pub const DEFAULT_DT_FRACTION: f64 = 1.0 / 15.0;
+/// fidelity study (docs/fidelity.md) found t_c/30, t_c/20 and t_c/10 inside
+/// the Me noise band of its t_c/50 reference (+9, +7, +17%; the bed
+/// pressure drop 1.4–3.5% below the reference's, like the finer gas-step
+/// rungs, see docs/fidelity.md on that band); t_c/20 is the coarsest step
+/// whose λ could be measured (−3%), t_c/10 sits at the band's edge. A single
+/// collision's restitution is then within 1% (particle–particle) and 4%
+/// (particle–wall, e = 0.5) of the set value
+/// (`restitution_at_the_default_step` in solver/tests/dem_analytical.rs).
+pub const DEFAULT_DT_FRACTION: f64 = 1.0 / 20.0;
 /// Largest DEM step accepted, as a fraction of the shortest contact duration.
 pub const MAX_DT_FRACTION: f64 = 1.0 / 5.0;
 /// Relative slack on that limit: the refusal prints t_c/5 to 4 significant
@@ -527,7 +526,7 @@ impl Scene {
                         format!(
                             "dt_dem = {dt:.3e} s exceeds t_c/5 = {:.3e} s (t_c = {t_c:.3e} s, the \
                              contact duration of the stiffest pair); the explicit DEM would be \
-                             unstable or inaccurate. Use dt_dem <= {:.3e} s or null for t_c/15",
+                             unstable or inaccurate. Use dt_dem <= {:.3e} s or null for t_c/20",
                             MAX_DT_FRACTION * t_c,
                             MAX_DT_FRACTION * t_c
                         ),

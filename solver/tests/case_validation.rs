@@ -295,7 +295,7 @@ fn minimal_case_gets_every_default() {
     assert_eq!(c.mixing.cells, [6, 10]);
     let dt = c.numerics.dt_dem.expect("dt resolved");
     assert!(
-        (dt * 15.0 / scene.contact_time - 1.0).abs() < 1e-12,
-        "dt = t_c/15"
+        (dt / scene.contact_time - 0.05).abs() < 1e-12,
+        "dt = t_c/20"
     );
 }

@@ -140,16 +140,12 @@ fn head_on_restitution_and_contact_duration() {
     }
 }
 
-/// At the default step (t_c/15 of the stiffest pair, chosen by the
+/// At the default step (t_c/20 of the stiffest pair, chosen by the
 /// fidelity study, docs/fidelity.md) a single collision's restitution
-/// carries the O(dt) error of the dashpot's jump at the start and end of a
-/// contact. Worst over eight contact phases within a step, when written:
-/// particle–particle 1.9% (e = 0.5) and 0.3% (e = 0.9); particle–wall 5.9%
-/// (e = 0.5, in one phase of eight; the other seven within 0.7%) and 0.9%
-/// (e = 0.9). The bounds are 7% at e = 0.5 and 1.5% at e = 0.9 (the default
-/// restitution, the one the fidelity study measured a bed with); the
-/// duration stays within 0.2% of the formula (2% allowed). (At t_c/20 the
-/// worst were 1.0%, 0.2%, 4.0% and 0.7%.)
+/// carries the O(dt) error of the dashpot's jump. Worst over eight contact
+/// phases within a step, when written: particle–particle 1.0% (e = 0.5) and
+/// 0.2% (e = 0.9); particle–wall 4.0% (e = 0.5) and 0.7% (e = 0.9). The
+/// bound is 5%; the duration stays within 0.1% of the formula (2% allowed).
 #[test]
 fn restitution_at_the_default_step() {
     let mut worst: f64 = 0.0;
@@ -161,7 +157,7 @@ fn restitution_at_the_default_step() {
                 assert_collision(
                     &c,
                     e,
-                    if e < 0.7 { 0.07 } else { 0.015 },
+                    0.05,
                     0.02,
                     &format!("wall {wall}, e = {e}, phase {k}/8"),
                 );
