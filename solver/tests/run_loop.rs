@@ -94,3 +94,28 @@ fn cancelling_during_the_run_stops_it() {
     assert!(result.simulated_time < 1.0);
     assert_eq!(result.timing.steps, 6 * 64);
 }
+
+/// The last sample of a run is 100% done, even when its time falls short
+/// of `run.duration` (the run takes the nearest whole number of DEM steps:
+/// here 300 steps for a duration of 300.4 steps, so it ends 0.4 of a step
+/// early).
+#[test]
+fn the_last_sample_is_the_whole_run() {
+    let probe = scene(base_case());
+    let dt = probe.dt;
+    let mut case = base_case();
+    case["run"] = serde_json::json!({
+        "duration": 300.4 * dt,
+        "sample_interval": 100.0 * dt,
+        "seed": 3
+    });
+    let mut sim = Simulation::new(scene(case));
+    let mut rec = Recorder::new(None);
+    sim.run(&mut rec).expect("runs");
+    let last = rec.samples.last().expect("samples");
+    assert!(last.t < 300.4 * dt, "t = {} of {}", last.t, 300.4 * dt);
+    assert_eq!(last.fraction, 1.0, "{:?}", rec.samples);
+    let fractions: Vec<f64> = rec.samples.iter().map(|s| s.fraction).collect();
+    assert!(fractions.windows(2).all(|w| w[0] < w[1]), "{fractions:?}");
+    assert_eq!(fractions[0], 0.0);
+}
