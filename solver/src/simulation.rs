@@ -1024,16 +1024,20 @@ impl Simulation {
         .ok()
     }
 
+    /// DEM steps a run takes: `run.duration` in whole steps, the nearest.
+    fn run_steps(&self) -> u64 {
+        (self.scene.duration / self.scene.dt).round() as u64
+    }
+
     fn sample_now(&self, wall: &Instant, pr: &RunProgress) -> Sample {
         let t = self.time();
         let lacey = self.lacey_index();
         // Counted in DEM steps, so that the last sample is 1 exactly (its
         // time can fall up to half a step short of `run.duration`).
-        let total_steps = (self.scene.duration / self.scene.dt).round().max(1.0);
         let done = self.steps.saturating_sub(pr.steps_before) as f64;
         Sample {
             t,
-            fraction: (done / total_steps).min(1.0),
+            fraction: (done / self.run_steps().max(1) as f64).min(1.0),
             step: self.steps,
             bed_height: self.bed_height(),
             max_speed: self.max_speed(),
@@ -1114,7 +1118,7 @@ impl Simulation {
         let run_started = Instant::now();
         let clock = self.session_clock(pr.stage_time);
         let dt = self.scene.dt;
-        let total_steps = (self.scene.duration / dt).round() as u64;
+        let total_steps = self.run_steps();
         // Sample k is taken at the first step within dt/2 of k·interval, so
         // sample times never drift from the nominal grid.
         let interval = self.scene.sample_interval;
