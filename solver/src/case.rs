@@ -316,7 +316,8 @@ pub struct Numerics {
     pub dt_dem: Option<f64>,
     /// Gas time step (the coupling interval), s; rounded to a whole number
     /// of DEM steps. Default: the largest multiple of `dt_dem` not above
-    /// 1e-4 s.
+    /// 5e-4 s nor above the step at which the inlet gas crosses 0.6 cells
+    /// ([`crate::scene::DEFAULT_DT_GAS`], [`crate::scene::DEFAULT_GAS_COURANT`]).
     #[serde(default)]
     pub dt_gas: Option<f64>,
     /// Gas grid cells [nx, ny]. Default ([`crate::scene::default_cells`]):

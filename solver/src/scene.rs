@@ -33,9 +33,17 @@ pub const MAX_DT_FRACTION: f64 = 1.0 / 5.0;
 const DT_LIMIT_SLACK: f64 = 5e-4;
 /// Restitution used while the initial bed settles (extra damping so it comes to rest quickly).
 pub const SETTLE_RESTITUTION: f64 = 0.3;
-/// Default coupling interval (gas step), s: the largest multiple of the DEM
-/// step not above it.
-pub const DEFAULT_DT_GAS: f64 = 1e-4;
+/// Longest default coupling interval (gas step), s. The default step is the
+/// largest multiple of the DEM step not above this nor above the step at
+/// which the inlet gas crosses [`DEFAULT_GAS_COURANT`] cells. The fidelity
+/// study (docs/fidelity.md, 10 s per run, at equilibrium) found no
+/// measurable effect of the gas step from 2.5e-5 to 5e-4 s (Me, λ and Δp
+/// inside the seed-noise bands at 5e-5, 1e-4, 2e-4 and 5e-4 s), the last at
+/// an inlet Courant number of 0.70.
+pub const DEFAULT_DT_GAS: f64 = 5e-4;
+/// Inlet Courant number u_jet Δt_gas / min(Δx, Δy) the default gas step
+/// keeps to, −: below the 0.70 of the study's longest step (above).
+pub const DEFAULT_GAS_COURANT: f64 = 0.6;
 /// Default gas cell size, in largest particle diameters (at least), when
 /// nothing else decides it (a uniform inlet; see [`default_cells`]).
 pub const DEFAULT_CELL_DIAMETERS: f64 = 3.0;
@@ -634,6 +642,11 @@ impl Scene {
                     format!("cell size >= {min_cell:.4} m"),
                 );
             }
+            // The gas speed at the inlet (the jet's, or the uniform inflow's), m/s.
+            let inlet_speed = u.map(|u| match bed.inlet.kind {
+                InletKind::Jet => u * bed.width / bed.inlet.width.unwrap_or(bed.width),
+                InletKind::Uniform => u,
+            });
             let substeps = match case.numerics.dt_gas {
                 Some(dt_gas) if dt_gas.is_finite() && dt_gas > 0.0 => {
                     if dt_gas < 0.5 * dt {
@@ -649,7 +662,15 @@ impl Scene {
                     }
                     (dt_gas / dt).round().max(1.0)
                 }
-                _ => (DEFAULT_DT_GAS / dt).floor().max(1.0),
+                _ => {
+                    let longest = match inlet_speed {
+                        Some(speed) if speed > 0.0 => {
+                            DEFAULT_DT_GAS.min(DEFAULT_GAS_COURANT * dx.min(dy) / speed)
+                        }
+                        _ => DEFAULT_DT_GAS,
+                    };
+                    (longest / dt).floor().max(1.0)
+                }
             };
             if substeps > 1e6 {
                 c.push(
@@ -659,11 +680,7 @@ impl Scene {
                     "<= 1e6 DEM steps",
                 );
             }
-            if let Some(u) = u {
-                let jet_speed = match bed.inlet.kind {
-                    InletKind::Jet => u * bed.width / bed.inlet.width.unwrap_or(bed.width),
-                    InletKind::Uniform => u,
-                };
+            if let (Some(u), Some(jet_speed)) = (u, inlet_speed) {
                 let courant = jet_speed * substeps * dt / dx.min(dy);
                 if courant > crate::coupling::MAX_COURANT {
                     c.push(

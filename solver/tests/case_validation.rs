@@ -45,11 +45,32 @@ fn a_gas_case_resolves_its_grid_step_and_inlet() {
     let c = scene.coupling.as_ref().expect("gas on");
     // Cells of at least 3 diameters (2 mm): 0.05/0.006 → 8, 0.1/0.006 → 16.
     assert_eq!((c.gas.nx, c.gas.ny), (8, 16));
-    // The coupling interval: a whole number of DEM steps, not above 1e-4 s.
-    assert!(c.gas.dt <= 1e-4 && c.gas.dt > 1e-4 - scene.dt);
-    assert_eq!(c.substeps as f64 * scene.dt, c.gas.dt);
-    // u_over_umf uses the mixture's u_mf; the jet carries the whole flow.
+    // The coupling interval: the largest whole number of DEM steps not
+    // above 5e-4 s nor above the step that carries the jet 0.6 cells.
     let u = scene.superficial_velocity.expect("velocity");
+    let jet = u * 0.05 / 0.01;
+    let cell = (0.05f64 / 8.0).min(0.1 / 16.0);
+    let limit = (0.6 * cell / jet).min(5e-4);
+    assert!(limit < 5e-4, "the jet's Courant number decides here");
+    assert!(
+        c.gas.dt <= limit && c.gas.dt > limit - scene.dt,
+        "{}",
+        c.gas.dt
+    );
+    assert_eq!(c.substeps as f64 * scene.dt, c.gas.dt);
+    // A slow uniform inflow: the 5e-4 s cap decides.
+    let mut slow = base_case();
+    slow["physics"]["gas"] = json!(true);
+    slow["gas"] = json!({"superficial_velocity": 1.0});
+    let slow = common::scene(slow);
+    let sc = slow.coupling.as_ref().expect("gas on");
+    assert!(0.6 * (0.05f64 / 8.0).min(0.1 / 16.0) / 1.0 > 5e-4);
+    assert!(
+        sc.gas.dt <= 5e-4 && sc.gas.dt > 5e-4 - slow.dt,
+        "{}",
+        sc.gas.dt
+    );
+    // u_over_umf uses the mixture's u_mf; the jet carries the whole flow.
     assert!((u - 2.0 * scene.mixture_umf).abs() < 1e-12);
     match c.gas.inlet {
         spout_solver::gas::Inlet::Jet { velocity, width } => {
