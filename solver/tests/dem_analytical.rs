@@ -142,24 +142,30 @@ fn head_on_restitution_and_contact_duration() {
 
 /// At the default step (t_c/20 of the stiffest pair, chosen by the
 /// fidelity study, docs/fidelity.md) a single collision's restitution
-/// carries the O(dt) error of the dashpot's jump. Worst over eight contact
-/// phases within a step, when written: particle–particle 1.0% (e = 0.5) and
-/// 0.2% (e = 0.9); particle–wall 4.0% (e = 0.5) and 0.7% (e = 0.9). The
-/// bound is 5%; the duration stays within 0.1% of the formula (2% allowed).
+/// carries the O(dt) error of the dashpot's jump, which depends on where in
+/// a step the contact begins and ends (docs/dem.md): in the phases where
+/// the contact lasts one step more, that step's unclipped dashpot pulls the
+/// separating bodies for a whole step. Sixty-four contact phases within a
+/// step, so that the unlucky ones are met: worst 4.06% here (particle–wall,
+/// e = 0.5; eight phases found 4.0%), 8.6–9.8% at t_c/18…/16 in a replica
+/// of the scheme (docs/dem.md; with a default of t_c/18 this test fails,
+/// particle–particle e = 0.5 at 0.457). The bound is 5%; the duration
+/// stays within 2% of the formula.
 #[test]
 fn restitution_at_the_default_step() {
+    const PHASES: u32 = 64;
     let mut worst: f64 = 0.0;
     for wall in [false, true] {
         for e in [0.5, 0.9] {
-            for k in 0..8 {
-                let c = collide_at(e, wall, None, k as f64 / 8.0);
+            for k in 0..PHASES {
+                let c = collide_at(e, wall, None, k as f64 / PHASES as f64);
                 worst = worst.max((c.restitution / e - 1.0).abs());
                 assert_collision(
                     &c,
                     e,
                     0.05,
                     0.02,
-                    &format!("wall {wall}, e = {e}, phase {k}/8"),
+                    &format!("wall {wall}, e = {e}, phase {k}/{PHASES}"),
                 );
             }
         }
