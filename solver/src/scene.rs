@@ -15,14 +15,15 @@ pub const GRAVITY: f64 = 9.81;
 /// neighbour search is exact up to it).
 pub const MAX_DIAMETER_RATIO: f64 = 4.0;
 /// Default DEM step as a fraction of the shortest contact duration. The
-/// fidelity study (docs/fidelity.md) found t_c/30, t_c/20 and t_c/10 inside
-/// the Me noise band of its t_c/50 reference (+9, +7, +17%; the bed
-/// pressure drop 1.4–3.5% below the reference's, like the finer gas-step
-/// rungs, see docs/fidelity.md on that band); t_c/20 is the coarsest step
-/// whose λ could be measured (−3%), t_c/10 sits at the band's edge. A single
-/// collision's restitution is then within 1% (particle–particle) and 4%
-/// (particle–wall, e = 0.5) of the set value
-/// (`restitution_at_the_default_step` in solver/tests/dem_analytical.rs).
+/// fidelity study at 10 s per run (docs/fidelity.md) found t_c/30, t_c/20,
+/// t_c/15 and t_c/10 at Me 0, −2, +2.2, +3% of its t_c/50 reference (band
+/// 2.8%; λ and Δp inside their bands): t_c/20 and t_c/15 inside all three,
+/// t_c/10 on the Me band's edge. t_c/15 was tried as the default and
+/// reverted (docs/fidelity.md, the defaults table). A single collision's
+/// restitution is within 4.1% of the set value at t_c/20 (worst of 64
+/// contact phases, particle–wall, e = 0.5; `restitution_at_the_default_step`
+/// in solver/tests/dem_analytical.rs); at t_c/18…/16 it would be 8.6–9.8%
+/// (docs/dem.md).
 pub const DEFAULT_DT_FRACTION: f64 = 1.0 / 20.0;
 /// Largest DEM step accepted, as a fraction of the shortest contact duration.
 pub const MAX_DT_FRACTION: f64 = 1.0 / 5.0;
