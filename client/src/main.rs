@@ -203,7 +203,7 @@ fn validate(path: &Path, probe_steps: u64) -> Result<()> {
 
 /// Which physics terms a scene switches on, one line each.
 fn physics_terms(scene: &spout_solver::Scene) -> String {
-    use spout_solver::case::{Dimension, Turbulence};
+    use spout_solver::case::{ContactLaw, Dimension, Turbulence};
     let c = &scene.case;
     let on = |b: bool| if b { "on" } else { "off" };
     let mut lines = vec!["physics terms:".to_string()];
@@ -218,7 +218,11 @@ fn physics_terms(scene: &spout_solver::Scene) -> String {
         "DEM contacts",
         "on",
         format!(
-            "linear spring-dashpot, k_n = {} N/m, e = {}, mu = {}; {}",
+            "{}, k_n = {} N/m, e = {}, mu = {}; {}",
+            match c.contact.law {
+                ContactLaw::LinearSpringDashpot => "linear spring-dashpot",
+                ContactLaw::KickWindowSpringDashpot => "linear spring-dashpot, kick-window dashpot",
+            },
             c.contact.stiffness,
             c.contact.restitution,
             c.contact.friction,

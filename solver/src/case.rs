@@ -189,6 +189,26 @@ pub struct Contact {
     /// which gives equal normal and tangential oscillation periods for spheres).
     #[serde(default = "default_tangential_ratio")]
     pub tangential_stiffness_ratio: f64,
+    /// The contact law (default `linear_spring_dashpot`; docs/dem.md).
+    #[serde(default)]
+    pub law: ContactLaw,
+}
+
+/// Contact law of [`Contact`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+pub enum ContactLaw {
+    /// Linear spring–dashpot with a Coulomb-capped tangential spring
+    /// ([`crate::dem::contact::LinearSpringDashpot`]).
+    #[default]
+    #[serde(rename = "linear_spring_dashpot")]
+    LinearSpringDashpot,
+    /// The same with the dashpot and the tangential slip weighted by the
+    /// share of each step's kick window in contact
+    /// ([`crate::dem::contact::KickWindowSpringDashpot`]): a collision's
+    /// restitution within 1% at t_c/20 whatever the restitution, for
+    /// about 9% more DEM time in a spouted bed (docs/dem.md).
+    #[serde(rename = "kick_window_spring_dashpot")]
+    KickWindowSpringDashpot,
 }
 
 fn default_stiffness() -> f64 {
@@ -213,6 +233,7 @@ impl Default for Contact {
             wall_restitution: default_restitution(),
             wall_friction: default_friction(),
             tangential_stiffness_ratio: default_tangential_ratio(),
+            law: ContactLaw::default(),
         }
     }
 }

@@ -10,10 +10,11 @@ use nalgebra::Vector3;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
+use crate::case::ContactLaw;
 use crate::case::Dimension;
 use crate::coupling::porosity::PorosityReport;
 use crate::coupling::{Coupling, CouplingFailure, CouplingTimers};
-use crate::dem::contact::LinearSpringDashpot;
+use crate::dem::contact::{ContactModel, KickWindowSpringDashpot, LinearSpringDashpot};
 use crate::dem::forces::{self, Assembly, NearWalls, WALL, Wall};
 use crate::dem::integrate::{self, BadState, Domain};
 use crate::dem::neighbours::NeighbourList;
@@ -153,7 +154,6 @@ pub struct Simulation {
     /// The wall contacts that can occur before the next list rebuild.
     near_walls: NearWalls,
     domain: Domain,
-    model: LinearSpringDashpot,
     settled: bool,
     /// Settling so far, over every call of
     /// [`Simulation::settle_until_cancelled`] (a bed may settle in chunks).
@@ -192,14 +192,14 @@ pub struct Simulation {
 
 /// What the force assembly needs of the scene: the settling contact table
 /// and background damping while `settling`, the run's otherwise.
-fn assembly<'a>(
+fn assembly<'a, M: ContactModel>(
     scene: &'a Scene,
-    model: &'a LinearSpringDashpot,
+    model: &'a M,
     walls: &'a [Wall],
     settling: bool,
     dt: f64,
     external: bool,
-) -> Assembly<'a, LinearSpringDashpot> {
+) -> Assembly<'a, M> {
     Assembly {
         model,
         table: if settling {
@@ -304,7 +304,6 @@ impl Simulation {
             walls,
             near_walls: NearWalls::default(),
             domain,
-            model: LinearSpringDashpot,
             settled: false,
             settling: None,
             settle_check_speed: None,
@@ -336,6 +335,18 @@ impl Simulation {
     /// Rebuilds the neighbour list and recomputes forces at the current state
     /// (after the particles were edited through [`Simulation::particles_mut`]).
     pub fn refresh_forces(&mut self, settling: bool) {
+        match self.scene.case.contact.law {
+            ContactLaw::LinearSpringDashpot => {
+                self.refresh_forces_with(&LinearSpringDashpot, settling)
+            }
+            ContactLaw::KickWindowSpringDashpot => {
+                self.refresh_forces_with(&KickWindowSpringDashpot, settling)
+            }
+        }
+    }
+
+    /// [`Simulation::refresh_forces`] with the case's contact law.
+    fn refresh_forces_with<M: ContactModel>(&mut self, model: &M, settling: bool) {
         self.drift_bound = None;
         self.particles.refresh_contact_view();
         let dt = self.dt_for(settling);
@@ -345,16 +356,10 @@ impl Simulation {
         } else {
             &self.scene.contact
         };
-        forces::pair_forces(
-            &self.model,
-            table,
-            &mut self.particles,
-            &mut self.neighbours,
-            dt,
-        );
+        forces::pair_forces(model, table, &mut self.particles, &mut self.neighbours, dt);
         let assembly = assembly(
             &self.scene,
-            &self.model,
+            model,
             &self.walls,
             settling,
             dt,
@@ -622,12 +627,28 @@ impl Simulation {
         }
     }
 
-    /// The pipeline of one step; `settling` selects the settling contact table and step.
+    /// The pipeline of one step; `settling` selects the settling contact
+    /// table and step. The contact law is the case's (each law its own
+    /// compiled pipeline: the choice costs one branch per step).
     fn advance(&mut self, settling: bool) -> Result<(), SimError> {
+        match self.scene.case.contact.law {
+            ContactLaw::LinearSpringDashpot => self.advance_with(&LinearSpringDashpot, settling),
+            ContactLaw::KickWindowSpringDashpot => {
+                self.advance_with(&KickWindowSpringDashpot, settling)
+            }
+        }
+    }
+
+    /// [`Simulation::advance`] with the contact law `model`.
+    fn advance_with<M: ContactModel + Sync>(
+        &mut self,
+        model: &M,
+        settling: bool,
+    ) -> Result<(), SimError> {
         let dt = self.dt_for(settling);
         if let Some(moved) = self.swept_drift_bound(dt) {
             self.swept_steps += 1;
-            return self.advance_in_one_sweep(settling, dt, moved);
+            return self.advance_in_one_sweep(model, settling, dt, moved);
         }
 
         // 1. Integration: half kick and drift; guards on the new state.
@@ -656,17 +677,11 @@ impl Simulation {
         } else {
             &self.scene.contact
         };
-        let pair = forces::pair_forces(
-            &self.model,
-            table,
-            &mut self.particles,
-            &mut self.neighbours,
-            dt,
-        );
+        let pair = forces::pair_forces(model, table, &mut self.particles, &mut self.neighbours, dt);
         let t_pair = Instant::now();
         let assembly = assembly(
             &self.scene,
-            &self.model,
+            model,
             &self.walls,
             settling,
             dt,
@@ -733,15 +748,16 @@ impl Simulation {
     /// [`Simulation::advance`] when [`Simulation::swept_drift_bound`] allows: the same
     /// stages, block by block in one sweep ([`crate::dem::sweep`]).
     /// `moved` is [`Simulation::swept_drift_bound`]'s bound, m.
-    fn advance_in_one_sweep(
+    fn advance_in_one_sweep<M: ContactModel + Sync>(
         &mut self,
+        model: &M,
         settling: bool,
         dt: f64,
         moved: f64,
     ) -> Result<(), SimError> {
         let assembly = assembly(
             &self.scene,
-            &self.model,
+            model,
             &self.walls,
             settling,
             dt,

@@ -218,6 +218,7 @@ fn invalid_cases_name_their_field() {
             "physics.dimension",
             with(&["physics", "dimension"], json!("sphere")),
         ),
+        ("contact.law", with(&["contact", "law"], json!("hertz"))),
         (
             "gas.u_over_umf",
             with(

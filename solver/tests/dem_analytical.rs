@@ -23,16 +23,24 @@ struct Collision {
 /// depends on where in a step the contact begins: about ±0.6% for e = 0.5 at
 /// t_c/100 and up to ±1.2% at t_c/50 (measured with a replica of the
 /// integrator); at t_c/200 it is below 0.3%. (The default step, t_c/20, is
-/// checked in `restitution_at_the_default_step`.)
-fn collide(e: f64, wall: bool) -> Collision {
-    collide_at(e, wall, Some(200.0), 0.0)
+/// checked in `restitution_at_the_default_step`.) `law` is the case's
+/// `contact.law`.
+fn collide(e: f64, wall: bool, law: &str) -> Collision {
+    collide_at(e, wall, Some(200.0), 0.0, law)
 }
 
 /// [`collide`] at a step of t_c/`steps_per_contact` of the particle pair
 /// (`None`: the default step), the bodies `phase` (0–1) of a step's travel
 /// closer, so that the contact begins at another point within a step.
-fn collide_at(e: f64, wall: bool, steps_per_contact: Option<f64>, phase: f64) -> Collision {
+fn collide_at(
+    e: f64,
+    wall: bool,
+    steps_per_contact: Option<f64>,
+    phase: f64,
+    law: &str,
+) -> Collision {
     let mut case = base_case();
+    case["contact"]["law"] = law.into();
     case["contact"]["restitution"] = e.into();
     case["contact"]["wall_restitution"] = e.into();
     let probe = scene(case.clone());
@@ -125,19 +133,51 @@ fn assert_collision(c: &Collision, e: f64, restitution_tol: f64, duration_tol: f
     );
 }
 
+/// The default law within 0.5% of e; the kick-window law within 0.1%
+/// (its error is second order in the step: 0.01% at t_c/200 over 64
+/// contact phases, see `kick_window_restitution_at_coarse_steps`).
 #[test]
 fn head_on_restitution_and_contact_duration() {
-    for wall in [false, true] {
-        for e in [0.5, 0.9, 1.0] {
-            let c = collide(e, wall);
-            let what = if wall {
-                "particle-wall"
-            } else {
-                "particle-particle"
-            };
-            assert_collision(&c, e, 0.005, 0.01, &format!("{what} e = {e}"));
+    for (law, tol) in [
+        ("linear_spring_dashpot", 0.005),
+        ("kick_window_spring_dashpot", 0.001),
+    ] {
+        for wall in [false, true] {
+            for e in [0.5, 0.9, 1.0] {
+                let c = collide(e, wall, law);
+                let what = if wall {
+                    "particle-wall"
+                } else {
+                    "particle-particle"
+                };
+                assert_collision(&c, e, tol, 0.01, &format!("{law}: {what} e = {e}"));
+            }
         }
     }
+}
+
+/// The worst relative restitution error over 64 contact phases within a
+/// step (particle–particle and particle–wall, e = 0.5 and 0.9) with the
+/// contact law `law` at a step of t_c/`steps_per_contact` (`None`: the
+/// default step), each collision also checked against `restitution_tol`
+/// and its duration within 2% of the formula.
+fn worst_restitution(law: &str, steps_per_contact: Option<f64>, restitution_tol: f64) -> f64 {
+    const PHASES: u32 = 64;
+    let mut worst: f64 = 0.0;
+    for wall in [false, true] {
+        for e in [0.5, 0.9] {
+            for k in 0..PHASES {
+                let phase = k as f64 / PHASES as f64;
+                let c = collide_at(e, wall, steps_per_contact, phase, law);
+                worst = worst.max((c.restitution / e - 1.0).abs());
+                let what = format!(
+                    "{law}, t_c/{steps_per_contact:?}, wall {wall}, e = {e}, phase {k}/{PHASES}"
+                );
+                assert_collision(&c, e, restitution_tol, 0.02, &what);
+            }
+        }
+    }
+    worst
 }
 
 /// At the default step (t_c/20 of the stiffest pair, chosen by the
@@ -153,27 +193,30 @@ fn head_on_restitution_and_contact_duration() {
 /// stays within 2% of the formula.
 #[test]
 fn restitution_at_the_default_step() {
-    const PHASES: u32 = 64;
-    let mut worst: f64 = 0.0;
-    for wall in [false, true] {
-        for e in [0.5, 0.9] {
-            for k in 0..PHASES {
-                let c = collide_at(e, wall, None, k as f64 / PHASES as f64);
-                worst = worst.max((c.restitution / e - 1.0).abs());
-                assert_collision(
-                    &c,
-                    e,
-                    0.05,
-                    0.02,
-                    &format!("wall {wall}, e = {e}, phase {k}/{PHASES}"),
-                );
-            }
-        }
-    }
+    let worst = worst_restitution("linear_spring_dashpot", None, 0.05);
     println!(
         "worst restitution error at the default step: {:.2}%",
         100.0 * worst
     );
+}
+
+/// The kick-window law (`contact.law = "kick_window_spring_dashpot"`,
+/// [`spout_solver::dem::contact::KickWindowSpringDashpot`]) weights the
+/// dashpot by the share of each step's kick window the bodies touch, so
+/// that the step a contact ends in no longer pulls the separating bodies
+/// for the whole step: over 64 contact phases, worst 0.93% at t_c/20 and
+/// 1.66% at t_c/15 (4.06% and 6.0% with the default law, docs/dem.md); its
+/// error is second order in the step (0.01% at t_c/200, 0.15% at t_c/50,
+/// 3.8% at t_c/10, measured with `worst_restitution`). Bound 2% at both.
+#[test]
+fn kick_window_restitution_at_coarse_steps() {
+    for (steps, what) in [(None, "the default step t_c/20"), (Some(15.0), "t_c/15")] {
+        let worst = worst_restitution("kick_window_spring_dashpot", steps, 0.02);
+        println!(
+            "kick-window law, worst restitution error at {what}: {:.2}%",
+            100.0 * worst
+        );
+    }
 }
 
 /// A sphere (or disk) sliding on the bottom with v0 and no spin: Coulomb

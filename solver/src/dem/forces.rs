@@ -98,7 +98,8 @@ pub(crate) struct PairInput<'a, M: ContactModel, B: Bodies> {
 }
 
 /// Computes every listed pair's contact force into the blocks'
-/// accumulators of `list` (read by [`assemble`], which must follow).
+/// accumulators of `list` (read by [`assemble`], which must follow); pairs
+/// within the law's [`ContactModel::LOOK_AHEAD`] of touching go to it too.
 pub fn pair_forces<M: ContactModel>(
     model: &M,
     table: &ContactTable,
@@ -170,10 +171,12 @@ pub(crate) fn block<M: ContactModel, B: Bodies>(
     let (r0, r1) = (blk.r0 as usize, blk.r1 as usize);
     let base = input.start[r0] as usize;
     let body = input.body;
+    let ahead = M::LOOK_AHEAD * 0.5 * input.dt;
 
-    // Pass 1: which listed pairs touch? About half do, so "touching?" is a
-    // coin toss for the branch predictor: the test is branch-free and only
-    // compacts the touching pairs (the springs are not touched here).
+    // Pass 1: which listed pairs touch (or are within the law's look-ahead)?
+    // About half do, so "touching?" is a coin toss for the branch
+    // predictor: the test is branch-free and only compacts the touching
+    // pairs (the springs are not touched here).
     std::mem::swap(&mut blk.touch_pair, &mut blk.touch_prev);
     let before = std::mem::replace(&mut blk.touching, 0);
     let mut count = 0;
@@ -181,14 +184,16 @@ pub(crate) fn block<M: ContactModel, B: Bodies>(
     for i in r0..r1 {
         // SAFETY: the block's own row.
         let [xi, yi, zi, ri] = unsafe { body.at(i) }.rows()[0];
+        let si = unsafe { body.at(i) }.speed;
         let (k0, k1) = (input.start[i] as usize, input.start[i + 1] as usize);
         for (k, &j) in (k0..k1).zip(input.neighbour[k0..k1].iter()) {
             debug_assert!(count < touch_pair.len() - 1);
             // SAFETY: the list holds particle slots only, within the rows
             // the block reaches, and `count` ≤ the block's pairs < the
             // touch lists' length.
-            let [xj, yj, zj, rj] = unsafe { body.at(j as usize) }.rows()[0];
-            let reach = ri + rj;
+            let bj = unsafe { body.at(j as usize) };
+            let [xj, yj, zj, rj] = bj.rows()[0];
+            let reach = ri + rj + (si + bj.speed) * ahead;
             let (dx, dy, dz) = (xj - xi, yj - yi, zj - zi);
             let apart = dx * dx + dy * dy + dz * dz >= reach * reach;
             unsafe {
@@ -683,13 +688,14 @@ fn walls<M: ContactModel>(a: &Assembly<'_, M>, r0: usize, rows: WallRows<'_>) ->
     // (Left uninitialised: the first `count` entries are written before they are read.)
     let mut hits = [std::mem::MaybeUninit::<u16>::uninit(); ROW_BLOCK * WALLS];
     let mut count = 0;
+    let ahead = M::LOOK_AHEAD * 0.5 * a.dt;
     for &k in candidates {
         let (o, w) = (k as usize / WALLS, k as usize % WALLS);
         debug_assert!(o < body.len() && w < a.walls.len() && count < hits.len());
         // SAFETY: candidates name the block's rows and the walls (`near_walls`),
         // and there are at most ROW_BLOCK × WALLS of them.
         let (b, wall) = unsafe { (body.get_unchecked(o), a.walls.get_unchecked(w)) };
-        let touch = b.radius > wall.distance(&b.position);
+        let touch = b.radius + b.speed * ahead > wall.distance(&b.position);
         unsafe { hits.get_unchecked_mut(count) }.write(k);
         count += touch as usize;
         // The springs are read by pass 2 only, a few hundred scattered
@@ -893,18 +899,27 @@ fn near_walls(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::dem::contact::{LinearSpringDashpot, PairParams};
+    use crate::dem::contact::{KickWindowSpringDashpot, LinearSpringDashpot, PairParams};
 
     /// The two-pass wall contacts of a block give, bit for bit, what the
     /// scalar law gives wall by wall in wall order (the order the sums of a
     /// particle-by-particle loop take): particles in a corner (three walls),
     /// on an edge (two), on one wall, one whose contact has just opened
-    /// (its spring is reset) and two touching nothing, one of them near a
-    /// wall (a candidate of [`NearWalls`] that does not touch); two species with
-    /// their own wall parameters; nine contacts, so the last group of four
-    /// lanes is padded; one overlap beyond the limit, reported.
+    /// (its spring is reset), one a gap within half a step's travel of a
+    /// wall (w = ¼: a contact for the kick-window law, none for the
+    /// default) and two touching nothing, one of them near a wall (a
+    /// candidate of [`NearWalls`] that does not touch); two species with
+    /// their own wall parameters; nine or ten contacts, so the last group
+    /// of four lanes is padded; one overlap beyond the limit, reported.
     #[test]
     fn wall_pass_matches_the_scalar_law_wall_by_wall() {
+        wall_pass_matches(LinearSpringDashpot, 9);
+        wall_pass_matches(KickWindowSpringDashpot, 10);
+    }
+
+    /// [`wall_pass_matches_the_scalar_law_wall_by_wall`] for `model`, which
+    /// finds `contacts` wall contacts.
+    fn wall_pass_matches<M: ContactModel>(model: M, contacts: u32) {
         let (width, height, depth) = (0.05, 0.1, 0.01);
         let walls = box_walls(width, height, depth, true, false);
         let params = [
@@ -916,7 +931,6 @@ mod tests {
             pairs: vec![params[0]; 4],
             walls: params.to_vec(),
         };
-        let model = LinearSpringDashpot;
         let a = Assembly {
             model: &model,
             table: &table,
@@ -934,7 +948,8 @@ mod tests {
             [0.02, 0.05, 0.005],               // none (touched the back wall)
             [width - 0.97 * r, 0.03, 0.005],   // right
             [0.03, 0.9 * r, depth - 0.99 * r], // bottom, front
-            [0.01, 0.02, 1.1 * r],             // none (near the back wall)
+            [0.01, 0.02, r + 5e-8],            // back: a gap within the look-ahead
+            [0.035, 0.02, 1.17 * r],           // none (near the back wall)
             [0.04, 0.05, 0.7 * r],             // back, overlap 0.3 r: too deep
             [0.03, 0.06, 0.95 * r],            // back
         ];
@@ -957,7 +972,9 @@ mod tests {
                 std::array::from_fn(|w| Vector3::new(1e-6 * (i + w) as f64, -2e-6, 3e-7 * w as f64))
             })
             .collect();
-        let mut touching: Vec<u8> = vec![0b00111, 0b10000, 0b01000, 0, 0b10100, 0, 0b01000, 0];
+        let mut touching: Vec<u8> = vec![
+            0b00111, 0b10000, 0b01000, 0, 0b10100, 0b01000, 0, 0b01000, 0,
+        ];
         let pair_torque: Vec<Vector3<f64>> = (0..n)
             .map(|i| Vector3::new(1e-7, 2e-7 * i as f64, -3e-7))
             .collect();
@@ -972,7 +989,8 @@ mod tests {
             for (w, wall) in walls.iter().enumerate() {
                 let h = (b.position[wall.axis] - wall.offset) * wall.sign;
                 let bit = 1u8 << w;
-                if r > h {
+                // The look-ahead: half a step's travel at the body's speed.
+                if r + b.speed * (M::LOOK_AHEAD * 0.5 * a.dt) > h {
                     let mut normal = Vector3::zeros();
                     normal[wall.axis] = -wall.sign;
                     let v_rel = b.velocity + (b.angular_velocity * r).cross(&normal);
@@ -1009,10 +1027,12 @@ mod tests {
             &mut springs,
             &mut candidates,
         );
-        // Ten candidates: the nine contacts and the particle 1.1 r from the
-        // back wall (within r + skin); the one that touched the back wall
-        // is now out of reach, so its contact ends here.
-        assert_eq!(candidates.len(), 10);
+        // Eleven candidates: the nine contacts, the particle 5e-8 m from the
+        // back wall (within its half-step travel, 2.9e-7 m) and the one
+        // 0.17 r from it (within r + skin, beyond the look-ahead); the one
+        // that touched the back wall is now out of the skin, so its contact
+        // ends here.
+        assert_eq!(candidates.len(), 11);
         assert_eq!((touching[2], springs[2][3]), (0, Vector3::zeros()));
         let violation = super::walls(
             &a,
@@ -1028,13 +1048,22 @@ mod tests {
             },
         );
         assert_eq!(touching, ref_touching);
-        let contacts: u32 = touching.iter().map(|t| t.count_ones()).sum();
-        assert_eq!(contacts, 9);
+        assert_eq!(
+            touching.iter().map(|t| t.count_ones()).sum::<u32>(),
+            contacts
+        );
         assert_eq!(
             springs[2][3],
             Vector3::zeros(),
             "the opened contact's spring"
         );
+        // The gap closing at 0.02 m/s, a quarter of the kick window in
+        // contact: for the kick-window law a dashpot push.
+        if M::LOOK_AHEAD > 0.0 {
+            assert!(force[5].z > 0.0, "the gap's force {:?}", force[5]);
+        } else {
+            assert_eq!(force[5], Vector3::zeros());
+        }
         let bits = |v: &[Vector3<f64>]| -> Vec<[u64; 3]> {
             v.iter()
                 .map(|x| [x.x, x.y, x.z].map(f64::to_bits))
@@ -1047,7 +1076,7 @@ mod tests {
         };
         assert_eq!(bits(&flat(&springs)), bits(&flat(&ref_springs)));
         let (slot, other, ratio) = violation.expect("the 0.3 r overlap is reported");
-        assert_eq!((slot, other), (6, WALL));
+        assert_eq!((slot, other), (7, WALL));
         assert!((ratio - 0.15).abs() < 1e-9, "ratio {ratio}");
     }
 

@@ -217,6 +217,7 @@ pub(crate) fn drift_rows(
             *x += *v * dt;
             body.position = *x;
             body.velocity = *v + dv;
+            body.speed = body.velocity.norm();
             body.angular_velocity = *w + dw;
             if bad.is_none() {
                 bad = check(first_slot + $o, x, v, w, f, domain);

@@ -27,9 +27,11 @@ pub struct ContactBody {
     pad_species: u32,
     /// Trial angular velocity (prediction of ω(t+dt)), rad/s.
     pub angular_velocity: Vector3<f64>,
-    /// Fills the third row (always 0; not stored in checkpoints).
+    /// |velocity|, m/s: how fast the body can close on another (the pair
+    /// loop's look-ahead, [`crate::dem::contact::ContactModel::LOOK_AHEAD`]).
+    /// Rewritten with the velocity (not stored in checkpoints).
     #[serde(skip)]
-    pad_angular: f64,
+    pub speed: f64,
 }
 
 // `rows` reads the record as twelve f64: it must have exactly this layout.
@@ -41,13 +43,14 @@ const _: () = {
     assert!(offset_of!(ContactBody, species) == 56);
     assert!(offset_of!(ContactBody, pad_species) == 60);
     assert!(offset_of!(ContactBody, angular_velocity) == 64);
-    assert!(offset_of!(ContactBody, pad_angular) == 88);
+    assert!(offset_of!(ContactBody, speed) == 88);
 };
 
 impl ContactBody {
     /// The record as three aligned rows of four: `[x, y, z, r]` (m),
     /// `[v_x, v_y, v_z, ·]` (m/s; the last value holds the species' bits,
-    /// not a number) and `[ω_x, ω_y, ω_z, 0]` (rad/s), each one 32-byte load.
+    /// not a number) and `[ω_x, ω_y, ω_z, |v|]` (rad/s, m/s), each one
+    /// 32-byte load.
     #[inline(always)]
     pub fn rows(&self) -> &[[f64; 4]; 3] {
         // SAFETY: `ContactBody` is `repr(C)`, 96 bytes, aligned to 32 (more
@@ -63,7 +66,6 @@ impl ContactBody {
         self.radius = radius;
         self.species = species as u32;
         self.pad_species = 0;
-        self.pad_angular = 0.0;
     }
 
     pub fn new(
@@ -80,7 +82,7 @@ impl ContactBody {
             species: species as u32,
             pad_species: 0,
             angular_velocity,
-            pad_angular: 0.0,
+            speed: velocity.norm(),
         }
     }
 }
