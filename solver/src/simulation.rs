@@ -337,10 +337,10 @@ impl Simulation {
     pub fn refresh_forces(&mut self, settling: bool) {
         match self.scene.case.contact.law {
             ContactLaw::LinearSpringDashpot => {
-                self.refresh_forces_with(&LinearSpringDashpot, settling)
+                self.refresh_forces_with(&LinearSpringDashpot {}, settling)
             }
             ContactLaw::KickWindowSpringDashpot => {
-                self.refresh_forces_with(&KickWindowSpringDashpot, settling)
+                self.refresh_forces_with(&KickWindowSpringDashpot {}, settling)
             }
         }
     }
@@ -632,9 +632,9 @@ impl Simulation {
     /// compiled pipeline: the choice costs one branch per step).
     fn advance(&mut self, settling: bool) -> Result<(), SimError> {
         match self.scene.case.contact.law {
-            ContactLaw::LinearSpringDashpot => self.advance_with(&LinearSpringDashpot, settling),
+            ContactLaw::LinearSpringDashpot => self.advance_with(&LinearSpringDashpot {}, settling),
             ContactLaw::KickWindowSpringDashpot => {
-                self.advance_with(&KickWindowSpringDashpot, settling)
+                self.advance_with(&KickWindowSpringDashpot {}, settling)
             }
         }
     }

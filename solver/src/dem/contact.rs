@@ -214,8 +214,7 @@ pub fn kick_share(overlap: f64, normal_speed: f64, dt: f64) -> f64 {
 /// dt → 0; at a finite step the dashpot acts for whole steps, which puts an
 /// O(dt) error on the rebound that depends on where in a step the contact
 /// begins and ends (4.1% at t_c/20, e = 0.5; see [`KickWindowSpringDashpot`]).
-#[derive(Debug, Clone, Copy, Default)]
-pub struct LinearSpringDashpot;
+pub type LinearSpringDashpot = SpringDashpot<false>;
 
 /// [`LinearSpringDashpot`] with the dashpot and the tangential slip weighted
 /// by w, the [`kick_share`] of the step in contact (1 for every contact that
@@ -231,32 +230,18 @@ pub struct LinearSpringDashpot;
 /// (docs/dem.md). Pairs up to half a step's travel apart are handed to it
 /// ([`ContactModel::LOOK_AHEAD`]); one with a gap beyond that gets no force
 /// and its spring is reset (the cap at μ·0).
+pub type KickWindowSpringDashpot = SpringDashpot<true>;
+
+/// The linear spring–dashpot laws: [`LinearSpringDashpot`]
+/// (`KICK_WINDOW` false) and [`KickWindowSpringDashpot`] (true), one
+/// compiled law each (write a value as `LinearSpringDashpot {}`).
 #[derive(Debug, Clone, Copy, Default)]
-pub struct KickWindowSpringDashpot;
+pub struct SpringDashpot<const KICK_WINDOW: bool>;
 
-impl ContactModel for LinearSpringDashpot {
-    #[inline(always)]
-    fn force(
-        &self,
-        p: &PairParams,
-        overlap: f64,
-        n: &Vector3<f64>,
-        v_rel: &Vector3<f64>,
-        spring: &mut Vector3<f64>,
-        dt: f64,
-    ) -> ContactForce {
-        spring_dashpot::<false>(p, overlap, n, v_rel, spring, dt)
-    }
-
-    #[inline(always)]
-    fn force_lanes(&self, c: &mut ContactLanes, dt: f64) {
-        spring_dashpot_lanes::<false>(c, dt)
-    }
-}
-
-impl ContactModel for KickWindowSpringDashpot {
-    /// Every gap with a nonzero [`kick_share`]: |v_n| ≤ |v_i| + |v_j|.
-    const LOOK_AHEAD: f64 = 1.0;
+impl<const KICK_WINDOW: bool> ContactModel for SpringDashpot<KICK_WINDOW> {
+    /// With the kick window, every gap with a nonzero [`kick_share`]
+    /// (|v_n| ≤ |v_i| + |v_j|); without it, touching pairs only.
+    const LOOK_AHEAD: f64 = if KICK_WINDOW { 1.0 } else { 0.0 };
 
     #[inline(always)]
     fn force(
@@ -268,124 +253,106 @@ impl ContactModel for KickWindowSpringDashpot {
         spring: &mut Vector3<f64>,
         dt: f64,
     ) -> ContactForce {
-        spring_dashpot::<true>(p, overlap, n, v_rel, spring, dt)
-    }
-
-    #[inline(always)]
-    fn force_lanes(&self, c: &mut ContactLanes, dt: f64) {
-        spring_dashpot_lanes::<true>(c, dt)
-    }
-}
-
-/// [`LinearSpringDashpot`] (`KICK_WINDOW` false) or
-/// [`KickWindowSpringDashpot`] (true) for one contact.
-#[inline(always)]
-fn spring_dashpot<const KICK_WINDOW: bool>(
-    p: &PairParams,
-    overlap: f64,
-    n: &Vector3<f64>,
-    v_rel: &Vector3<f64>,
-    spring: &mut Vector3<f64>,
-    dt: f64,
-) -> ContactForce {
-    let vn = v_rel.dot(n);
-    // F_n, and the step and tangential damping the slip sees (w dt, w η_t).
-    let (fn_mag, slip_dt, eta_t) = if KICK_WINDOW {
-        let w = kick_share(overlap, vn, dt);
-        (
-            p.kn * overlap.max(0.0) + w * p.eta_n * vn,
-            w * dt,
-            w * p.eta_t,
-        )
-    } else {
-        (p.kn * overlap + p.eta_n * vn, dt, p.eta_t)
-    };
-    let vt = v_rel - n * vn;
-    // Rotate the history into the current tangent plane, then add this step's slip.
-    let mut s = *spring - n * spring.dot(n);
-    s += vt * slip_dt;
-    let mut ft = -(s * p.kt) - vt * eta_t;
-    let limit = p.mu * fn_mag.max(0.0);
-    let ft2 = ft.norm_squared();
-    if ft2 > limit * limit {
-        if ft2 > 0.0 {
-            ft *= limit / ft2.sqrt();
-        }
-        if p.kt > 0.0 {
-            s = -ft / p.kt;
-        }
-    }
-    *spring = s;
-    ContactForce {
-        force: ft - n * fn_mag,
-        tangential: ft,
-    }
-}
-
-/// [`spring_dashpot`] across lanes, operation for operation (so each lane
-/// is bit-identical to it), the Coulomb cap as a select instead of a branch
-/// (a scale of exactly 1 where the cap is not reached).
-#[inline(always)]
-fn spring_dashpot_lanes<const KICK_WINDOW: bool>(c: &mut ContactLanes, dt: f64) {
-    let [nx, ny, nz] = c.normal;
-    let [vx, vy, vz] = c.v_rel;
-    let [sx, sy, sz] = c.spring;
-    let p = &c.params;
-    let dt = Lanes::splat(dt);
-    // v_n = v_rel · n; F_n = k_n δ + η_n v_n (magnitude along −n).
-    let vn = vx * nx + vy * ny + vz * nz;
-    let unweighted = || (p.kn * c.overlap + p.eta_n * vn, dt, p.eta_t);
-    let (fn_mag, slip_dt, eta_t) = if !KICK_WINDOW {
-        unweighted()
-    } else {
-        // w = clamp(½ + δ/(|v_n| dt), 0, 1) (kick_share); F_n = k_n max(δ, 0) + w η_n v_n.
-        let travel = (vn.abs() * dt).fast_max(Lanes::splat(f64::MIN_POSITIVE));
-        // Contacts that last across the step (δ ≥ |v_n| dt, so δ/(|v_n| dt)
-        // ≥ 1 and w is exactly 1) are most of a dense bed's: for a group of
-        // only those, the law without the weight, which is the weighted one
-        // bit for bit (max(δ, 0) = δ, 1·x = x), and no division.
-        if c.overlap.simd_ge(travel).all() {
-            unweighted()
-        } else {
-            let w = (Lanes::splat(0.5) + c.overlap / travel)
-                .fast_max(Lanes::ZERO)
-                .fast_min(Lanes::ONE);
+        let vn = v_rel.dot(n);
+        // F_n, and the step and tangential damping the slip sees (w dt, w η_t).
+        let (fn_mag, slip_dt, eta_t) = if KICK_WINDOW {
+            let w = kick_share(overlap, vn, dt);
             (
-                p.kn * c.overlap.fast_max(Lanes::ZERO) + w * p.eta_n * vn,
+                p.kn * overlap.max(0.0) + w * p.eta_n * vn,
                 w * dt,
                 w * p.eta_t,
             )
+        } else {
+            (p.kn * overlap + p.eta_n * vn, dt, p.eta_t)
+        };
+        let vt = v_rel - n * vn;
+        // Rotate the history into the current tangent plane, then add this step's slip.
+        let mut s = *spring - n * spring.dot(n);
+        s += vt * slip_dt;
+        let mut ft = -(s * p.kt) - vt * eta_t;
+        let limit = p.mu * fn_mag.max(0.0);
+        let ft2 = ft.norm_squared();
+        if ft2 > limit * limit {
+            if ft2 > 0.0 {
+                ft *= limit / ft2.sqrt();
+            }
+            if p.kt > 0.0 {
+                s = -ft / p.kt;
+            }
         }
-    };
-    // v_t = v_rel − v_n n.
-    let t = [vx - nx * vn, vy - ny * vn, vz - nz * vn];
-    // δ_t rotated into the tangent plane, plus v_t dt (w v_t dt).
-    let sn = sx * nx + sy * ny + sz * nz;
-    let mut s = [
-        sx - nx * sn + t[0] * slip_dt,
-        sy - ny * sn + t[1] * slip_dt,
-        sz - nz * sn + t[2] * slip_dt,
-    ];
-    // F_t = −k_t δ_t − η_t v_t (w η_t).
-    let mut ft: [Lanes; 3] = std::array::from_fn(|a| -(s[a] * p.kt) - t[a] * eta_t);
-    let limit = p.mu * fn_mag.max(Lanes::ZERO);
-    let ft2 = ft[0] * ft[0] + ft[1] * ft[1] + ft[2] * ft[2];
-    // The Coulomb cap |F_t| ≤ μ max(F_n, 0), with the spring reset to
-    // −F_t/k_t: sliding contacts are the exception in a dense bed, so
-    // its division and square root run only for a group that has one.
-    let capped = ft2.simd_gt(limit * limit);
-    if capped.any() {
-        let slides = capped & ft2.simd_gt(Lanes::ZERO);
-        let scale = slides.select(limit / ft2.sqrt(), Lanes::ONE);
-        let reset = capped & p.kt.simd_gt(Lanes::ZERO);
-        for a in 0..3 {
-            ft[a] *= scale;
-            s[a] = reset.select(-ft[a] / p.kt, s[a]);
+        *spring = s;
+        ContactForce {
+            force: ft - n * fn_mag,
+            tangential: ft,
         }
     }
-    c.force = std::array::from_fn(|a| ft[a] - c.normal[a] * fn_mag);
-    c.spring = s;
-    c.tangential = ft;
+
+    /// The same law across lanes, operation for operation (so each lane
+    /// is bit-identical to [`ContactModel::force`]), the Coulomb cap as a
+    /// select instead of a branch (a scale of exactly 1 where the cap is
+    /// not reached).
+    #[inline(always)]
+    fn force_lanes(&self, c: &mut ContactLanes, dt: f64) {
+        let [nx, ny, nz] = c.normal;
+        let [vx, vy, vz] = c.v_rel;
+        let [sx, sy, sz] = c.spring;
+        let p = &c.params;
+        let dt = Lanes::splat(dt);
+        // v_n = v_rel · n; F_n = k_n δ + η_n v_n (magnitude along −n).
+        let vn = vx * nx + vy * ny + vz * nz;
+        let unweighted = || (p.kn * c.overlap + p.eta_n * vn, dt, p.eta_t);
+        let (fn_mag, slip_dt, eta_t) = if !KICK_WINDOW {
+            unweighted()
+        } else {
+            // w = clamp(½ + δ/(|v_n| dt), 0, 1) (kick_share); F_n = k_n max(δ, 0) + w η_n v_n.
+            let travel = (vn.abs() * dt).fast_max(Lanes::splat(f64::MIN_POSITIVE));
+            // Contacts that last across the step (δ ≥ |v_n| dt, so δ/(|v_n| dt)
+            // ≥ 1 and w is exactly 1) are most of a dense bed's: for a group of
+            // only those, the law without the weight, which is the weighted one
+            // bit for bit (max(δ, 0) = δ, 1·x = x), and no division.
+            if c.overlap.simd_ge(travel).all() {
+                unweighted()
+            } else {
+                let w = (Lanes::splat(0.5) + c.overlap / travel)
+                    .fast_max(Lanes::ZERO)
+                    .fast_min(Lanes::ONE);
+                (
+                    p.kn * c.overlap.fast_max(Lanes::ZERO) + w * p.eta_n * vn,
+                    w * dt,
+                    w * p.eta_t,
+                )
+            }
+        };
+        // v_t = v_rel − v_n n.
+        let t = [vx - nx * vn, vy - ny * vn, vz - nz * vn];
+        // δ_t rotated into the tangent plane, plus v_t dt (w v_t dt).
+        let sn = sx * nx + sy * ny + sz * nz;
+        let mut s = [
+            sx - nx * sn + t[0] * slip_dt,
+            sy - ny * sn + t[1] * slip_dt,
+            sz - nz * sn + t[2] * slip_dt,
+        ];
+        // F_t = −k_t δ_t − η_t v_t (w η_t).
+        let mut ft: [Lanes; 3] = std::array::from_fn(|a| -(s[a] * p.kt) - t[a] * eta_t);
+        let limit = p.mu * fn_mag.max(Lanes::ZERO);
+        let ft2 = ft[0] * ft[0] + ft[1] * ft[1] + ft[2] * ft[2];
+        // The Coulomb cap |F_t| ≤ μ max(F_n, 0), with the spring reset to
+        // −F_t/k_t: sliding contacts are the exception in a dense bed, so
+        // its division and square root run only for a group that has one.
+        let capped = ft2.simd_gt(limit * limit);
+        if capped.any() {
+            let slides = capped & ft2.simd_gt(Lanes::ZERO);
+            let scale = slides.select(limit / ft2.sqrt(), Lanes::ONE);
+            let reset = capped & p.kt.simd_gt(Lanes::ZERO);
+            for a in 0..3 {
+                ft[a] *= scale;
+                s[a] = reset.select(-ft[a] / p.kt, s[a]);
+            }
+        }
+        c.force = std::array::from_fn(|a| ft[a] - c.normal[a] * fn_mag);
+        c.spring = s;
+        c.tangential = ft;
+    }
 }
 
 #[cfg(test)]
@@ -416,7 +383,7 @@ mod tests {
     /// step's travel of touching.
     #[test]
     fn lanes_match_the_scalar_law() {
-        lanes_match(LinearSpringDashpot, [1e-5, 2e-5, 3e-5, 4e-5]);
+        lanes_match(LinearSpringDashpot {}, [1e-5, 2e-5, 3e-5, 4e-5]);
         // Two lasting contacts, one within half a step's travel of its end
         // and a gap within it (0 < w < 1).
         let overlaps = [1e-5, 2e-5, 4e-7, -3e-7];
@@ -426,7 +393,7 @@ mod tests {
                 .sum();
             kick_share(c.overlap.as_array()[l], vn, 1e-5)
         };
-        let c = lanes_match(KickWindowSpringDashpot, overlaps);
+        let c = lanes_match(KickWindowSpringDashpot {}, overlaps);
         assert_eq!((share(0, &c), share(1, &c)), (1.0, 1.0));
         assert!((2..LANES).all(|l| share(l, &c) > 0.0 && share(l, &c) < 1.0));
     }

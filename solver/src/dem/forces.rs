@@ -913,8 +913,8 @@ mod tests {
     /// of four lanes is padded; one overlap beyond the limit, reported.
     #[test]
     fn wall_pass_matches_the_scalar_law_wall_by_wall() {
-        wall_pass_matches(LinearSpringDashpot, 9);
-        wall_pass_matches(KickWindowSpringDashpot, 10);
+        wall_pass_matches(LinearSpringDashpot {}, 9);
+        wall_pass_matches(KickWindowSpringDashpot {}, 10);
     }
 
     /// [`wall_pass_matches_the_scalar_law_wall_by_wall`] for `model`, which
@@ -1106,7 +1106,7 @@ mod tests {
         let mut list = NeighbourList::new(0.5 * r);
         list.build(&mut p, [0.2, 0.02, 0.01], crate::case::Dimension::Slab);
         assert_eq!(list.pairs(), 24);
-        let model = LinearSpringDashpot;
+        let model = LinearSpringDashpot {};
         assert!(pair_forces(&model, &table, &mut p, &mut list, 1e-6).is_none());
         assert_eq!(list.contacts(), 24);
         assert!(list.spring.iter().all(|s| s.norm() > 0.0));
