@@ -190,7 +190,10 @@ pub struct Contact {
     #[serde(default = "default_tangential_ratio")]
     pub tangential_stiffness_ratio: f64,
     /// The contact law (default `linear_spring_dashpot`; docs/dem.md).
-    #[serde(default)]
+    /// Left out of the JSON when it is the default, so that a default case
+    /// reads as it did before the field existed (checkpoints compare the
+    /// contact block's text, `checkpoint::settling_inputs`).
+    #[serde(default, skip_serializing_if = "ContactLaw::is_default")]
     pub law: ContactLaw,
 }
 
@@ -205,10 +208,17 @@ pub enum ContactLaw {
     /// The same with the dashpot and the tangential slip weighted by the
     /// share of each step's kick window in contact
     /// ([`crate::dem::contact::KickWindowSpringDashpot`]): a collision's
-    /// restitution within 1% at t_c/20 whatever the restitution, for
-    /// about 9% more DEM time in a spouted bed (docs/dem.md).
+    /// restitution within 0.93% at t_c/20 and 1.66% at t_c/15 (tested at
+    /// e = 0.5 and 0.9), for about 8% more DEM time in a spouted bed
+    /// (docs/dem.md).
     #[serde(rename = "kick_window_spring_dashpot")]
     KickWindowSpringDashpot,
+}
+
+impl ContactLaw {
+    fn is_default(&self) -> bool {
+        *self == ContactLaw::default()
+    }
 }
 
 fn default_stiffness() -> f64 {

@@ -10,8 +10,7 @@ use nalgebra::Vector3;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
-use crate::case::ContactLaw;
-use crate::case::Dimension;
+use crate::case::{ContactLaw, Dimension};
 use crate::coupling::porosity::PorosityReport;
 use crate::coupling::{Coupling, CouplingFailure, CouplingTimers};
 use crate::dem::contact::{ContactModel, KickWindowSpringDashpot, LinearSpringDashpot};
@@ -345,7 +344,7 @@ impl Simulation {
         }
     }
 
-    /// [`Simulation::refresh_forces`] with the case's contact law.
+    /// [`Simulation::refresh_forces`] with the contact law `model`.
     fn refresh_forces_with<M: ContactModel>(&mut self, model: &M, settling: bool) {
         self.drift_bound = None;
         self.particles.refresh_contact_view();
@@ -640,11 +639,7 @@ impl Simulation {
     }
 
     /// [`Simulation::advance`] with the contact law `model`.
-    fn advance_with<M: ContactModel + Sync>(
-        &mut self,
-        model: &M,
-        settling: bool,
-    ) -> Result<(), SimError> {
+    fn advance_with<M: ContactModel>(&mut self, model: &M, settling: bool) -> Result<(), SimError> {
         let dt = self.dt_for(settling);
         if let Some(moved) = self.swept_drift_bound(dt) {
             self.swept_steps += 1;
@@ -748,7 +743,7 @@ impl Simulation {
     /// [`Simulation::advance`] when [`Simulation::swept_drift_bound`] allows: the same
     /// stages, block by block in one sweep ([`crate::dem::sweep`]).
     /// `moved` is [`Simulation::swept_drift_bound`]'s bound, m.
-    fn advance_in_one_sweep<M: ContactModel + Sync>(
+    fn advance_in_one_sweep<M: ContactModel>(
         &mut self,
         model: &M,
         settling: bool,

@@ -321,3 +321,20 @@ fn minimal_case_gets_every_default() {
         "dt = t_c/20"
     );
 }
+
+/// `contact.law` is left out of a default case's JSON, so that a default
+/// case (and the copy a checkpoint keeps, whose contact block
+/// `Checkpoint::start_from_settled` compares as text) reads as it did
+/// before the field existed; a law that is set is written and read back.
+#[test]
+fn the_default_contact_law_is_not_written_and_a_set_one_round_trips() {
+    let case = Case::from_value(base_case()).expect("base case");
+    let text = serde_json::to_value(&case).expect("serialise");
+    assert_eq!(text["contact"].get("law"), None, "{}", text["contact"]);
+    let mut kick = base_case();
+    kick["contact"] = json!({"law": "kick_window_spring_dashpot"});
+    let case = Case::from_value(kick).expect("kick-window case");
+    let text = serde_json::to_value(&case).expect("serialise");
+    assert_eq!(text["contact"]["law"], json!("kick_window_spring_dashpot"));
+    assert_eq!(Case::from_value(text).expect("read back"), case);
+}

@@ -184,6 +184,7 @@ pub(crate) fn block<M: ContactModel, B: Bodies>(
     for i in r0..r1 {
         // SAFETY: the block's own row.
         let [xi, yi, zi, ri] = unsafe { body.at(i) }.rows()[0];
+        // SAFETY: as above. (Read only by a law that looks ahead.)
         let si = unsafe { body.at(i) }.speed;
         let (k0, k1) = (input.start[i] as usize, input.start[i + 1] as usize);
         for (k, &j) in (k0..k1).zip(input.neighbour[k0..k1].iter()) {
@@ -193,7 +194,14 @@ pub(crate) fn block<M: ContactModel, B: Bodies>(
             // touch lists' length.
             let bj = unsafe { body.at(j as usize) };
             let [xj, yj, zj, rj] = bj.rows()[0];
-            let reach = ri + rj + (si + bj.speed) * ahead;
+            // A law that looks ahead also gets the gaps its bodies can
+            // close in half a step (a compile-time choice: the others
+            // compare with r_i + r_j exactly, without reading the speeds).
+            let reach = if M::LOOK_AHEAD > 0.0 {
+                ri + rj + (si + bj.speed) * ahead
+            } else {
+                ri + rj
+            };
             let (dx, dy, dz) = (xj - xi, yj - yi, zj - zi);
             let apart = dx * dx + dy * dy + dz * dz >= reach * reach;
             unsafe {
@@ -695,7 +703,12 @@ fn walls<M: ContactModel>(a: &Assembly<'_, M>, r0: usize, rows: WallRows<'_>) ->
         // SAFETY: candidates name the block's rows and the walls (`near_walls`),
         // and there are at most ROW_BLOCK × WALLS of them.
         let (b, wall) = unsafe { (body.get_unchecked(o), a.walls.get_unchecked(w)) };
-        let touch = b.radius + b.speed * ahead > wall.distance(&b.position);
+        let reach = if M::LOOK_AHEAD > 0.0 {
+            b.radius + b.speed * ahead
+        } else {
+            b.radius
+        };
+        let touch = reach > wall.distance(&b.position);
         unsafe { hits.get_unchecked_mut(count) }.write(k);
         count += touch as usize;
         // The springs are read by pass 2 only, a few hundred scattered

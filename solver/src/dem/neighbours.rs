@@ -276,7 +276,8 @@ impl NeighbourList {
         self.neighbour.len()
     }
 
-    /// Number of listed pairs that touched in the last step.
+    /// Number of listed pairs that touched in the last step (with a law that
+    /// looks ahead, `ContactModel::LOOK_AHEAD`, also the gaps handed to it).
     pub fn contacts(&self) -> usize {
         self.blocks.iter().map(|b| b.touching).sum()
     }
