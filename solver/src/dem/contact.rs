@@ -195,7 +195,8 @@ pub trait ContactModel: Send + Sync {
 /// contact beginning or ending inside a step otherwise carries
 /// (docs/dem.md, "Restitution at coarse steps").
 #[inline(always)]
-// max then min, not clamp: a NaN maps to 0, as in the lanes' fast_max/fast_min.
+// max then min, not clamp: a NaN maps to 0, as in the lanes' fast_max/fast_min
+// on x86 (AVX maxpd/minpd return the second operand for a NaN).
 #[allow(clippy::manual_clamp)]
 pub fn kick_share(overlap: f64, normal_speed: f64, dt: f64) -> f64 {
     (0.5 + overlap / (normal_speed.abs() * dt).max(f64::MIN_POSITIVE))
