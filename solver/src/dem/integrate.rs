@@ -91,11 +91,14 @@ fn check(
 
 /// Half kick with the current forces, then drift. Returns the largest
 /// displacement since `position_at_build` (m) and the first bad particle.
+/// `write_speed`: also write each contact record's speed (read only by a
+/// contact law that looks ahead, [`crate::dem::contact::ContactModel::LOOK_AHEAD`]).
 pub fn kick_drift(
     particles: &mut Particles,
     position_at_build: &[Vector3<f64>],
     domain: &Domain,
     dt: f64,
+    write_speed: bool,
 ) -> (f64, Option<BadState>) {
     let Particles {
         inv_mass,
@@ -139,6 +142,7 @@ pub fn kick_drift(
                     torque: t,
                     inv_mass: im,
                     inv_inertia: ii,
+                    write_speed,
                     extras: DriftExtras::Measure(x0),
                 },
                 domain,
@@ -159,6 +163,9 @@ pub(crate) struct DriftRows<'a> {
     pub torque: &'a [Vector3<f64>],
     pub inv_mass: &'a [f64],
     pub inv_inertia: &'a [f64],
+    /// Also write each record's speed, |v| (m/s), for a contact law that
+    /// looks ahead; otherwise it is left as it was (no square root).
+    pub write_speed: bool,
     pub extras: DriftExtras<'a>,
 }
 
@@ -199,6 +206,7 @@ pub(crate) fn drift_rows(
         torque: t,
         inv_mass: im,
         inv_inertia: ii,
+        write_speed,
         extras,
     } = rows;
     let mut max2 = 0.0f64;
@@ -217,7 +225,9 @@ pub(crate) fn drift_rows(
             *x += *v * dt;
             body.position = *x;
             body.velocity = *v + dv;
-            body.speed = body.velocity.norm();
+            if write_speed {
+                body.speed = body.velocity.norm();
+            }
             body.angular_velocity = *w + dw;
             if bad.is_none() {
                 bad = check(first_slot + $o, x, v, w, f, domain);

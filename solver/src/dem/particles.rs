@@ -29,7 +29,8 @@ pub struct ContactBody {
     pub angular_velocity: Vector3<f64>,
     /// |velocity|, m/s: how fast the body can close on another (the pair
     /// loop's look-ahead, [`crate::dem::contact::ContactModel::LOOK_AHEAD`]).
-    /// Rewritten with the velocity (not stored in checkpoints).
+    /// The drift rewrites it only for a law that looks ahead (no other
+    /// reads it); not stored in checkpoints.
     #[serde(skip)]
     pub speed: f64,
 }
