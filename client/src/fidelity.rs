@@ -171,6 +171,13 @@ pub fn ladder(base: &Case, quick: bool) -> Result<Vec<Setting>> {
         add("defaults".into(), "defaults", &|c| {
             c.numerics = Default::default();
         });
+        // The candidate default step (docs/fidelity.md, "t_c/15 with the
+        // kick-window law"): the defaults with t_c/15 instead of t_c/20,
+        // written as the solver writes its default (fraction × t_c).
+        add("defaults, dt=t_c/15".into(), "defaults", &|c| {
+            c.numerics = Default::default();
+            c.numerics.dt_dem = Some((1.0 / 15.0) * t_c);
+        });
         add("fast: k/10, t_c/20".into(), "preset", &|c| {
             soften(c, 10.0);
             c.numerics.dt_dem = Some(scaled_tc(t_c, 10.0) / 20.0);
@@ -883,7 +890,19 @@ pub fn fidelity(args: &FidelityArgs) -> Result<()> {
         base.run.duration
     );
     if args.replot {
-        let runs = read_runs(&args.out.join("fidelity_runs.csv"), &settings)?;
+        let mut runs = read_runs(&args.out.join("fidelity_runs.csv"), &settings)?;
+        // A rung the runs file does not hold (added to the ladder after
+        // those runs) is left out rather than shown as a row of NaN.
+        // The reference stays first, run or not (the errors are its).
+        let keep: Vec<bool> = settings
+            .iter()
+            .zip(&runs)
+            .map(|(s, r)| s.knob == "reference" || !r.is_empty())
+            .collect();
+        let mut k = keep.iter();
+        settings.retain(|_| *k.next().unwrap_or(&true));
+        let mut k = keep.iter();
+        runs.retain(|_| *k.next().unwrap_or(&true));
         let rows = summarise(&settings, &runs, ref_tc);
         write(&args.out.join("fidelity.csv"), &summary_csv(&rows))?;
         write(&args.out.join("fidelity.svg"), &fidelity_svg(&rows, &title))?;
