@@ -171,9 +171,9 @@ pub fn ladder(base: &Case, quick: bool) -> Result<Vec<Setting>> {
         add("defaults".into(), "defaults", &|c| {
             c.numerics = Default::default();
         });
-        // The candidate default step (docs/fidelity.md, "t_c/15 with the
-        // kick-window law"): the defaults with t_c/15 instead of t_c/20,
-        // written as the solver writes its default (fraction × t_c).
+        // The candidate default step (docs/fidelity.md, "The six-seed
+        // check"): the defaults with t_c/15 instead of t_c/20, written as
+        // the solver writes its default (fraction × t_c).
         add("defaults, dt=t_c/15".into(), "defaults", &|c| {
             c.numerics = Default::default();
             c.numerics.dt_dem = Some((1.0 / 15.0) * t_c);
