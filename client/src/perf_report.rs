@@ -2,8 +2,9 @@
 //! command, and the table of figures against the targets.
 //!
 //! Runs this same binary's `bench dem` (1 and 2 threads, on the cached
-//! settled bed, three processes each, alternating: the median process is
-//! the figure), `bench coupled` (1 and 2 threads) and `bench scaling` (1
+//! settled bed, seven processes each, alternating: the median process is
+//! each rate, and the median of the seven back-to-back pairs' ratios the
+//! speed-up), `bench coupled` (1 and 2 threads) and `bench scaling` (1
 //! thread), and `bench coupled` on the paper-scale case
 //! (examples/paper-scale.json, 2 threads) with `--json`, one after the
 //! other, keeps their JSON lines in `OUT/report.jsonl` and writes
@@ -18,7 +19,7 @@
 //! written by hand.
 
 use std::fmt::Write as _;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::process::Command;
 
 use anyhow::{Context, Result, bail};
@@ -31,8 +32,9 @@ const DEM_TARGET: f64 = 10e6;
 const SPEEDUP_TARGET: f64 = 1.8;
 /// Coupled / DEM-only throughput target.
 const COUPLED_RATIO_TARGET: f64 = 0.6;
-/// Processes per DEM figure (alternating 1 and 2 threads).
-const DEM_PROCESSES: usize = 3;
+/// Processes per DEM figure (alternating 1 and 2 threads: as many
+/// back-to-back pairs).
+const DEM_PROCESSES: usize = 7;
 /// Paper-scale case: particles and simulated seconds, and the wall-time
 /// target, s.
 const PAPER_PARTICLES: f64 = 20_000.0;
@@ -57,8 +59,9 @@ pub struct ReportArgs {
     pub case: Option<PathBuf>,
     /// Also run the paper-scale case whole (`spout run
     /// examples/paper-scale.json --threads 2`, its progress lines on
-    /// stderr; the coupled case with --quick) and judge the target from
-    /// its wall time rather than from the window.
+    /// stderr, its result files kept in OUT/paper-scale-run; the coupled
+    /// case with --quick) and judge the target from its wall time rather
+    /// than from the window.
     #[arg(long)]
     pub paper_scale_run: bool,
 }
@@ -169,17 +172,19 @@ fn run_bench(bench: &Bench) -> Result<Value> {
 }
 
 /// Runs the paper-scale case whole with this binary's `spout run` on two
-/// threads (its result files in a temp folder, removed after) and returns
-/// the wall time of the whole process (settling included), s, with the
-/// answer from its result.json.
-fn run_paper_case(case: &str) -> Result<Value> {
+/// threads (its result files kept in `out`) and returns the wall time of
+/// the whole process (settling included), s, with the answer from its
+/// result.json (Me, λ and the mean bed pressure drop).
+fn run_paper_case(case: &str, out: &Path) -> Result<Value> {
     let exe = std::env::current_exe().context("locating the spout binary")?;
-    let out = std::env::temp_dir().join(format!("spout-report-paper-run-{}", std::process::id()));
-    eprintln!("bench report: spout run {case} --threads 2 (the whole case)");
+    eprintln!(
+        "bench report: spout run {case} --threads 2 --out {} (the whole case)",
+        out.display()
+    );
     let started = std::time::Instant::now();
     let status = Command::new(exe)
         .args(["run", case, "--threads", "2", "--out"])
-        .arg(&out)
+        .arg(out)
         .stdout(std::process::Stdio::null())
         .status()
         .with_context(|| format!("running spout run {case}"))?;
@@ -192,7 +197,6 @@ fn run_paper_case(case: &str) -> Result<Value> {
         std::fs::read_to_string(&path).with_context(|| format!("reading {}", path.display()))?;
     let result: spout_solver::RunResult = serde_json::from_str(&text)
         .with_context(|| format!("{} is not a run result", path.display()))?;
-    let _ = std::fs::remove_dir_all(&out);
     let fit = result.mixing.as_ref().map(|m| &m.fit);
     let me = fit.and_then(|f| f.equilibrium());
     let decay = fit.and_then(|f| f.decay_rate());
@@ -205,6 +209,8 @@ fn run_paper_case(case: &str) -> Result<Value> {
         "particle_steps_per_s": result.timing.particle_steps_per_s,
         "equilibrium_mixing_index": me,
         "decay_rate": decay,
+        "pressure_drop_pa": result.pressure_drop.as_ref().map(|p| p.mean),
+        "result_dir": out.display().to_string(),
     }))
 }
 
@@ -275,6 +281,51 @@ fn processes(dem: &Value) -> String {
     }
 }
 
+/// "; speed-up the median of n back-to-back pairs: a / b / c×" — the
+/// pairs' ratios of the two-thread figure, if there were several.
+fn pairs(dem2: &Value) -> String {
+    let ratios: Vec<String> = dem2
+        .get("pair_speedups")
+        .and_then(Value::as_array)
+        .map(|r| {
+            r.iter()
+                .filter_map(Value::as_f64)
+                .map(|x| format!("{x:.2}"))
+                .collect()
+        })
+        .unwrap_or_default();
+    if ratios.len() > 1 {
+        format!(
+            "; speed-up the median of {} back-to-back pairs: {}×",
+            ratios.len(),
+            ratios.join(" / ")
+        )
+    } else {
+        String::new()
+    }
+}
+
+/// The two-thread figure with the speed-up of each back-to-back pair of
+/// processes (`one[i]`, `two[i]`: the same host minutes) added as
+/// `pair_speedups`, in run order, and their median (the lower middle one
+/// of an even count) as `paired_speedup`.
+fn with_pair_speedups(mut dem2: Value, one: &[Value], two: &[Value]) -> Value {
+    let ratios: Vec<f64> = one
+        .iter()
+        .zip(two)
+        .map(|(a, b)| num(b, "particle_steps_per_s") / num(a, "particle_steps_per_s"))
+        .collect();
+    let mut sorted = ratios.clone();
+    sorted.sort_by(f64::total_cmp);
+    if let (Value::Object(map), Some(&median)) =
+        (&mut dem2, sorted.get(sorted.len().saturating_sub(1) / 2))
+    {
+        map.insert("paired_speedup".into(), median.into());
+        map.insert("pair_speedups".into(), ratios.into());
+    }
+    dem2
+}
+
 fn yes(met: bool) -> &'static str {
     if met { "yes" } else { "**no**" }
 }
@@ -292,7 +343,12 @@ pub fn table(results: &[(&str, Value)]) -> String {
     let (c1, c2, sc) = (get("coupled1"), get("coupled2"), get("scaling1"));
     let r1 = num(&dem1, "particle_steps_per_s");
     let r2 = num(&dem2, "particle_steps_per_s");
-    let speedup = r2 / r1;
+    // The speed-up of the pairs run back to back, if the report has them
+    // (a ratio of medians would compare processes minutes apart).
+    let speedup = match num(&dem2, "paired_speedup") {
+        s if s.is_finite() => s,
+        _ => r2 / r1,
+    };
     let mut t = String::from("| quantity | measured | target | met? |\n|---|---|---|---|\n");
     let _ = writeln!(
         t,
@@ -305,8 +361,9 @@ pub fn table(results: &[(&str, Value)]) -> String {
     );
     let _ = writeln!(
         t,
-        "| DEM, 2 threads (median process{}) | {:.2} M ({:.2}×) | ≥ 18 M and ≥ 1.8× | {} |",
+        "| DEM, 2 threads (median process{}{}) | {:.2} M ({:.2}×) | ≥ 18 M and ≥ 1.8× | {} |",
         processes(&dem2),
+        pairs(&dem2),
         r2 / 1e6,
         speedup,
         yes(r2 >= SPEEDUP_TARGET * DEM_TARGET && speedup >= SPEEDUP_TARGET)
@@ -403,10 +460,14 @@ pub fn table(results: &[(&str, Value)]) -> String {
             num(&whole, "equilibrium_mixing_index"),
             num(&whole, "decay_rate"),
         );
-        let answer = match me.is_finite() && decay.is_finite() {
+        let mut answer = match me.is_finite() && decay.is_finite() {
             true => format!("Me = {me:.3}, λ = {decay:.2} 1/s"),
             false => "M(t) not fitted".to_string(),
         };
+        let dp = num(&whole, "pressure_drop_pa");
+        if dp.is_finite() {
+            let _ = write!(answer, ", Δp = {dp:.1} Pa");
+        }
         let _ = writeln!(
             t,
             "| paper-scale case run whole, {} ({} particles, 2 threads, settling included; {:.2} M particle-steps/s, {answer}) | {:.2} s in {:.0} min {:.0} s | < 30 min for 10 s | {} |",
@@ -435,7 +496,8 @@ pub fn run(args: ReportArgs) -> Result<()> {
     // The DEM rates: one process per run, the thread counts alternating,
     // so that both meet the host in the same states (its speed changes by
     // 30–40% from one process, or one few minutes, to the next); each
-    // figure is the median process.
+    // rate is the median process, the speed-up the median of the
+    // back-to-back pairs' ratios.
     let rounds = if args.quick { 1 } else { DEM_PROCESSES };
     let mut runs: Vec<Vec<Value>> = vec![Vec::new(); dem.len()];
     for _ in 0..rounds {
@@ -443,14 +505,27 @@ pub fn run(args: ReportArgs) -> Result<()> {
             runs.push(run_bench(bench)?);
         }
     }
+    let runs_of = |label: &str| -> Vec<Value> {
+        dem.iter()
+            .position(|b| b.label == label)
+            .map(|i| runs[i].clone())
+            .unwrap_or_default()
+    };
+    let (one, two) = (runs_of("dem1"), runs_of("dem2"));
     for (bench, runs) in dem.iter().zip(runs) {
-        results.push((bench.label, median_process(runs)));
+        let figure = median_process(runs);
+        let figure = match bench.label {
+            "dem2" => with_pair_speedups(figure, &one, &two),
+            _ => figure,
+        };
+        results.push((bench.label, figure));
     }
     for bench in others {
         results.push((bench.label, run_bench(&bench)?));
     }
     if args.paper_scale_run {
-        results.push(("paper_run", run_paper_case(&paper_case(&args))?));
+        let out = args.out.join("paper-scale-run");
+        results.push(("paper_run", run_paper_case(&paper_case(&args), &out)?));
     }
     let wall = started.elapsed().as_secs_f64();
     let jsonl: String = results
@@ -560,6 +635,34 @@ mod tests {
         );
     }
 
+    /// The speed-up is the median of the back-to-back pairs' ratios, not
+    /// the ratio of the median processes.
+    #[test]
+    fn the_speed_up_is_the_median_pair() {
+        let run = |r: f64| json!({"particle_steps_per_s": r});
+        // The host slows in the middle pair: medians 10 and 18 M (1.80×),
+        // pairs 2.0, 1.0 (1T fast, 2T slow), 1.75.
+        let one = [run(10e6), run(12e6), run(8e6)];
+        let two = [run(20e6), run(12e6), run(14e6)];
+        let dem2 = super::with_pair_speedups(super::median_process(two.to_vec()), &one, &two);
+        assert_eq!(dem2["pair_speedups"], json!([2.0, 1.0, 1.75]));
+        assert_eq!(dem2["paired_speedup"], json!(1.75));
+        let mut r = results(10e6, 18e6, 0.7, 0.2, 2e7);
+        r[1].1 = dem2;
+        r[1].1["particle_steps_per_s"] = json!(18e6);
+        let t = table(&r);
+        assert_eq!(verdicts(&t)[1], "**no**", "{t}");
+        assert!(
+            t.contains("speed-up the median of 3 back-to-back pairs: 2.00 / 1.00 / 1.75×) | 18.00 M (1.75×)"),
+            "{t}"
+        );
+        // Pairs at 1.8× and above meet it.
+        let two = [run(20e6), run(22e6), run(18e6)];
+        let mut r = results(10e6, 18e6, 0.7, 0.2, 2e7);
+        r[1].1 = super::with_pair_speedups(super::median_process(two.to_vec()), &one, &two);
+        assert_eq!(verdicts(&table(&r))[1], "yes");
+    }
+
     #[test]
     fn each_target_is_judged_from_its_figures() {
         // 20,000 × 10 s / 1e-5 s = 2e10 particle-steps: at 2e7/s 1000 s (< 30 min).
@@ -603,6 +706,11 @@ mod tests {
         assert_eq!(verdicts(&t)[6..], ["–", "–", "**no**"], "{t}");
         assert!(t.contains("10.00 s in 34 min 16 s"), "{t}");
         assert!(t.contains("Me = 0.620, λ = 0.60 1/s"), "{t}");
+        let mut with_dp = whole(2056.0, 10.0);
+        with_dp["pressure_drop_pa"] = json!(148.74);
+        let mut r = results(11e6, 20e6, 0.7, 0.2, 2e7);
+        r.push(("paper_run", with_dp));
+        assert!(table(&r).contains("Me = 0.620, λ = 0.60 1/s, Δp = 148.7 Pa"));
         // Minutes and seconds of the rounded wall time (not "29 min 60 s").
         let mut r = results(11e6, 20e6, 0.7, 0.2, 2e7);
         r.push(("paper_run", whole(1799.6, 10.0)));

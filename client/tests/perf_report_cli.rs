@@ -78,6 +78,11 @@ fn the_quick_report_runs_every_benchmark_and_judges_each_target() {
     assert!(whole["wall_s"].as_f64().expect("wall") > 0.0, "{whole}");
     assert_eq!(whole["particles"], benches[4]["result"]["particles"]);
     assert!(rows[9].contains("run whole"), "{}", rows[9]);
+    // Its bed pressure drop is recorded and its result files kept.
+    let dp = whole["pressure_drop_pa"].as_f64().expect("pressure drop");
+    assert!(dp > 0.0, "{whole}");
+    assert!(rows[9].contains(&format!("Δp = {dp:.1} Pa")), "{}", rows[9]);
+    assert!(dir.join("paper-scale-run/result.json").is_file());
     for row in rows
         .iter()
         .skip(1)
