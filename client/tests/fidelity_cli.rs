@@ -118,7 +118,8 @@ fn the_quick_fidelity_study_writes_one_row_per_setting_and_a_true_pareto_front()
 }
 
 /// `--only` keeps the named settings and the reference; an unknown name is
-/// refused with the ladder's names.
+/// refused with the ladder's names; `--replot` rebuilds that folder's CSV
+/// and chart from its runs file alone.
 #[test]
 fn only_runs_the_named_settings_and_the_reference() {
     let dir = temp_dir("fidelity-only");
@@ -135,6 +136,47 @@ fn only_runs_the_named_settings_and_the_reference() {
     let (_, rows) = read_csv(&dir.join("fidelity.csv"));
     let names: Vec<&str> = rows.iter().map(|r| r["setting"].as_str()).collect();
     assert_eq!(names, ["reference", "laminar"]);
+    // `--replot` (the whole quick ladder, nothing run) rebuilds the CSV and
+    // the chart from fidelity_runs.csv alone: the rungs without runs are
+    // left out, the figures are the run's (to the runs file's digits).
+    let (_, ran) = read_csv(&dir.join("fidelity.csv"));
+    std::fs::remove_file(dir.join("fidelity.csv")).expect("remove fidelity.csv");
+    std::fs::remove_file(dir.join("fidelity.svg")).expect("remove fidelity.svg");
+    let out = spout(&[
+        "study", "fidelity", "--quick", "--replot", "--case", case_arg, "--out", out_arg,
+    ]);
+    let stderr = text(&out.stderr);
+    assert!(
+        out.status.success() && stderr.contains("replotted 2 settings"),
+        "{stderr}"
+    );
+    let (_, replotted) = read_csv(&dir.join("fidelity.csv"));
+    assert_eq!(replotted.len(), ran.len());
+    for (a, b) in ran.iter().zip(&replotted) {
+        assert_eq!(a["setting"], b["setting"]);
+        for col in ["cpu_s", "me", "lambda_per_s", "dp_pa", "err_me", "err_dp"] {
+            let (x, y) = (num(a, col), num(b, col));
+            assert!(
+                (x - y).abs() <= 1e-3 * x.abs().max(1e-3) || (x.is_nan() && y.is_nan()),
+                "{col} of {}: {x} ran, {y} replotted",
+                a["setting"]
+            );
+        }
+    }
+    assert!(read(&dir.join("fidelity.svg")).contains(">laminar</text>"));
+    // A runs file naming a setting the ladder does not have is refused.
+    let runs = read(&dir.join("fidelity_runs.csv"));
+    let bad = runs.replacen("\nlaminar,", "\nno-such-rung,", 1);
+    assert_ne!(bad, runs, "{runs}");
+    std::fs::write(dir.join("fidelity_runs.csv"), bad).expect("write runs");
+    let out = spout(&[
+        "study", "fidelity", "--quick", "--replot", "--case", case_arg, "--out", out_arg,
+    ]);
+    let stderr = text(&out.stderr);
+    assert!(
+        !out.status.success() && stderr.contains("no setting \"no-such-rung\" in the ladder"),
+        "{stderr}"
+    );
     let out = run("no such setting");
     assert!(!out.status.success());
     let stderr = text(&out.stderr);
