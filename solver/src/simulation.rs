@@ -653,7 +653,7 @@ impl Simulation {
             &self.neighbours.position_at_build,
             &self.domain,
             dt,
-            M::LOOK_AHEAD > 0.0,
+            M::LOOKS_AHEAD,
         );
         if let Some(bad) = bad {
             return Err(self.bad_state_error(bad));

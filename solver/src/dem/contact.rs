@@ -139,6 +139,9 @@ pub trait ContactModel: Send + Sync {
     /// share of the two bodies' half-step travel, (|v_i| + |v_j|)·dt/2 (for
     /// a wall, |v|·dt/2), −: 0 for a law that acts on touching bodies only.
     const LOOK_AHEAD: f64 = 0.0;
+    /// Whether the law looks ahead at all (`LOOK_AHEAD > 0`): the pair and
+    /// wall loops then read the bodies' speeds and the drift writes them.
+    const LOOKS_AHEAD: bool = Self::LOOK_AHEAD > 0.0;
 
     fn force(
         &self,

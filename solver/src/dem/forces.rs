@@ -197,7 +197,7 @@ pub(crate) fn block<M: ContactModel, B: Bodies>(
             // A law that looks ahead also gets the gaps its bodies can
             // close in half a step (a compile-time choice: the others
             // compare with r_i + r_j exactly, without reading the speeds).
-            let reach = if M::LOOK_AHEAD > 0.0 {
+            let reach = if M::LOOKS_AHEAD {
                 ri + rj + (si + bj.speed) * ahead
             } else {
                 ri + rj
@@ -703,7 +703,7 @@ fn walls<M: ContactModel>(a: &Assembly<'_, M>, r0: usize, rows: WallRows<'_>) ->
         // SAFETY: candidates name the block's rows and the walls (`near_walls`),
         // and there are at most ROW_BLOCK × WALLS of them.
         let (b, wall) = unsafe { (body.get_unchecked(o), a.walls.get_unchecked(w)) };
-        let reach = if M::LOOK_AHEAD > 0.0 {
+        let reach = if M::LOOKS_AHEAD {
             b.radius + b.speed * ahead
         } else {
             b.radius
@@ -1072,7 +1072,7 @@ mod tests {
         );
         // The gap closing at 0.02 m/s, a quarter of the kick window in
         // contact: for the kick-window law a dashpot push.
-        if M::LOOK_AHEAD > 0.0 {
+        if M::LOOKS_AHEAD {
             assert!(force[5].z > 0.0, "the gap's force {:?}", force[5]);
         } else {
             assert_eq!(force[5], Vector3::zeros());

@@ -247,7 +247,7 @@ impl<M: ContactModel + Sync> Shared<'_, M> {
                     torque: std::slice::from_raw_parts(self.torque.add(s), len),
                     inv_mass: &self.inv_mass[r.clone()],
                     inv_inertia: &self.inv_inertia[r.clone()],
-                    write_speed: M::LOOK_AHEAD > 0.0,
+                    write_speed: M::LOOKS_AHEAD,
                     extras: if self.ring.is_null() {
                         DriftExtras::Bounded
                     } else {
