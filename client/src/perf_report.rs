@@ -262,18 +262,23 @@ fn load_average() -> String {
         .unwrap_or_else(|| "unknown".into())
 }
 
-/// ": a / b / c M" — every process's rate of a DEM figure, if there were several.
-fn processes(dem: &Value) -> String {
-    let rates: Vec<String> = dem
-        .get("process_particle_steps_per_s")
+/// The numbers of the array at `key` of a bench's JSON divided by `unit`,
+/// to two decimals (none if it is missing).
+fn listed(v: &Value, key: &str, unit: f64) -> Vec<String> {
+    v.get(key)
         .and_then(Value::as_array)
         .map(|r| {
             r.iter()
                 .filter_map(Value::as_f64)
-                .map(|x| format!("{:.2}", x / 1e6))
+                .map(|x| format!("{:.2}", x / unit))
                 .collect()
         })
-        .unwrap_or_default();
+        .unwrap_or_default()
+}
+
+/// ": a / b / c M" — every process's rate of a DEM figure, if there were several.
+fn processes(dem: &Value) -> String {
+    let rates = listed(dem, "process_particle_steps_per_s", 1e6);
     if rates.len() > 1 {
         format!(" of {}: {} M", rates.len(), rates.join(" / "))
     } else {
@@ -284,16 +289,7 @@ fn processes(dem: &Value) -> String {
 /// "; speed-up the median of n back-to-back pairs: a / b / c×" — the
 /// pairs' ratios of the two-thread figure, if there were several.
 fn pairs(dem2: &Value) -> String {
-    let ratios: Vec<String> = dem2
-        .get("pair_speedups")
-        .and_then(Value::as_array)
-        .map(|r| {
-            r.iter()
-                .filter_map(Value::as_f64)
-                .map(|x| format!("{x:.2}"))
-                .collect()
-        })
-        .unwrap_or_default();
+    let ratios = listed(dem2, "pair_speedups", 1.0);
     if ratios.len() > 1 {
         format!(
             "; speed-up the median of {} back-to-back pairs: {}×",
