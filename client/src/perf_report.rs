@@ -217,7 +217,7 @@ fn run_paper_case(case: &str, out: &Path) -> Result<Value> {
 /// The run of median rate (`particle_steps_per_s`; the lower middle one
 /// of an even count), with every run's rate, in run order, added as
 /// `process_particle_steps_per_s`.
-fn median_process(runs: Vec<Value>) -> Value {
+fn median_process(runs: &[Value]) -> Value {
     let rates: Vec<f64> = runs
         .iter()
         .map(|r| num(r, "particle_steps_per_s"))
@@ -501,17 +501,16 @@ pub fn run(args: ReportArgs) -> Result<()> {
             runs.push(run_bench(bench)?);
         }
     }
-    let runs_of = |label: &str| -> Vec<Value> {
+    let runs_of = |label: &str| -> &[Value] {
         dem.iter()
             .position(|b| b.label == label)
-            .map(|i| runs[i].clone())
-            .unwrap_or_default()
+            .map_or(&[], |i| &runs[i])
     };
     let (one, two) = (runs_of("dem1"), runs_of("dem2"));
-    for (bench, runs) in dem.iter().zip(runs) {
+    for (bench, runs) in dem.iter().zip(&runs) {
         let figure = median_process(runs);
         let figure = match bench.label {
-            "dem2" => with_pair_speedups(figure, &one, &two),
+            "dem2" => with_pair_speedups(figure, one, two),
             _ => figure,
         };
         results.push((bench.label, figure));
@@ -618,12 +617,12 @@ mod tests {
     #[test]
     fn the_dem_figure_is_the_median_process() {
         let run = |r: f64, tag: u32| json!({"particle_steps_per_s": r, "tag": tag});
-        let m = super::median_process(vec![run(5e6, 0), run(9e6, 1), run(7e6, 2)]);
+        let m = super::median_process(&[run(5e6, 0), run(9e6, 1), run(7e6, 2)]);
         assert_eq!(m["tag"], 2);
         assert_eq!(m["process_particle_steps_per_s"], json!([5e6, 9e6, 7e6]));
-        let m = super::median_process(vec![run(9e6, 0), run(5e6, 1)]);
+        let m = super::median_process(&[run(9e6, 0), run(5e6, 1)]);
         assert_eq!(m["tag"], 1, "lower middle of two");
-        assert_eq!(super::median_process(vec![]), Value::Null);
+        assert_eq!(super::median_process(&[]), Value::Null);
         let t = table(&[("dem1", m.clone()), ("dem2", m)]);
         assert!(
             t.contains("1 thread (median process of 2: 9.00 / 5.00 M)"),
@@ -640,7 +639,7 @@ mod tests {
         // pairs 2.0, 1.0 (1T fast, 2T slow), 1.75.
         let one = [run(10e6), run(12e6), run(8e6)];
         let two = [run(20e6), run(12e6), run(14e6)];
-        let dem2 = super::with_pair_speedups(super::median_process(two.to_vec()), &one, &two);
+        let dem2 = super::with_pair_speedups(super::median_process(&two), &one, &two);
         assert_eq!(dem2["pair_speedups"], json!([2.0, 1.0, 1.75]));
         assert_eq!(dem2["paired_speedup"], json!(1.75));
         let mut r = results(10e6, 18e6, 0.7, 0.2, 2e7);
@@ -655,7 +654,7 @@ mod tests {
         // Pairs at 1.8× and above meet it.
         let two = [run(20e6), run(22e6), run(18e6)];
         let mut r = results(10e6, 18e6, 0.7, 0.2, 2e7);
-        r[1].1 = super::with_pair_speedups(super::median_process(two.to_vec()), &one, &two);
+        r[1].1 = super::with_pair_speedups(super::median_process(&two), &one, &two);
         assert_eq!(verdicts(&table(&r))[1], "yes");
     }
 
