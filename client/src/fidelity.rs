@@ -95,7 +95,7 @@ pub fn ladder(base: &Case, quick: bool) -> Result<Vec<Setting>> {
         .map_err(|e| anyhow::anyhow!("the reference case is not valid: {e}"))?;
     let t_c = scene.contact_time;
     // The reference is the finest step: t_c/50 unless the case gives one
-    // (the solver's default, t_c/20, is one of the rungs).
+    // (the solver's default, t_c/15, is the `defaults` rung's).
     let mut base = base.clone();
     base.numerics.dt_dem = base.numerics.dt_dem.or(Some(t_c * REFERENCE_DT_FRACTION));
     let base = &base;
@@ -171,12 +171,12 @@ pub fn ladder(base: &Case, quick: bool) -> Result<Vec<Setting>> {
         add("defaults".into(), "defaults", &|c| {
             c.numerics = Default::default();
         });
-        // The candidate default step (docs/fidelity.md, "The six-seed
-        // check"): the defaults with t_c/15 instead of t_c/20, written as
-        // the solver writes its default (fraction × t_c).
-        add("defaults, dt=t_c/15".into(), "defaults", &|c| {
+        // The default step before 2026-12-24 (docs/fidelity.md, "The
+        // six-seed check"): the defaults with t_c/20 instead of t_c/15,
+        // written as the solver wrote its default (fraction × t_c).
+        add("defaults, dt=t_c/20".into(), "defaults", &|c| {
             c.numerics = Default::default();
-            c.numerics.dt_dem = Some((1.0 / 15.0) * t_c);
+            c.numerics.dt_dem = Some((1.0 / 20.0) * t_c);
         });
         add("fast: k/10, t_c/20".into(), "preset", &|c| {
             soften(c, 10.0);
@@ -890,15 +890,19 @@ pub fn fidelity(args: &FidelityArgs) -> Result<()> {
         base.run.duration
     );
     if args.replot {
-        let runs = read_runs(&args.out.join("fidelity_runs.csv"), &settings)?;
+        let mut runs = read_runs(&args.out.join("fidelity_runs.csv"), &settings)?;
         // A rung the runs file does not hold (added to the ladder after
         // those runs) is left out rather than shown as a row of NaN.
         // The reference stays first, run or not (the errors are its).
-        let (settings, runs): (Vec<Setting>, Vec<Vec<RunOutcome>>) = settings
-            .into_iter()
-            .zip(runs)
-            .filter(|(s, r)| s.knob == "reference" || !r.is_empty())
-            .unzip();
+        let keep: Vec<bool> = settings
+            .iter()
+            .zip(&runs)
+            .map(|(s, r)| s.knob == "reference" || !r.is_empty())
+            .collect();
+        let mut k = keep.iter();
+        settings.retain(|_| *k.next().unwrap_or(&true));
+        let mut k = keep.iter();
+        runs.retain(|_| *k.next().unwrap_or(&true));
         let rows = summarise(&settings, &runs, ref_tc);
         write(&args.out.join("fidelity.csv"), &summary_csv(&rows))?;
         write(&args.out.join("fidelity.svg"), &fidelity_svg(&rows, &title))?;

@@ -189,11 +189,13 @@ pub struct Contact {
     /// which gives equal normal and tangential oscillation periods for spheres).
     #[serde(default = "default_tangential_ratio")]
     pub tangential_stiffness_ratio: f64,
-    /// The contact law (default `linear_spring_dashpot`; docs/dem.md).
-    /// Left out of the JSON when it is the default, so that a default case
-    /// reads as it did before the field existed (checkpoints compare the
-    /// contact block's text, `checkpoint::settling_inputs`).
-    #[serde(default, skip_serializing_if = "ContactLaw::is_default")]
+    /// The contact law (default `kick_window_spring_dashpot` since
+    /// 2026-12-24, `linear_spring_dashpot` before; docs/dem.md). Always
+    /// written, so that a checkpoint's copy of the case says which law it
+    /// ran with (a checkpoint of an older format, written when the default
+    /// was the linear law and left out, is read as the linear law:
+    /// [`crate::checkpoint`]).
+    #[serde(default)]
     pub law: ContactLaw,
 }
 
@@ -201,24 +203,19 @@ pub struct Contact {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
 pub enum ContactLaw {
     /// Linear spring–dashpot with a Coulomb-capped tangential spring
-    /// ([`crate::dem::contact::LinearSpringDashpot`]).
-    #[default]
+    /// ([`crate::dem::contact::LinearSpringDashpot`]; the default before
+    /// 2026-12-24, with t_c/20 as the default step).
     #[serde(rename = "linear_spring_dashpot")]
     LinearSpringDashpot,
     /// The same with the dashpot and the tangential slip weighted by the
     /// share of each step's kick window in contact
     /// ([`crate::dem::contact::KickWindowSpringDashpot`]): a collision's
     /// restitution within 0.93% at t_c/20 and 1.66% at t_c/15 (tested at
-    /// e = 0.5 and 0.9), for about 8% more DEM time in a spouted bed
-    /// (docs/dem.md).
+    /// e = 0.5 and 0.9), for about 8% more DEM time per step in a spouted
+    /// bed (docs/dem.md). The default, with t_c/15 as the default step.
+    #[default]
     #[serde(rename = "kick_window_spring_dashpot")]
     KickWindowSpringDashpot,
-}
-
-impl ContactLaw {
-    fn is_default(&self) -> bool {
-        *self == ContactLaw::default()
-    }
 }
 
 fn default_stiffness() -> f64 {
@@ -341,7 +338,7 @@ pub enum Turbulence {
 #[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Numerics {
-    /// DEM time step, s. Default: t_c/20 of the stiffest contact
+    /// DEM time step, s. Default: t_c/15 of the stiffest contact
     /// ([`crate::scene::DEFAULT_DT_FRACTION`]).
     #[serde(default)]
     pub dt_dem: Option<f64>,

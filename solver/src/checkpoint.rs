@@ -28,6 +28,14 @@
 //!   layout of every build that wrote format 2 except 2a80a1a–87b460e,
 //!   which also stored the neighbour grid's stride: those are refused,
 //!   because the body must end exactly where the state ends.)
+//!
+//! Format 6 has the layout of format 5; it marks the change of the default
+//! contact law (`contact.law`, linear spring–dashpot before, kick-window
+//! since 2026-12-24), which the builds writing formats 2–5 left out of a
+//! case's JSON when it was their default. Reading one of those, a case text
+//! that names no law is given the linear law it ran with
+//! ([`with_the_old_default_law`]), so that a resume or a settled start
+//! compares the law the checkpoint really ran with.
 
 use serde::{Deserialize, Serialize};
 
@@ -38,7 +46,7 @@ use crate::simulation::{Simulation, SimulationState};
 /// First bytes of every checkpoint.
 pub const MAGIC: &[u8; 8] = b"SPOUTCKP";
 /// Version of the layout; a checkpoint of another version is refused.
-pub const FORMAT_VERSION: u32 = 5;
+pub const FORMAT_VERSION: u32 = 6;
 /// The oldest format that [`Checkpoint::from_bytes`] upgrades.
 pub const OLDEST_READABLE: u32 = 2;
 
@@ -81,6 +89,32 @@ fn comparable(case: &Case) -> Result<String, CheckpointError> {
     let mut c = case.clone();
     c.run.duration = 0.0;
     serde_json::to_string(&c).map_err(|e| CheckpointError::Encoding(e.to_string()))
+}
+
+/// The contact law of the builds that wrote checkpoint formats 2–5 when a
+/// case named none: their default, the linear spring–dashpot.
+const OLD_DEFAULT_LAW: &str = r#""law":"linear_spring_dashpot""#;
+
+/// `text`, a case as compact JSON written by `serde_json::to_string` (the
+/// contact block holds numbers and, since the field exists, the law's
+/// name, never a brace), with [`OLD_DEFAULT_LAW`] appended to its contact
+/// block if that names no law: the text the current build writes for the
+/// case the checkpoint ran. A text that names a law is returned as it is.
+fn with_the_old_default_law(text: &str) -> Result<String, CheckpointError> {
+    const OPEN: &str = r#""contact":{"#;
+    let missing = || CheckpointError::Encoding("the case's JSON has no contact block".into());
+    let start = text.find(OPEN).ok_or_else(missing)? + OPEN.len();
+    let end = start + text[start..].find('}').ok_or_else(missing)?;
+    let block = &text[start..end];
+    if block.contains(r#""law":"#) {
+        return Ok(text.to_string());
+    }
+    let comma = if block.is_empty() { "" } else { "," };
+    Ok(format!(
+        "{}{comma}{OLD_DEFAULT_LAW}{}",
+        &text[..end],
+        &text[end..]
+    ))
 }
 
 /// What settling depends on, picked from a case's JSON text: the box
@@ -174,8 +208,9 @@ impl Checkpoint {
             }
             Ok(cp)
         };
-        match found {
-            FORMAT_VERSION => whole(body, 0),
+        let mut cp = match found {
+            FORMAT_VERSION => return whole(body, 0),
+            5..FORMAT_VERSION => whole(body, 0)?,
             2..=4 => {
                 let mut upgraded = Vec::with_capacity(body.len() + 2);
                 if found == 2 {
@@ -201,13 +236,18 @@ impl Checkpoint {
                 // progress.wall_layer: None.
                 let missing = if found <= 3 { 2 } else { 1 };
                 upgraded.resize(upgraded.len() + missing, 0);
-                whole(&upgraded, missing)
+                whole(&upgraded, missing)?
             }
-            _ => Err(CheckpointError::Version {
-                found,
-                expected: FORMAT_VERSION,
-            }),
-        }
+            _ => {
+                return Err(CheckpointError::Version {
+                    found,
+                    expected: FORMAT_VERSION,
+                });
+            }
+        };
+        cp.case_json = with_the_old_default_law(&cp.case_json)?;
+        cp.comparable_json = with_the_old_default_law(&cp.comparable_json)?;
+        Ok(cp)
     }
 
     /// Rebuilds the simulation: `scene` must come from the same case as the

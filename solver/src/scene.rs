@@ -14,17 +14,20 @@ pub const GRAVITY: f64 = 9.81;
 /// Largest supported ratio of the largest to the smallest diameter (the
 /// neighbour search is exact up to it).
 pub const MAX_DIAMETER_RATIO: f64 = 4.0;
-/// Default DEM step as a fraction of the shortest contact duration. The
-/// fidelity study at 10 s per run (docs/fidelity.md) found t_c/30, t_c/20,
-/// t_c/15 and t_c/10 at Me 0, −2, +2.2, +3% of its t_c/50 reference (band
-/// 2.8%; λ and Δp inside their bands): t_c/20 and t_c/15 inside all three,
-/// t_c/10 on the Me band's edge. t_c/15 was tried as the default and
-/// reverted (docs/fidelity.md, the defaults table). A single collision's
-/// restitution is within 4.1% of the set value at t_c/20 (worst of 64
-/// contact phases, particle–wall, e = 0.5; `restitution_at_the_default_step`
-/// in solver/tests/dem_analytical.rs); at t_c/18…/16 it would be 8.6–9.8%
-/// (docs/dem.md).
-pub const DEFAULT_DT_FRACTION: f64 = 1.0 / 20.0;
+/// Default DEM step as a fraction of the shortest contact duration: t_c/15
+/// since 2026-12-24 (t_c/20 before), with the kick-window contact law, the
+/// default law since then. The fidelity study (docs/fidelity.md, "The
+/// six-seed check") with six seeds of its reference (t_c/50), of the
+/// defaults at t_c/20 and at t_c/15, all with that law, found t_c/15 at
+/// Me −0.8%, λ −3.6%, Δp +0.5% of the reference, inside the seed bands
+/// (4.1%, 7.4%, 0.82%), and t_c/20 at +3.5%, −5.8%, +1.2% (Δp outside);
+/// three seeds of the paper-scale case put t_c/15 with that law inside
+/// the bands of three t_c/20 seeds with the linear law (docs/fidelity.md).
+/// A single collision's restitution is within 1.66% of the set value at
+/// t_c/15 with that law (worst of 64 contact phases;
+/// `restitution_at_the_default_step` in solver/tests/dem_analytical.rs);
+/// the linear law would be 6.0% off (docs/dem.md).
+pub const DEFAULT_DT_FRACTION: f64 = 1.0 / 15.0;
 /// Largest DEM step accepted, as a fraction of the shortest contact duration.
 pub const MAX_DT_FRACTION: f64 = 1.0 / 5.0;
 /// Relative slack on that limit: the refusal prints t_c/5 to 4 significant
@@ -535,7 +538,7 @@ impl Scene {
                         format!(
                             "dt_dem = {dt:.3e} s exceeds t_c/5 = {:.3e} s (t_c = {t_c:.3e} s, the \
                              contact duration of the stiffest pair); the explicit DEM would be \
-                             unstable or inaccurate. Use dt_dem <= {:.3e} s or null for t_c/20",
+                             unstable or inaccurate. Use dt_dem <= {:.3e} s or null for t_c/15",
                             MAX_DT_FRACTION * t_c,
                             MAX_DT_FRACTION * t_c
                         ),

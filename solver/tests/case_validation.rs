@@ -4,6 +4,7 @@ mod common;
 
 use common::base_case;
 use serde_json::{Value, json};
+use spout_solver::case::ContactLaw;
 use spout_solver::{Case, CaseError};
 
 fn error_of(case: Value) -> CaseError {
@@ -317,24 +318,26 @@ fn minimal_case_gets_every_default() {
     assert_eq!(c.mixing.cells, [6, 10]);
     let dt = c.numerics.dt_dem.expect("dt resolved");
     assert!(
-        (dt / scene.contact_time - 0.05).abs() < 1e-12,
-        "dt = t_c/20"
+        (dt / scene.contact_time - 1.0 / 15.0).abs() < 1e-12,
+        "dt = t_c/15"
     );
+    assert_eq!(c.contact.law, ContactLaw::KickWindowSpringDashpot);
 }
 
-/// `contact.law` is left out of a default case's JSON, so that a default
-/// case (and the copy a checkpoint keeps, whose contact block
-/// `Checkpoint::start_from_settled` compares as text) reads as it did
-/// before the field existed; a law that is set is written and read back.
+/// `contact.law` is always written (a checkpoint's copy of the case says
+/// which law it ran with, `spout_solver::checkpoint`), the default's too,
+/// and each law reads back as itself.
 #[test]
-fn the_default_contact_law_is_not_written_and_a_set_one_round_trips() {
+fn the_contact_law_is_written_and_round_trips() {
     let case = Case::from_value(base_case()).expect("base case");
     let text = serde_json::to_value(&case).expect("serialise");
-    assert_eq!(text["contact"].get("law"), None, "{}", text["contact"]);
-    let mut kick = base_case();
-    kick["contact"] = json!({"law": "kick_window_spring_dashpot"});
-    let case = Case::from_value(kick).expect("kick-window case");
-    let text = serde_json::to_value(&case).expect("serialise");
     assert_eq!(text["contact"]["law"], json!("kick_window_spring_dashpot"));
+    assert_eq!(Case::from_value(text).expect("read back"), case);
+    let mut linear = base_case();
+    linear["contact"] = json!({"law": "linear_spring_dashpot"});
+    let case = Case::from_value(linear).expect("linear-law case");
+    assert_eq!(case.contact.law, ContactLaw::LinearSpringDashpot);
+    let text = serde_json::to_value(&case).expect("serialise");
+    assert_eq!(text["contact"]["law"], json!("linear_spring_dashpot"));
     assert_eq!(Case::from_value(text).expect("read back"), case);
 }

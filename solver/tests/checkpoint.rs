@@ -34,6 +34,12 @@ fn case(duration: f64) -> serde_json::Value {
 
 const DURATION: f64 = 0.06;
 
+/// Samples fall on the DEM step nearest their time, up to half a step
+/// before it (`Simulation::run`); a sample "at or after" `at` is one at or
+/// after `at − SAMPLE_SLACK`, s (more than half a step, much less than the
+/// 0.005 s between samples).
+const SAMPLE_SLACK: f64 = 1e-4;
+
 /// Takes a checkpoint (as bytes) at the first sample at or after `at`.
 struct TakeAt {
     at: f64,
@@ -42,7 +48,7 @@ struct TakeAt {
 
 impl Observer for TakeAt {
     fn sample(&mut self, sim: &Simulation, sample: &Sample) -> Control {
-        if self.bytes.is_none() && sample.t >= self.at {
+        if self.bytes.is_none() && sample.t >= self.at - SAMPLE_SLACK {
             let cp = Checkpoint::of(sim).expect("state");
             self.bytes = Some(cp.to_bytes().expect("encodes"));
         }
@@ -61,7 +67,7 @@ struct CancelAt {
 
 impl Observer for CancelAt {
     fn sample(&mut self, _sim: &Simulation, sample: &Sample) -> Control {
-        self.raised |= sample.t >= self.at;
+        self.raised |= sample.t >= self.at - SAMPLE_SLACK;
         Control::Continue
     }
     fn cancelled(&mut self) -> bool {
@@ -412,7 +418,7 @@ fn older_checkpoints_resume_and_count_what_they_lacked_from_the_resume() {
     future[8..12].copy_from_slice(&9u32.to_le_bytes());
     match Checkpoint::from_bytes(&future) {
         Err(e @ CheckpointError::Version { found: 9, .. }) => {
-            assert!(e.to_string().contains("reads 2 to 5"), "{e}")
+            assert!(e.to_string().contains("reads 2 to 6"), "{e}")
         }
         other => panic!("expected a version error, got {:?}", other.err()),
     }
@@ -473,6 +479,82 @@ fn a_checkpoint_refuses_another_case_and_foreign_bytes() {
         Checkpoint::from_bytes(&truncated),
         Err(CheckpointError::Encoding(_))
     ));
+}
+
+/// `checkpoint` as the builds before format 6 wrote it when the case's law
+/// was their default, the linear spring–dashpot: the law left out of the
+/// case texts, format 5.
+fn format_5_without_the_law(checkpoint: &Checkpoint) -> Vec<u8> {
+    let mut cp = checkpoint.clone();
+    for text in [&mut cp.case_json, &mut cp.comparable_json] {
+        assert!(text.contains(LINEAR_LAW), "{text}");
+        *text = text.replace(LINEAR_LAW, "");
+    }
+    let mut bytes = cp.to_bytes().expect("encodes");
+    bytes[8..12].copy_from_slice(&5u32.to_le_bytes());
+    bytes
+}
+
+/// The linear law as the case texts of a checkpoint name it.
+const LINEAR_LAW: &str = ",\"law\":\"linear_spring_dashpot\"";
+
+/// A checkpoint of format 5 or older whose case names no contact law ran
+/// with the linear law, the default of the builds that wrote it: it is
+/// read as the linear law, so it resumes (bit for bit) and starts a
+/// settled run of a case that sets that law, and is refused by a case
+/// that takes today's default, the kick-window law. Formats 2–4 get the
+/// same reading.
+#[test]
+fn a_checkpoint_of_format_5_without_a_law_is_the_linear_law() {
+    let mut linear = case(DURATION);
+    linear["contact"] = json!({"law": "linear_spring_dashpot"});
+    let scene = common::scene(linear);
+    let mut settled = Simulation::new(scene.clone());
+    settled.settle().expect("settles");
+    let cp = Checkpoint::of(&settled).expect("state");
+    let mut straight = round_trip(&settled, &scene);
+    let r_straight = straight.run(&mut NoObserver).expect("runs");
+
+    let old = Checkpoint::from_bytes(&format_5_without_the_law(&cp)).expect("decodes");
+    assert_eq!(old.comparable_json, cp.comparable_json, "the law put back");
+    assert_eq!(old.case_json, cp.case_json);
+    let mut resumed = old.clone().resume(scene.clone()).expect("resumes");
+    let r = resumed.run(&mut NoObserver).expect("runs");
+    assert_same(&straight, &r_straight, &resumed, &r, "format 5, linear law");
+    assert!(old.clone().start_from_settled(scene.clone()).is_ok());
+    let mut lawless = cp.clone();
+    for text in [&mut lawless.case_json, &mut lawless.comparable_json] {
+        *text = text.replace(LINEAR_LAW, "");
+    }
+    for format in [2, 3, 4] {
+        let old = Checkpoint::from_bytes(&older_format(&lawless, format))
+            .unwrap_or_else(|e| panic!("format {format}: {e}"));
+        assert_eq!(old.comparable_json, cp.comparable_json, "format {format}");
+    }
+
+    let default_law = common::scene(case(DURATION));
+    assert_eq!(
+        default_law.case.contact.law,
+        spout_solver::case::ContactLaw::KickWindowSpringDashpot
+    );
+    match old.clone().resume(default_law.clone()) {
+        Err(CheckpointError::CaseMismatch(m)) => assert!(
+            m.contains("linear_spring_dashpot") && m.contains("kick_window_spring_dashpot"),
+            "{m}"
+        ),
+        other => panic!("expected a case mismatch, got {:?}", other.err()),
+    }
+    match old.start_from_settled(default_law) {
+        Err(CheckpointError::CaseMismatch(m)) => assert!(
+            m.contains("linear_spring_dashpot") && m.contains("kick_window_spring_dashpot"),
+            "{m}"
+        ),
+        other => panic!("expected a case mismatch, got {:?}", other.err()),
+    }
+    // A checkpoint of this format names its law whatever it is; reading it
+    // changes nothing.
+    let new = Checkpoint::from_bytes(&cp.to_bytes().expect("encodes")).expect("decodes");
+    assert_eq!(new.comparable_json, cp.comparable_json);
 }
 
 /// A variant of the case (another drag law, a finer gas grid, averaging

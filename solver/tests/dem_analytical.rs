@@ -5,6 +5,8 @@ mod common;
 use common::{base_case, particles, scene, slot};
 use nalgebra::Vector3;
 use spout_solver::Simulation;
+use spout_solver::case::{Contact, ContactLaw};
+use spout_solver::scene::DEFAULT_DT_FRACTION;
 use spout_solver::dem::contact::contact_time;
 
 /// Result of one isolated collision.
@@ -22,7 +24,7 @@ struct Collision {
 /// start and end of a contact, so the rebound carries an O(dt) error that
 /// depends on where in a step the contact begins: about ±0.6% for e = 0.5 at
 /// t_c/100 and up to ±1.2% at t_c/50 (measured with a replica of the
-/// integrator); at t_c/200 it is below 0.3%. (The default step, t_c/20, is
+/// integrator); at t_c/200 it is below 0.3%. (The default step, t_c/15, is
 /// checked in `restitution_at_the_default_step`.) `law` is the case's
 /// `contact.law`.
 fn collide(e: f64, wall: bool, law: &str) -> Collision {
@@ -133,9 +135,10 @@ fn assert_collision(c: &Collision, e: f64, restitution_tol: f64, duration_tol: f
     );
 }
 
-/// The default law within 0.5% of e; the kick-window law within 0.1%
+/// The linear law within 0.5% of e; the kick-window law (the default)
+/// within 0.1%
 /// (its error is second order in the step: 0.01% at t_c/200 over 64
-/// contact phases, see `kick_window_restitution_at_coarse_steps`).
+/// contact phases, see `kick_window_restitution_at_t_c_over_20`).
 #[test]
 fn head_on_restitution_and_contact_duration() {
     for (law, tol) in [
@@ -180,43 +183,61 @@ fn worst_restitution(law: &str, steps_per_contact: Option<f64>, restitution_tol:
     worst
 }
 
-/// At the default step (t_c/20 of the stiffest pair, chosen by the
-/// fidelity study, docs/fidelity.md) a single collision's restitution
-/// carries the O(dt) error of the dashpot's jump, which depends on where in
-/// a step the contact begins and ends (docs/dem.md): in the phases where
-/// the contact lasts one step more, that step's unclipped dashpot pulls the
-/// separating bodies for a whole step. Sixty-four contact phases within a
-/// step, so that the unlucky ones are met: worst 4.06% here (particle–wall,
-/// e = 0.5; eight phases found 4.0%), 8.6–9.8% at t_c/18…/16 in a replica
-/// of the scheme (docs/dem.md; with a default of t_c/18 this test fails,
-/// particle–particle e = 0.5 at 0.457). The bound is 5%; the duration
-/// stays within 2% of the formula.
+/// At the default step (t_c/15 of the stiffest pair since 2026-12-24,
+/// chosen by the fidelity study, docs/fidelity.md) with the default law
+/// (the kick-window law, `contact.law = "kick_window_spring_dashpot"`,
+/// [`spout_solver::dem::contact::KickWindowSpringDashpot`]): the law
+/// weights the dashpot by the share of each step's kick window the bodies
+/// touch, so that the step a contact ends in no longer pulls the
+/// separating bodies for the whole step. Sixty-four contact phases within
+/// a step, so that the unlucky ones are met: worst 1.66% (6.0% with the
+/// linear law, docs/dem.md). Bound 2%; the duration stays within 2% of the
+/// formula.
 #[test]
 fn restitution_at_the_default_step() {
-    let worst = worst_restitution("linear_spring_dashpot", None, 0.05);
+    assert_eq!(
+        Contact::default().law,
+        ContactLaw::KickWindowSpringDashpot,
+        "the default law"
+    );
+    assert_eq!(DEFAULT_DT_FRACTION, 1.0 / 15.0, "the default step");
+    let worst = worst_restitution("kick_window_spring_dashpot", None, 0.02);
     println!(
         "worst restitution error at the default step: {:.2}%",
         100.0 * worst
     );
 }
 
-/// The kick-window law (`contact.law = "kick_window_spring_dashpot"`,
-/// [`spout_solver::dem::contact::KickWindowSpringDashpot`]) weights the
-/// dashpot by the share of each step's kick window the bodies touch, so
-/// that the step a contact ends in no longer pulls the separating bodies
-/// for the whole step: over 64 contact phases, worst 0.93% at t_c/20 and
-/// 1.66% at t_c/15 (4.06% and 6.0% with the default law, docs/dem.md); its
-/// error is second order in the step (0.01% at t_c/200, 0.15% at t_c/50,
-/// 3.8% at t_c/10, measured with `worst_restitution`). Bound 2% at both.
+/// The kick-window law's error is second order in the step: over 64
+/// contact phases, worst 0.93% at t_c/20 (1.66% at the default t_c/15,
+/// above; 0.01% at t_c/200, 0.15% at t_c/50, 3.8% at t_c/10, measured
+/// with `worst_restitution`). Bound 2%.
 #[test]
-fn kick_window_restitution_at_coarse_steps() {
-    for (steps, what) in [(None, "the default step t_c/20"), (Some(15.0), "t_c/15")] {
-        let worst = worst_restitution("kick_window_spring_dashpot", steps, 0.02);
-        println!(
-            "kick-window law, worst restitution error at {what}: {:.2}%",
-            100.0 * worst
-        );
-    }
+fn kick_window_restitution_at_t_c_over_20() {
+    let worst = worst_restitution("kick_window_spring_dashpot", Some(20.0), 0.02);
+    println!(
+        "kick-window law, worst restitution error at t_c/20: {:.2}%",
+        100.0 * worst
+    );
+}
+
+/// The linear law (`contact.law = "linear_spring_dashpot"`, the default
+/// before 2026-12-24) at t_c/20, its default step then: a single
+/// collision's restitution carries the O(dt) error of the dashpot's jump,
+/// which depends on where in a step the contact begins and ends
+/// (docs/dem.md): in the phases where the contact lasts one step more,
+/// that step's unclipped dashpot pulls the separating bodies for a whole
+/// step. Worst 4.06% here (particle–wall, e = 0.5; eight phases found
+/// 4.0%), 8.6–9.8% at t_c/18…/16 in a replica of the scheme (docs/dem.md;
+/// at t_c/18 this test fails, particle–particle e = 0.5 at 0.457). The
+/// bound is 5%.
+#[test]
+fn linear_law_restitution_at_t_c_over_20() {
+    let worst = worst_restitution("linear_spring_dashpot", Some(20.0), 0.05);
+    println!(
+        "linear law, worst restitution error at t_c/20: {:.2}%",
+        100.0 * worst
+    );
 }
 
 /// A sphere (or disk) sliding on the bottom with v0 and no spin: Coulomb

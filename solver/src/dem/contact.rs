@@ -222,7 +222,7 @@ pub type LinearSpringDashpot = SpringDashpot<false>;
 
 /// [`LinearSpringDashpot`] with the dashpot and the tangential slip weighted
 /// by w, the [`kick_share`] of the step in contact (1 for every contact that
-/// lasts across the step):
+/// lasts across the step); the default law (`contact.law`):
 ///
 /// F_n = −(k_n max(δ, 0) + w η_n v_n) n; δ_t ← δ_t + w v_t dt projected on
 /// the tangent plane; F_t = −k_t δ_t − w η_t v_t, capped at μ max(F_n, 0).
