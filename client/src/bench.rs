@@ -182,8 +182,10 @@ impl StageSeconds {
 }
 
 /// The benchmark bed: W = 0.154 m, D = 0.014 m, d = 2.5 mm, ρ = 2505 kg/m³,
-/// k = 5000 N/m, e = 0.9, μ = 0.3, dt = 1e-5 s. The bed is as tall as the
-/// loose initial lattice needs.
+/// k = 5000 N/m, e = 0.9, μ = 0.3, dt = 1e-5 s, the linear spring–dashpot
+/// with tangential history (the peer's `hooke` + `tangential_history`, so
+/// the law stays that one whatever the case default is). The bed is as
+/// tall as the loose initial lattice needs.
 pub fn dem_case(particles: usize) -> Case {
     let (w, d, dp) = (0.154, 0.014, 0.0025);
     let per_layer = ((w / (1.05 * dp)) as usize) * ((d / (1.05 * dp)) as usize);
@@ -193,7 +195,8 @@ pub fn dem_case(particles: usize) -> Case {
         "bed": {"width": w, "height": height, "depth": d, "inlet": {"kind": "uniform"}},
         "species": [{"name": "glass", "diameter": dp, "density": 2505.0, "count": particles}],
         "contact": {"stiffness": 5000.0, "restitution": 0.9, "friction": 0.3,
-                    "wall_restitution": 0.9, "wall_friction": 0.3},
+                    "wall_restitution": 0.9, "wall_friction": 0.3,
+                    "law": "linear_spring_dashpot"},
         "physics": {"gas": false},
         "numerics": {"dt_dem": 1e-5},
         "run": {"duration": 1.0, "seed": 1}
