@@ -6,8 +6,8 @@ use common::{base_case, particles, scene, slot};
 use nalgebra::Vector3;
 use spout_solver::Simulation;
 use spout_solver::case::{Contact, ContactLaw};
-use spout_solver::scene::DEFAULT_DT_FRACTION;
 use spout_solver::dem::contact::contact_time;
+use spout_solver::scene::DEFAULT_DT_FRACTION;
 
 /// Result of one isolated collision.
 struct Collision {
