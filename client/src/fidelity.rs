@@ -890,19 +890,15 @@ pub fn fidelity(args: &FidelityArgs) -> Result<()> {
         base.run.duration
     );
     if args.replot {
-        let mut runs = read_runs(&args.out.join("fidelity_runs.csv"), &settings)?;
+        let runs = read_runs(&args.out.join("fidelity_runs.csv"), &settings)?;
         // A rung the runs file does not hold (added to the ladder after
         // those runs) is left out rather than shown as a row of NaN.
         // The reference stays first, run or not (the errors are its).
-        let keep: Vec<bool> = settings
-            .iter()
-            .zip(&runs)
-            .map(|(s, r)| s.knob == "reference" || !r.is_empty())
-            .collect();
-        let mut k = keep.iter();
-        settings.retain(|_| *k.next().unwrap_or(&true));
-        let mut k = keep.iter();
-        runs.retain(|_| *k.next().unwrap_or(&true));
+        let (settings, runs): (Vec<Setting>, Vec<Vec<RunOutcome>>) = settings
+            .into_iter()
+            .zip(runs)
+            .filter(|(s, r)| s.knob == "reference" || !r.is_empty())
+            .unzip();
         let rows = summarise(&settings, &runs, ref_tc);
         write(&args.out.join("fidelity.csv"), &summary_csv(&rows))?;
         write(&args.out.join("fidelity.svg"), &fidelity_svg(&rows, &title))?;

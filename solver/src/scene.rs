@@ -21,8 +21,9 @@ pub const MAX_DIAMETER_RATIO: f64 = 4.0;
 /// defaults at t_c/20 and at t_c/15, all with that law, found t_c/15 at
 /// Me −0.8%, λ −3.6%, Δp +0.5% of the reference, inside the seed bands
 /// (4.1%, 7.4%, 0.82%), and t_c/20 at +3.5%, −5.8%, +1.2% (Δp outside);
-/// three seeds of the paper-scale case put t_c/15 with that law inside
-/// the bands of three t_c/20 seeds with the linear law (docs/fidelity.md).
+/// six seeds of the paper-scale case (docs/fidelity.md, "The next check")
+/// put t_c/15 with that law at Me +0.2%, λ +4.1%, Δp −0.3% of six t_c/20
+/// seeds with the linear law, inside their bands (2.1%, 14.2%, 4.0%).
 /// A single collision's restitution is within 1.66% of the set value at
 /// t_c/15 with that law (worst of 64 contact phases;
 /// `restitution_at_the_default_step` in solver/tests/dem_analytical.rs);
