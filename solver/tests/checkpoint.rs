@@ -481,16 +481,21 @@ fn a_checkpoint_refuses_another_case_and_foreign_bytes() {
     ));
 }
 
-/// `checkpoint` as the builds before format 6 wrote it when the case's law
-/// was their default, the linear spring–dashpot: the law left out of the
-/// case texts, format 5.
-fn format_5_without_the_law(checkpoint: &Checkpoint) -> Vec<u8> {
+/// `checkpoint` (of a case with the linear law) with the law left out of
+/// its case texts, as the builds before format 6 wrote them when the law
+/// was their default.
+fn without_the_law(checkpoint: &Checkpoint) -> Checkpoint {
     let mut cp = checkpoint.clone();
     for text in [&mut cp.case_json, &mut cp.comparable_json] {
         assert!(text.contains(LINEAR_LAW), "{text}");
         *text = text.replace(LINEAR_LAW, "");
     }
-    let mut bytes = cp.to_bytes().expect("encodes");
+    cp
+}
+
+/// [`without_the_law`] in format 5.
+fn format_5_without_the_law(checkpoint: &Checkpoint) -> Vec<u8> {
+    let mut bytes = without_the_law(checkpoint).to_bytes().expect("encodes");
     bytes[8..12].copy_from_slice(&5u32.to_le_bytes());
     bytes
 }
@@ -522,10 +527,7 @@ fn a_checkpoint_of_format_5_without_a_law_is_the_linear_law() {
     let r = resumed.run(&mut NoObserver).expect("runs");
     assert_same(&straight, &r_straight, &resumed, &r, "format 5, linear law");
     assert!(old.clone().start_from_settled(scene.clone()).is_ok());
-    let mut lawless = cp.clone();
-    for text in [&mut lawless.case_json, &mut lawless.comparable_json] {
-        *text = text.replace(LINEAR_LAW, "");
-    }
+    let lawless = without_the_law(&cp);
     for format in [2, 3, 4] {
         let old = Checkpoint::from_bytes(&older_format(&lawless, format))
             .unwrap_or_else(|e| panic!("format {format}: {e}"));
