@@ -79,6 +79,29 @@ pub fn is_target_height(ratio: f64) -> bool {
     ratio >= LOWEST_TARGET_HEIGHT - 1e-9
 }
 
+/// `--stop-when-converged`: how much the window must grow (a share of its
+/// samples when the halves first agreed) with the halves agreeing at every
+/// check before the run ends, −.
+pub const HOLD_FOR: f64 = 0.10;
+
+/// Whether the run may end now ([`Yue2020Args::stop_when_converged`]):
+/// `agree` whether the halves agree at every height at this check,
+/// `samples` the window's samples; `held_from` the samples when they began
+/// to agree without a break (kept between checks, cleared by a break).
+pub fn converged_for_long_enough(held_from: &mut Option<u64>, samples: u64, agree: bool) -> bool {
+    if !agree {
+        *held_from = None;
+        return false;
+    }
+    let from = *held_from.get_or_insert(samples);
+    samples as f64 >= from as f64 * (1.0 + HOLD_FOR)
+}
+
+/// Heights of `rows` whose halves agree within 10 % ([`HeightComparison::converged`]).
+pub fn heights_converged(rows: &[HeightComparison]) -> usize {
+    rows.iter().filter(|r| r.converged() == Some(true)).count()
+}
+
 /// File in RUN_DIR holding the bed as settling left it (a checkpoint).
 pub const SETTLED_BED: &str = "settled.bin";
 
@@ -115,9 +138,20 @@ pub struct Yue2020Args {
     /// Continue from RUN_DIR/checkpoint.bin (starts afresh if there is none).
     #[arg(long)]
     pub resume: bool,
-    /// Wall seconds between checkpoints.
+    /// Wall seconds between checkpoints. At each checkpoint the log also
+    /// shows how far the two halves of the averaging window differ at each
+    /// height (the convergence check of issue 7).
     #[arg(long, default_value_t = 300.0)]
     pub checkpoint_every: f64,
+    /// End the run before `--duration` once the two halves of the window
+    /// agree within 10 % at all six heights (peak and profile) and have
+    /// gone on agreeing at every checkpoint while the window grew by
+    /// another [`HOLD_FOR`] of its samples (so a chance crossing of the
+    /// threshold does not end it). Checked at checkpoints; a resumed run
+    /// counts the growth afresh. The result is that of a shorter run
+    /// (status `stopped`); `--resume --duration` can extend it.
+    #[arg(long)]
+    pub stop_when_converged: bool,
     /// Start from the settled bed of another run instead of settling: its
     /// RUN_DIR/settled.bin (written when its settling ended). The cases
     /// must settle alike (box, species, initial layout, contact law,
@@ -633,6 +667,65 @@ struct RunObserver {
     /// The spout's centre at each sample of the averaging window, appended
     /// to RUN_DIR/spout_centre.csv.
     centre_log: Option<CentreLog>,
+    /// The halves check at checkpoints (if the measured profiles were read).
+    watch: Option<ConvergenceWatch>,
+}
+
+/// The convergence check at checkpoints: logs the halves at each height
+/// and, with `--stop-when-converged`, says when the run may end.
+struct ConvergenceWatch {
+    measured: Vec<Profile>,
+    stop_when_converged: bool,
+    /// See [`converged_for_long_enough`].
+    held_from: Option<u64>,
+}
+
+impl ConvergenceWatch {
+    /// Logs the halves of the running averages; `true` when the run may
+    /// end (`--stop-when-converged` only).
+    fn check(&mut self, sim: &Simulation) -> bool {
+        let Some(running) = sim.progress().and_then(|p| p.averages.as_ref()) else {
+            return false;
+        };
+        let averages = running.finish();
+        if averages.halves.is_none() {
+            eprintln!(
+                "halves: not yet ({} samples in the window)",
+                averages.samples
+            );
+            return false;
+        }
+        let rows = compare(&averages, &self.measured);
+        let mut line = format!("halves over {} samples:", averages.samples);
+        for r in &rows {
+            let _ = write!(
+                line,
+                " {:.2} peak {} profile {};",
+                r.ratio,
+                pct(r.halves_peak),
+                r.halves_profile
+                    .map_or("-".to_string(), |v| format!("{:.0}%", 100.0 * v))
+            );
+        }
+        let agree = heights_converged(&rows);
+        let _ = write!(
+            line,
+            " within {:.0}% at {agree} of {} heights",
+            100.0 * HALVES_TOLERANCE,
+            rows.len()
+        );
+        eprintln!("{line}");
+        let may_end =
+            converged_for_long_enough(&mut self.held_from, averages.samples, agree == rows.len());
+        if may_end && self.stop_when_converged {
+            eprintln!(
+                "converged: the halves have agreed at every height since {} samples (now {}); ending the run",
+                self.held_from.unwrap_or(0),
+                averages.samples
+            );
+        }
+        may_end && self.stop_when_converged
+    }
 }
 
 /// Where and from when [`RunObserver`] records the spout's centre.
@@ -743,6 +836,11 @@ impl Observer for RunObserver {
             .is_none_or(|at| at.elapsed().as_secs_f64() >= self.every_s);
         if due {
             self.write(sim);
+            if let Some(watch) = self.watch.as_mut()
+                && watch.check(sim)
+            {
+                return Control::Stop;
+            }
         }
         if self
             .last_log
@@ -794,12 +892,33 @@ fn simulate(args: &Yue2020Args) -> Result<bool> {
             None => bail!("--average-from needs `averaging` in the case"),
         }
     }
+    if args.stop_when_converged && case.averaging.is_none() {
+        bail!("--stop-when-converged needs `averaging` in the case (the halves of its window)");
+    }
     let mut scene = case
         .validate()
         .map_err(|e| anyhow::anyhow!("{}: {e}", args.case.display()))?;
     if let Some(v) = args.settle_speed {
         scene.settle_speed = settle_speed(v)?;
     }
+    // The halves check at checkpoints needs the measured profiles (for the
+    // heights and the spout region only; optional unless it may end the run).
+    let watch = match read_reference(&args.reference) {
+        Ok(measured) => Some(ConvergenceWatch {
+            measured,
+            stop_when_converged: args.stop_when_converged,
+            held_from: None,
+        }),
+        Err(e) if args.stop_when_converged => {
+            return Err(
+                e.context("--stop-when-converged compares the halves at the measured heights")
+            );
+        }
+        Err(e) => {
+            eprintln!("no halves check at checkpoints: {e:#}");
+            None
+        }
+    };
     std::fs::create_dir_all(&args.run_dir)
         .with_context(|| format!("creating {}", args.run_dir.display()))?;
     let checkpoint = args.run_dir.join("checkpoint.bin");
@@ -845,6 +964,7 @@ fn simulate(args: &Yue2020Args) -> Result<bool> {
         pool.install(|| Simulation::new(scene))
     };
     let mut observer = RunObserver {
+        watch,
         checkpoint: checkpoint.clone(),
         every_s: args.checkpoint_every.max(1.0),
         last_checkpoint: None,
@@ -2146,5 +2266,47 @@ mod tests {
         let b: Vec<[f64; 2]> = a.iter().map(|p| [p[0], p[1] + 0.1]).collect();
         let rms = rms_difference(&b, &a).expect("overlap");
         assert!((rms - 0.1).abs() < 1e-12);
+    }
+
+    /// `--stop-when-converged`: the run may end only once the halves have
+    /// agreed at every check while the window grew by a tenth; a check
+    /// without agreement starts the count again.
+    #[test]
+    fn the_run_ends_only_after_the_halves_keep_agreeing() {
+        let mut held = None;
+        assert!(!converged_for_long_enough(&mut held, 1000, false));
+        assert_eq!(held, None);
+        // They agree from 1000 samples on: not yet at 1050 or 1099.
+        assert!(!converged_for_long_enough(&mut held, 1000, true));
+        assert!(!converged_for_long_enough(&mut held, 1050, true));
+        assert!(!converged_for_long_enough(&mut held, 1099, true));
+        assert_eq!(held, Some(1000));
+        // A break at 1099: counted again from 1200, so 1300 is too early.
+        assert!(!converged_for_long_enough(&mut held, 1099, false));
+        assert!(!converged_for_long_enough(&mut held, 1200, true));
+        assert!(!converged_for_long_enough(&mut held, 1300, true));
+        assert!(converged_for_long_enough(&mut held, 1320, true));
+        assert_eq!(held, Some(1200));
+    }
+
+    /// A height counts as converged only with both halves' figures within
+    /// 10 %; a height without them (no peak in a half) does not.
+    #[test]
+    fn heights_converge_on_both_peak_and_profile() {
+        let with = |peak: Option<f64>, profile: Option<f64>| HeightComparison {
+            halves_peak: peak,
+            halves_profile: profile,
+            ..row(0.3, gaussian(1.0, 8.0), gaussian(1.0, 8.0))
+        };
+        let rows = [
+            with(Some(0.05), Some(0.08)),
+            with(Some(-0.09), Some(0.02)),
+            with(Some(0.11), Some(0.02)),
+            with(Some(0.02), Some(0.12)),
+            with(None, Some(0.02)),
+            with(Some(0.02), None),
+        ];
+        assert_eq!(heights_converged(&rows), 2);
+        assert_eq!(heights_converged(&rows[..2]), 2);
     }
 }

@@ -250,6 +250,10 @@ fn a_tiny_run_checkpoints_refuses_to_clobber_and_resumes() {
     };
     let o = call(&[]);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert!(
+        String::from_utf8_lossy(&o.stderr).contains("halves"),
+        "the halves check runs at checkpoints"
+    );
     assert!(run_dir.join("checkpoint.bin").exists());
     assert!(
         !run_dir.join("checkpoint.bin.tmp").exists(),
@@ -391,5 +395,53 @@ fn a_tiny_run_checkpoints_refuses_to_clobber_and_resumes() {
     assert!(!o.status.success());
     let log = String::from_utf8_lossy(&o.stderr);
     assert!(log.contains("settle differently"), "{log}");
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// `--stop-when-converged` refuses, before writing anything, a case without
+/// averaging and a reference folder it cannot read.
+#[test]
+fn stopping_at_convergence_needs_averaging_and_the_measured_heights() {
+    let dir = temp_dir("converged");
+    let mut case = json!({
+        "name": "tiny yue",
+        "bed": {"width": 0.03, "height": 0.2, "depth": 0.008,
+                "inlet": {"kind": "jet", "width": 0.006, "ramp": 0.01}},
+        "species": [{"name": "glass", "diameter": 0.002, "density": 2500.0, "count": 150}],
+        "physics": {"gas": true},
+        "gas": {"u_over_umf": 1.5},
+        "run": {"duration": 0.01, "sample_interval": 0.002, "seed": 2}
+    });
+    let reference =
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("../../shared/reference/yue2020_spouted_bed");
+    let call = |case: &serde_json::Value, reference: &Path| {
+        let path = dir.join("case.json");
+        std::fs::write(&path, case.to_string()).expect("write");
+        spout(&[
+            "study",
+            "yue2020",
+            "--case",
+            path.to_str().expect("utf-8"),
+            "--run-dir",
+            dir.join("run").to_str().expect("utf-8"),
+            "--out",
+            dir.join("out").to_str().expect("utf-8"),
+            "--reference",
+            reference.to_str().expect("utf-8"),
+            "--threads",
+            "1",
+            "--stop-when-converged",
+        ])
+    };
+    let o = call(&case, &reference);
+    assert!(!o.status.success());
+    let log = String::from_utf8_lossy(&o.stderr);
+    assert!(log.contains("needs `averaging`"), "{log}");
+    case["averaging"] = json!({"start": 0.0, "cells": [6, 20]});
+    let o = call(&case, &dir.join("no-such-folder"));
+    assert!(!o.status.success());
+    let log = String::from_utf8_lossy(&o.stderr);
+    assert!(log.contains("--stop-when-converged compares"), "{log}");
+    assert!(!dir.join("run").exists(), "nothing written");
     let _ = std::fs::remove_dir_all(&dir);
 }
