@@ -146,8 +146,8 @@ pub struct Yue2020Args {
     /// End the run before `--duration` once the two halves of the window
     /// agree within 10 % at all six heights (peak and profile) and have
     /// gone on agreeing at every checkpoint while the window grew by
-    /// another [`HOLD_FOR`] of its samples (so a chance crossing of the
-    /// threshold does not end it). Checked at checkpoints; a resumed run
+    /// another 10 % of its samples (so a chance crossing of the threshold
+    /// does not end it). Checked at checkpoints; a resumed run
     /// counts the growth afresh. The result is that of a shorter run
     /// (status `stopped`); `--resume --duration` can extend it.
     #[arg(long)]
