@@ -6,11 +6,54 @@ mod common;
 
 use common::{num, read_csv, spout, temp_dir};
 
-use std::path::Path;
+use std::path::{Path, PathBuf};
+use std::process::Output;
 
 use serde_json::json;
 
 const HEIGHTS: [f64; 6] = [0.15, 0.30, 0.45, 0.60, 0.75, 0.80];
+
+/// The tiny coupled case of the run tests: 150 beads of 2 mm in a 3-cm bed
+/// with a jet, averaged from the start.
+fn tiny_case() -> serde_json::Value {
+    json!({
+        "name": "tiny yue",
+        "bed": {"width": 0.03, "height": 0.2, "depth": 0.008,
+                "inlet": {"kind": "jet", "width": 0.006, "ramp": 0.01}},
+        "species": [{"name": "glass", "diameter": 0.002, "density": 2500.0, "count": 150}],
+        "physics": {"gas": true},
+        "gas": {"u_over_umf": 1.5},
+        "averaging": {"start": 0.0, "cells": [6, 20]},
+        "run": {"duration": 0.01, "sample_interval": 0.002, "seed": 2}
+    })
+}
+
+/// The measured profiles in shared/reference.
+fn reference() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../../shared/reference/yue2020_spouted_bed")
+}
+
+/// `spout study yue2020` of the case file `case` into `run_dir` and `out`
+/// against `reference`, on one thread, with `extra` arguments.
+fn study(case: &Path, run_dir: &Path, out: &Path, reference: &Path, extra: &[&str]) -> Output {
+    let path = |p: &Path| p.to_str().expect("utf-8").to_string();
+    let mut args: Vec<String> = vec![
+        "study".into(),
+        "yue2020".into(),
+        "--case".into(),
+        path(case),
+        "--run-dir".into(),
+        path(run_dir),
+        "--out".into(),
+        path(out),
+        "--reference".into(),
+        path(reference),
+        "--threads".into(),
+        "1".into(),
+    ];
+    args.extend(extra.iter().map(|s| s.to_string()));
+    spout(&args.iter().map(String::as_str).collect::<Vec<_>>())
+}
 
 fn gauss(x: f64, peak: f64, sigma: f64) -> f64 {
     peak * (-0.5 * (x / sigma).powi(2)).exp()
@@ -208,46 +251,12 @@ fn the_comparison_recovers_a_known_peak_half_width_and_convergence() {
 #[test]
 fn a_tiny_run_checkpoints_refuses_to_clobber_and_resumes() {
     let dir = temp_dir("run");
-    let case = json!({
-        "name": "tiny yue",
-        "bed": {"width": 0.03, "height": 0.2, "depth": 0.008,
-                "inlet": {"kind": "jet", "width": 0.006, "ramp": 0.01}},
-        "species": [{"name": "glass", "diameter": 0.002, "density": 2500.0, "count": 150}],
-        "physics": {"gas": true},
-        "gas": {"u_over_umf": 1.5},
-        "averaging": {"start": 0.0, "cells": [6, 20]},
-        "run": {"duration": 0.01, "sample_interval": 0.002, "seed": 2}
-    });
+    let case = tiny_case();
     let case_path = dir.join("case.json");
     std::fs::write(&case_path, case.to_string()).expect("write");
     let run_dir = dir.join("run");
-    let reference =
-        Path::new(env!("CARGO_MANIFEST_DIR")).join("../../shared/reference/yue2020_spouted_bed");
-    let args = |extra: &[&str]| -> Vec<String> {
-        let mut v: Vec<String> = [
-            "study",
-            "yue2020",
-            "--case",
-            case_path.to_str().expect("utf-8"),
-            "--run-dir",
-            run_dir.to_str().expect("utf-8"),
-            "--out",
-            dir.join("out").to_str().expect("utf-8"),
-            "--reference",
-            reference.to_str().expect("utf-8"),
-            "--threads",
-            "1",
-        ]
-        .iter()
-        .map(|s| s.to_string())
-        .collect();
-        v.extend(extra.iter().map(|s| s.to_string()));
-        v
-    };
-    let call = |extra: &[&str]| {
-        let a = args(extra);
-        spout(&a.iter().map(String::as_str).collect::<Vec<_>>())
-    };
+    let reference = reference();
+    let call = |extra: &[&str]| study(&case_path, &run_dir, &dir.join("out"), &reference, extra);
     let o = call(&[]);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     assert!(
@@ -359,22 +368,13 @@ fn a_tiny_run_checkpoints_refuses_to_clobber_and_resumes() {
     let variant_run = |case: &serde_json::Value, name: &str| {
         let path = dir.join(format!("{name}.json"));
         std::fs::write(&path, case.to_string()).expect("write");
-        spout(&[
-            "study",
-            "yue2020",
-            "--case",
-            path.to_str().expect("utf-8"),
-            "--run-dir",
-            dir.join(name).to_str().expect("utf-8"),
-            "--out",
-            dir.join(format!("{name}-out")).to_str().expect("utf-8"),
-            "--reference",
-            reference.to_str().expect("utf-8"),
-            "--threads",
-            "1",
-            "--settled-from",
-            settled.to_str().expect("utf-8"),
-        ])
+        study(
+            &path,
+            &dir.join(name),
+            &dir.join(format!("{name}-out")),
+            &reference,
+            &["--settled-from", settled.to_str().expect("utf-8")],
+        )
     };
     let mut variant = case.clone();
     variant["physics"]["drag"] = json!("di_felice");
@@ -403,35 +403,19 @@ fn a_tiny_run_checkpoints_refuses_to_clobber_and_resumes() {
 #[test]
 fn stopping_at_convergence_needs_averaging_and_the_measured_heights() {
     let dir = temp_dir("converged");
-    let mut case = json!({
-        "name": "tiny yue",
-        "bed": {"width": 0.03, "height": 0.2, "depth": 0.008,
-                "inlet": {"kind": "jet", "width": 0.006, "ramp": 0.01}},
-        "species": [{"name": "glass", "diameter": 0.002, "density": 2500.0, "count": 150}],
-        "physics": {"gas": true},
-        "gas": {"u_over_umf": 1.5},
-        "run": {"duration": 0.01, "sample_interval": 0.002, "seed": 2}
-    });
-    let reference =
-        Path::new(env!("CARGO_MANIFEST_DIR")).join("../../shared/reference/yue2020_spouted_bed");
+    let mut case = tiny_case();
+    case.as_object_mut().expect("object").remove("averaging");
+    let reference = reference();
     let call = |case: &serde_json::Value, reference: &Path| {
         let path = dir.join("case.json");
         std::fs::write(&path, case.to_string()).expect("write");
-        spout(&[
-            "study",
-            "yue2020",
-            "--case",
-            path.to_str().expect("utf-8"),
-            "--run-dir",
-            dir.join("run").to_str().expect("utf-8"),
-            "--out",
-            dir.join("out").to_str().expect("utf-8"),
-            "--reference",
-            reference.to_str().expect("utf-8"),
-            "--threads",
-            "1",
-            "--stop-when-converged",
-        ])
+        study(
+            &path,
+            &dir.join("run"),
+            &dir.join("out"),
+            reference,
+            &["--stop-when-converged"],
+        )
     };
     let o = call(&case, &reference);
     assert!(!o.status.success());
