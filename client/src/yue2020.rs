@@ -138,9 +138,10 @@ pub struct Yue2020Args {
     /// Continue from RUN_DIR/checkpoint.bin (starts afresh if there is none).
     #[arg(long)]
     pub resume: bool,
-    /// Wall seconds between checkpoints. At each checkpoint the log also
-    /// shows how far the two halves of the averaging window differ at each
-    /// height (the convergence check of issue 7).
+    /// Wall seconds between checkpoints (at least 1). At each checkpoint,
+    /// and at the end, the log also shows how far the two halves of the
+    /// averaging window differ at each height (the convergence check of
+    /// issue 7).
     #[arg(long, default_value_t = 300.0)]
     pub checkpoint_every: f64,
     /// End the run before `--duration` once the two halves of the window
@@ -1014,6 +1015,12 @@ fn simulate(args: &Yue2020Args) -> Result<bool> {
     observer.write(&sim);
     if let Some(e) = observer.error.take() {
         return Err(e.context("writing the checkpoint"));
+    }
+    if let Some(watch) = observer.watch.as_mut()
+        && result.status != RunStatus::Stopped
+    {
+        // The window as it ends (a run stopped at convergence logged it).
+        watch.check(&sim);
     }
     if result.status == RunStatus::Cancelled {
         eprintln!(

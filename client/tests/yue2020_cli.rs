@@ -1,6 +1,7 @@
 //! `spout study yue2020` through the binary: the comparison on synthetic
-//! averages with a known peak, half-width and convergence, and a tiny run
-//! that is checkpointed, refused without `--resume`, then extended.
+//! averages with a known peak, half-width and convergence, a tiny run
+//! that is checkpointed, refused without `--resume`, then extended, and
+//! the halves check of `--stop-when-converged`.
 
 mod common;
 
@@ -259,10 +260,6 @@ fn a_tiny_run_checkpoints_refuses_to_clobber_and_resumes() {
     let call = |extra: &[&str]| study(&case_path, &run_dir, &dir.join("out"), &reference, extra);
     let o = call(&[]);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    assert!(
-        String::from_utf8_lossy(&o.stderr).contains("halves"),
-        "the halves check runs at checkpoints"
-    );
     assert!(run_dir.join("checkpoint.bin").exists());
     assert!(
         !run_dir.join("checkpoint.bin.tmp").exists(),
@@ -399,7 +396,10 @@ fn a_tiny_run_checkpoints_refuses_to_clobber_and_resumes() {
 }
 
 /// `--stop-when-converged` refuses, before writing anything, a case without
-/// averaging and a reference folder it cannot read.
+/// averaging and a reference folder it cannot read; with both, the halves
+/// are logged (at checkpoints and at the end, over the whole window), and
+/// a bed that never reaches the measured heights (no peak there: not
+/// converged) runs its whole duration.
 #[test]
 fn stopping_at_convergence_needs_averaging_and_the_measured_heights() {
     let dir = temp_dir("converged");
@@ -427,5 +427,43 @@ fn stopping_at_convergence_needs_averaging_and_the_measured_heights() {
     let log = String::from_utf8_lossy(&o.stderr);
     assert!(log.contains("--stop-when-converged compares"), "{log}");
     assert!(!dir.join("run").exists(), "nothing written");
+
+    case["run"]["duration"] = json!(0.05);
+    let path = dir.join("case.json");
+    std::fs::write(&path, case.to_string()).expect("write");
+    let o = study(
+        &path,
+        &dir.join("run"),
+        &dir.join("out"),
+        &reference,
+        &["--stop-when-converged"],
+    );
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let log = String::from_utf8_lossy(&o.stderr);
+    let checked: Vec<u64> = log
+        .lines()
+        .filter_map(|l| l.strip_prefix("halves over "))
+        .map(|l| {
+            assert!(l.ends_with("within 10% at 0 of 6 heights"), "{l}");
+            l.split(' ')
+                .next()
+                .expect("count")
+                .parse()
+                .expect("samples")
+        })
+        .collect();
+    let result: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(dir.join("run/result.json")).expect("result"),
+    )
+    .expect("json");
+    assert_eq!(result["status"], "completed");
+    assert!((result["simulated_time"].as_f64().expect("t") - 0.05).abs() < 1e-4);
+    // Checked at checkpoints (how many depends on the wall time) and at
+    // the end, over the whole window.
+    assert_eq!(
+        checked.last().copied(),
+        result["averages"]["samples"].as_u64(),
+        "{log}"
+    );
     let _ = std::fs::remove_dir_all(&dir);
 }
