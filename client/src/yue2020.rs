@@ -704,8 +704,7 @@ impl ConvergenceWatch {
                 " {:.2} peak {} profile {};",
                 r.ratio,
                 pct(r.halves_peak),
-                r.halves_profile
-                    .map_or("-".to_string(), |v| format!("{:.0}%", 100.0 * v))
+                pct(r.halves_profile)
             );
         }
         let agree = heights_converged(&rows);
