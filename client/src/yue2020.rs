@@ -37,7 +37,9 @@
 //! - **annulus speed**: mean speed over the points with |x| > 40 mm;
 //! - **simulated profile at height y**: the averaging grid's particle speed
 //!   interpolated linearly in y between the two rows whose centres bracket
-//!   y (depth-averaged over the slab; PIV sees the front wall).
+//!   y (depth-averaged over the slab; PIV sees the front wall), leaving out
+//!   cells whose time-averaged solids fraction is below
+//!   [`MIN_SOLIDS_FRACTION`].
 
 use std::fmt::Write as _;
 use std::io::Write as _;
@@ -73,6 +75,15 @@ pub const ANNULUS_LIMIT: f64 = 0.1;
 pub const HALVES_TOLERANCE: f64 = 0.10;
 /// The peak target applies at heights H/H0 ≥ this (issue 7).
 pub const LOWEST_TARGET_HEIGHT: f64 = 0.30;
+/// A cell enters a simulated profile only if its time-averaged solids
+/// fraction is at least this, −. Below it the cell's mean speed comes from a
+/// handful of beads: a 5 × 5 mm cell of the 20 mm slab at 1e-3 holds a bead
+/// in about 6% of the samples (0.061 beads per sample), some 55 bead-samples
+/// in a half of 900 samples, while the jet core at H/H0 = 0.15 held less
+/// than 1e-4 (a few beads in 9 s) and set that height's peak; PIV, too, has
+/// no velocity where it sees no particles. The spout's peak cells at
+/// H/H0 ≥ 0.30 hold 0.02 and more, so the bar leaves them alone.
+pub const MIN_SOLIDS_FRACTION: f64 = 1e-3;
 
 /// Whether the peak target applies at H/H0 = `ratio`.
 pub fn is_target_height(ratio: f64) -> bool {
@@ -1206,13 +1217,15 @@ pub fn rms_difference(simulated: &[[f64; 2]], measured: &[[f64; 2]]) -> Option<f
 
 /// The simulated speed across x at height `y` (m): rows bracketing y by
 /// their centres, linear in y; x in mm from the centre line. Cells without
-/// particles are left out.
+/// particles, or with a solids fraction below [`MIN_SOLIDS_FRACTION`]
+/// (`solids`, per cell like `speed`), are left out.
 pub fn profile_from_cells(
     nx: usize,
     ny: usize,
     width: f64,
     height: f64,
     speed: &[Option<f64>],
+    solids: &[f64],
     y: f64,
 ) -> Vec<[f64; 2]> {
     let dy = height / ny as f64;
@@ -1223,8 +1236,11 @@ pub fn profile_from_cells(
     let dx = width / nx as f64;
     (0..nx)
         .filter_map(|i| {
-            let a = speed.get(j0 * nx + i).copied().flatten();
-            let b = speed.get(j1 * nx + i).copied().flatten();
+            let cell = |c: usize| {
+                let populated = solids.get(c).is_some_and(|&f| f >= MIN_SOLIDS_FRACTION);
+                speed.get(c).copied().flatten().filter(|_| populated)
+            };
+            let (a, b) = (cell(j0 * nx + i), cell(j1 * nx + i));
             let v = match (a, b) {
                 (Some(a), Some(b)) => (1.0 - t) * a + t * b,
                 (Some(a), None) => a,
@@ -1237,7 +1253,15 @@ pub fn profile_from_cells(
 }
 
 fn half_profile(a: &Averages, half: &HalfAverages, y: f64) -> Vec<[f64; 2]> {
-    profile_from_cells(a.nx, a.ny, a.width, a.height, &half.particle_speed, y)
+    profile_from_cells(
+        a.nx,
+        a.ny,
+        a.width,
+        a.height,
+        &half.particle_speed,
+        &half.solids_fraction,
+        y,
+    )
 }
 
 /// Relative L1 difference of two profiles on the same x points, −.
@@ -1333,6 +1357,7 @@ pub fn compare(averages: &Averages, measured: &[Profile]) -> Vec<HeightCompariso
                 averages.width,
                 averages.height,
                 &speed,
+                &averages.solids_fraction,
                 y,
             );
             let (halves_peak, halves_profile, halves_symmetrised) = match &averages.halves {
@@ -2063,6 +2088,39 @@ fn settle_speed(v: f64) -> Result<f64> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_profile_leaves_out_cells_that_hardly_hold_a_bead() {
+        // Four cells across 20 mm, two rows of 5 mm; y = 5 mm is halfway
+        // between the rows' centres. The fast cell at x = -2.5 mm holds
+        // almost no beads in the lower row and none in the upper one (the
+        // jet core of the Yue bed at H/H0 = 0.15).
+        let speed = [
+            Some(0.2),
+            Some(0.9),
+            Some(0.4),
+            Some(0.1),
+            Some(0.2),
+            None,
+            Some(0.6),
+            Some(0.1),
+        ];
+        let solids = [0.3, 5e-5, 0.02, 0.4, 0.3, 0.0, 0.04, 0.4];
+        let profile = profile_from_cells(4, 2, 0.02, 0.01, &speed, &solids, 0.005);
+        let near = |a: f64, b: f64| (a - b).abs() < 1e-9;
+        assert_eq!(profile.len(), 3, "{profile:?}");
+        for (p, x) in profile.iter().zip([-7.5, 2.5, 7.5]) {
+            assert!(near(p[0], x), "{profile:?}");
+        }
+        assert!(near(profile[1][1], 0.5), "{profile:?}");
+        // the peak is the populated cell's, not the near-empty one's 0.9
+        assert_eq!(peak(&profile), Some(profile[1]));
+        // at the bar the cell counts
+        let solids = [0.3, MIN_SOLIDS_FRACTION, 0.02, 0.4, 0.3, 0.0, 0.04, 0.4];
+        let profile = profile_from_cells(4, 2, 0.02, 0.01, &speed, &solids, 0.005);
+        let [x, v] = peak(&profile).expect("a peak");
+        assert!(near(x, -2.5) && near(v, 0.9), "{profile:?}");
+    }
 
     #[test]
     fn running_peaks_measure_how_far_the_mean_still_moves() {
