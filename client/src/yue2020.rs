@@ -53,7 +53,7 @@ use crate::spout_centre::{self, SPOUT_CENTRE};
 use anyhow::{Context, Result, bail};
 use clap::Args;
 use spout_server::artifacts::{self, ChartSeries, Guide, chart_svg, chart_svg_with_guides};
-use spout_solver::averaging::{Averages, Field, FieldAverages, HalfAverages};
+use spout_solver::averaging::{Averages, FieldAverages, HalfAverages};
 use spout_solver::checkpoint::Checkpoint;
 use spout_solver::result::RunStatus;
 use spout_solver::simulation::MAX_SETTLE_SPEED;
@@ -1252,16 +1252,14 @@ pub fn profile_from_cells(
         .collect()
 }
 
+/// [`profile_from_cells`] on the grid of `a`, for its whole window's or one
+/// of its halves' cells.
+fn grid_profile(a: &Averages, speed: &[Option<f64>], solids: &[f64], y: f64) -> Vec<[f64; 2]> {
+    profile_from_cells(a.nx, a.ny, a.width, a.height, speed, solids, y)
+}
+
 fn half_profile(a: &Averages, half: &HalfAverages, y: f64) -> Vec<[f64; 2]> {
-    profile_from_cells(
-        a.nx,
-        a.ny,
-        a.width,
-        a.height,
-        &half.particle_speed,
-        &half.solids_fraction,
-        y,
-    )
+    grid_profile(a, &half.particle_speed, &half.solids_fraction, y)
 }
 
 /// Relative L1 difference of two profiles on the same x points, −.
@@ -1345,18 +1343,14 @@ impl HeightComparison {
 
 /// Compares the averages with the measured profiles of [`HEIGHTS`].
 pub fn compare(averages: &Averages, measured: &[Profile]) -> Vec<HeightComparison> {
-    let speed = averages.field(Field::ParticleSpeed);
     HEIGHTS
         .iter()
         .zip(measured)
         .map(|(&ratio, m)| {
             let y = ratio * H0;
-            let simulated = profile_from_cells(
-                averages.nx,
-                averages.ny,
-                averages.width,
-                averages.height,
-                &speed,
+            let simulated = grid_profile(
+                averages,
+                &averages.particle_speed,
                 &averages.solids_fraction,
                 y,
             );
