@@ -11,6 +11,12 @@
 //! Gaussian of about σ_c (profile_blur's diagnosis measures the blur the
 //! measurement needs beyond the simulated one).
 //!
+//! How slowly the spout moves decides how long a window the halves check
+//! needs: from the same series the integral time scale τ of the centre
+//! line ([`integral_time_scale`]) gives the expected difference of the mean
+//! centre lines of a window's two halves ([`halves_lean_sd`]) and the window
+//! that brings it down to [`LEAN_BAR_MM`].
+//!
 //! The run appends one line per sample and height to
 //! `RUN_DIR/spout_centre.csv` (`t_s,h_over_h0,centre_mm`, empty centre for
 //! `None`); a resumed run re-records the samples after its checkpoint, so
@@ -25,6 +31,13 @@ use nalgebra::Vector3;
 /// Half-height of the band of particles at one height, m (one particle
 /// diameter of the Yue bed, 2.5 mm, each side).
 pub const BAND_M: f64 = 0.0025;
+/// The difference of the two halves' mean centre lines the window is sized
+/// for, mm. In the half-depth Yue bed a shift of 1 mm between the halves
+/// parts their speed profiles by about 6–9% (relative L1; the 30-s run's
+/// halves at H/H0 0.30–0.80: shifts of 2.0–2.8 mm for 12–21%), so a window
+/// whose expected shift is 1 mm is about the shortest that passes the 10%
+/// halves check by design rather than by luck.
+pub const LEAN_BAR_MM: f64 = 1.0;
 /// The file the run appends to, in RUN_DIR.
 pub const SPOUT_CENTRE: &str = "spout_centre.csv";
 /// Its header.
@@ -119,6 +132,65 @@ pub struct Swing {
     pub mean_mm: f64,
     /// Sample standard deviation of the centre, mm.
     pub sd_mm: f64,
+    /// Integral time scale of the centre line, s ([`integral_time_scale`];
+    /// `None` for a series too short to tell).
+    pub time_scale_s: Option<f64>,
+    /// Expected (standard deviation of the) difference of the mean centre
+    /// lines of the window's two halves, mm ([`halves_lean_sd`]).
+    pub halves_lean_sd_mm: Option<f64>,
+    /// The window whose halves' expected difference is [`LEAN_BAR_MM`], s.
+    pub window_for_bar_s: Option<f64>,
+}
+
+/// Integral time scale of a sampled series, s: Taylor's (1922)
+/// τ = ∫₀^∞ ρ(t) dt of the autocorrelation ρ, as the trapezoidal sum
+/// Δt·(½ + Σ ρ_k) over the sample autocorrelations ρ_k at lags k ≥ 1 up to
+/// the first lag where ρ_k ≤ 0 (the usual truncation of measured
+/// correlations; at most a quarter of the series). `series` is in time
+/// order with a constant interval `dt` (s); `None` entries are missing
+/// samples (pairs with one count for nothing). For white noise τ = Δt/2;
+/// for a first-order process with correlation time T, τ = T. `None` for
+/// fewer than 8 values or no variance.
+pub fn integral_time_scale(series: &[Option<f64>], dt: f64) -> Option<f64> {
+    let present: Vec<f64> = series.iter().flatten().copied().collect();
+    if present.len() < 8 || dt.is_nan() || dt <= 0.0 {
+        return None;
+    }
+    let mean = present.iter().sum::<f64>() / present.len() as f64;
+    let var = present.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / present.len() as f64;
+    if var.is_nan() || var <= 0.0 {
+        return None;
+    }
+    let d: Vec<Option<f64>> = series.iter().map(|c| c.map(|c| c - mean)).collect();
+    let mut sum = 0.5;
+    for lag in 1..=series.len() / 4 {
+        let (mut s, mut n) = (0.0, 0usize);
+        for (a, b) in d.iter().zip(&d[lag..]) {
+            if let (Some(a), Some(b)) = (a, b) {
+                s += a * b;
+                n += 1;
+            }
+        }
+        if n == 0 {
+            break;
+        }
+        let rho = s / n as f64 / var;
+        if rho <= 0.0 {
+            break;
+        }
+        sum += rho;
+    }
+    Some(sum * dt)
+}
+
+/// Expected difference of the two halves' mean centre lines of a window of
+/// `window_s` s, mm: the mean of a stationary series of standard deviation
+/// σ (mm) and integral time scale τ (s) over a span D ≫ τ has the variance
+/// σ²·2τ/D, so two halves of D = T/2 differ with a standard
+/// deviation σ·√(8τ/T) (the averaging-time rule of Tennekes and Lumley,
+/// 1972, §6.4). The window for a difference δ is T = 8σ²τ/δ².
+pub fn halves_lean_sd(sd_mm: f64, time_scale_s: f64, window_s: f64) -> Option<f64> {
+    (window_s > 0.0).then(|| sd_mm * (8.0 * time_scale_s / window_s).sqrt())
 }
 
 /// The swing per height of a record (heights with fewer than two centres
@@ -129,13 +201,26 @@ pub fn swings(record: &Record) -> Vec<Swing> {
         .filter_map(|(&hundredths, series)| {
             let c: Vec<f64> = series.values().flatten().copied().collect();
             let (mean, sd) = crate::stats::mean_and_sd(&c)?;
+            let first = *series.keys().next()? as f64 * 1e-6;
+            let last = *series.keys().next_back()? as f64 * 1e-6;
+            // The samples are evenly spaced; a missing centre is a `None`.
+            let dt = (last - first) / (series.len() - 1) as f64;
+            let values: Vec<Option<f64>> = series.values().copied().collect();
+            let time_scale_s = integral_time_scale(&values, dt);
+            let halves_lean_sd_mm =
+                time_scale_s.and_then(|tau| halves_lean_sd(sd, tau, last - first));
+            let window_for_bar_s =
+                time_scale_s.map(|tau| 8.0 * sd * sd * tau / LEAN_BAR_MM.powi(2));
             Some(Swing {
                 ratio: hundredths as f64 / 100.0,
-                first: *series.keys().next()? as f64 * 1e-6,
-                last: *series.keys().next_back()? as f64 * 1e-6,
+                first,
+                last,
                 samples: c.len(),
                 mean_mm: mean,
                 sd_mm: sd,
+                time_scale_s,
+                halves_lean_sd_mm,
+                window_for_bar_s,
             })
         })
         .collect()
@@ -143,18 +228,32 @@ pub fn swings(record: &Record) -> Vec<Swing> {
 
 /// The swing as a markdown section.
 pub fn swing_markdown(swings: &[Swing]) -> String {
-    let mut s = String::from(
+    let bar = LEAN_BAR_MM;
+    let mut s = format!(
         "\nThe simulated spout's swing (from RUN_DIR/spout_centre.csv: the centre line at \
          each sample, the upward-velocity-weighted mean x of the particles within ±2.5 mm of \
-         the height and ±40 mm of the centre line):\n\n\
-         | H/H0 | samples | from (s) | to (s) | mean centre (mm) | swing σ_c (mm) |\n\
-         |---|---|---|---|---|---|\n",
+         the height and ±40 mm of the centre line), its integral time scale τ, the difference \
+         of the two halves' mean centre lines that a window this long leaves by chance \
+         (standard deviation σ_c·√(8τ/T)) and the window that brings it down to {bar} mm \
+         (8σ_c²τ/({bar} mm)²):\n\n\
+         | H/H0 | samples | from (s) | to (s) | mean centre (mm) | swing σ_c (mm) | τ (s) | halves' expected shift (mm) | window for {bar} mm (s) |\n\
+         |---|---|---|---|---|---|---|---|---|\n",
     );
+    let opt =
+        |v: Option<f64>, digits: usize| v.map_or("–".to_string(), |v| format!("{v:.digits$}"));
     for w in swings {
         let _ = writeln!(
             s,
-            "| {:.2} | {} | {:.3} | {:.3} | {:+.2} | {:.2} |",
-            w.ratio, w.samples, w.first, w.last, w.mean_mm, w.sd_mm
+            "| {:.2} | {} | {:.3} | {:.3} | {:+.2} | {:.2} | {} | {} | {} |",
+            w.ratio,
+            w.samples,
+            w.first,
+            w.last,
+            w.mean_mm,
+            w.sd_mm,
+            opt(w.time_scale_s, 2),
+            opt(w.halves_lean_sd_mm, 2),
+            opt(w.window_for_bar_s, 0)
         );
     }
     s
@@ -162,12 +261,24 @@ pub fn swing_markdown(swings: &[Swing]) -> String {
 
 /// The swing as CSV.
 pub fn swing_csv(swings: &[Swing]) -> String {
-    let mut s = String::from("h_over_h0,samples,first_s,last_s,mean_centre_mm,swing_sd_mm\n");
+    let mut s = format!(
+        "h_over_h0,samples,first_s,last_s,mean_centre_mm,swing_sd_mm,time_scale_s,\
+         halves_lean_sd_mm,window_for_{LEAN_BAR_MM}mm_s\n",
+    );
+    let opt = |v: Option<f64>| v.map_or(String::new(), |v| format!("{v:.4}"));
     for w in swings {
         let _ = writeln!(
             s,
-            "{:.2},{},{:.6},{:.6},{:.4},{:.4}",
-            w.ratio, w.samples, w.first, w.last, w.mean_mm, w.sd_mm
+            "{:.2},{},{:.6},{:.6},{:.4},{:.4},{},{},{}",
+            w.ratio,
+            w.samples,
+            w.first,
+            w.last,
+            w.mean_mm,
+            w.sd_mm,
+            opt(w.time_scale_s),
+            opt(w.halves_lean_sd_mm),
+            opt(w.window_for_bar_s)
         );
     }
     s
@@ -176,6 +287,126 @@ pub fn swing_csv(swings: &[Swing]) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use rand::{Rng, SeedableRng};
+    use rand_chacha::ChaCha8Rng;
+
+    /// A first-order (AR(1)) series x_{k+1} = φ x_k + √(1−φ²) e_k of unit
+    /// variance, φ = exp(−Δt/T): its autocorrelation is exp(−t/T), so its
+    /// integral time scale is T (white noise for T = 0). Box–Muller normals.
+    fn first_order(n: usize, dt: f64, t: f64, seed: u64) -> Vec<f64> {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let mut normal = || {
+            let (u, v): (f64, f64) = (rng.gen_range(f64::EPSILON..1.0), rng.r#gen());
+            (-2.0 * u.ln()).sqrt() * (std::f64::consts::TAU * v).cos()
+        };
+        let phi = if t > 0.0 { (-dt / t).exp() } else { 0.0 };
+        let kick = (1.0 - phi * phi).sqrt();
+        let mut x = normal();
+        (0..n)
+            .map(|_| {
+                let now = x;
+                x = phi * x + kick * normal();
+                now
+            })
+            .collect()
+    }
+
+    /// White noise has τ = Δt/2 (only the lag-0 half-term); a first-order
+    /// process of correlation time 0.2 s sampled every 5 ms for 1000 s has
+    /// τ = 0.2 s: the estimator's spread at this length is about 4% (1σ
+    /// over seeds; the truncation at the first zero crossing biases it
+    /// about 3% low), so 15% is a safe bar that a lost half-term, a wrong
+    /// lag or a missed normalisation does not pass. Missing samples (every
+    /// seventh) do not change it.
+    #[test]
+    fn integral_time_scale_of_white_noise_and_of_a_first_order_process() {
+        let dt = 0.005;
+        let white: Vec<Option<f64>> = first_order(20_000, dt, 0.0, 1)
+            .into_iter()
+            .map(Some)
+            .collect();
+        let tau = integral_time_scale(&white, dt).expect("a series");
+        assert!(
+            (tau / dt - 0.5).abs() < 0.05,
+            "white noise: τ/Δt = {}",
+            tau / dt
+        );
+
+        let x = first_order(200_000, dt, 0.2, 2);
+        let full: Vec<Option<f64>> = x.iter().copied().map(Some).collect();
+        let tau = integral_time_scale(&full, dt).expect("a series");
+        assert!((tau / 0.2 - 1.0).abs() < 0.15, "first order: τ = {tau} s");
+        let gappy: Vec<Option<f64>> = x
+            .iter()
+            .enumerate()
+            .map(|(k, &v)| (k % 7 != 3).then_some(v))
+            .collect();
+        let tau_gappy = integral_time_scale(&gappy, dt).expect("a series");
+        assert!((tau_gappy / tau - 1.0).abs() < 0.02, "{tau_gappy} vs {tau}");
+
+        assert_eq!(
+            integral_time_scale(&[Some(1.0); 100], dt),
+            None,
+            "no variance"
+        );
+        assert_eq!(integral_time_scale(&full[..5], dt), None, "too short");
+    }
+
+    /// A recorded first-order lean (σ = 3 mm, T = 0.2 s, 40 s at 5 ms):
+    /// the swing carries its time scale, the halves' expected shift
+    /// σ_c·√(8τ/T) for its own window and the window 8σ_c²τ for 1 mm.
+    #[test]
+    fn the_swing_reports_the_window_the_halves_need() {
+        let dt = 0.005;
+        let x = first_order(8001, dt, 0.2, 7);
+        let mut text = format!("{HEADER}\n");
+        for (k, v) in x.iter().enumerate() {
+            text += &lines(0.6 + dt * k as f64, &[(0.45, Some(3.0 * v))]);
+        }
+        let s = swings(&parse(&text).expect("parses"));
+        let w = &s[0];
+        let tau = w.time_scale_s.expect("long enough");
+        assert!(
+            (tau / 0.2 - 1.0).abs() < 0.3,
+            "τ = {tau} s over 200 time scales"
+        );
+        assert!((w.last - w.first - 40.0).abs() < 1e-6);
+        let shift = w.halves_lean_sd_mm.expect("a window");
+        assert!((shift - w.sd_mm * (8.0 * tau / 40.0).sqrt()).abs() < 1e-9);
+        let window = w.window_for_bar_s.expect("a window");
+        assert!((window - 8.0 * w.sd_mm.powi(2) * tau).abs() < 1e-9);
+        // The expected shift at that window is the bar itself.
+        let at_bar = halves_lean_sd(w.sd_mm, tau, window).expect("a window");
+        assert!((at_bar - LEAN_BAR_MM).abs() < 1e-9);
+        assert!(swing_markdown(&s).contains("| 0.45 | 8001 |"));
+    }
+
+    /// σ·√(8τ/T) against the spread of the halves' mean difference over
+    /// 200 windows of 20 s of a first-order process (τ = 0.2 s, σ = 1):
+    /// predicted 0.283; the sample standard deviation of 200 draws is within
+    /// about 5% (1σ) of the truth and the finite-window correction is
+    /// −2% (τ/D), so 15% is a bar that a missing factor 2 or √2 fails.
+    #[test]
+    fn the_halves_expected_shift_matches_simulated_windows() {
+        let (dt, tau, window) = (0.005, 0.2, 20.0);
+        let n = (window / dt) as usize;
+        let diffs: Vec<f64> = (0..200)
+            .map(|seed| {
+                let x = first_order(n, dt, tau, 100 + seed);
+                let (a, b) = x.split_at(n / 2);
+                let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len() as f64;
+                mean(a) - mean(b)
+            })
+            .collect();
+        let (_, sd) = crate::stats::mean_and_sd(&diffs).expect("200 windows");
+        let predicted = halves_lean_sd(1.0, tau, window).expect("a window");
+        assert!((predicted - (8.0f64 * 0.2 / 20.0).sqrt()).abs() < 1e-12);
+        assert!(
+            (sd / predicted - 1.0).abs() < 0.15,
+            "simulated {sd}, predicted {predicted}"
+        );
+        assert_eq!(halves_lean_sd(1.0, tau, 0.0), None);
+    }
 
     /// A spout of upward particles around x = +5 mm and a sinking annulus
     /// around it: the centre is the spout's, and particles outside the band
@@ -230,6 +461,10 @@ mod tests {
         assert!((s[0].sd_mm - (40.0f64 / 3.0).sqrt()).abs() < 1e-9);
         assert!((s[0].last - 0.015).abs() < 1e-9);
         assert!(swing_markdown(&s).contains("| 0.30 | 4 |"));
+        assert_eq!(s[0].time_scale_s, None, "four samples are too few");
+        assert!(
+            swing_csv(&s).starts_with("h_over_h0,") && swing_csv(&s).contains("window_for_1mm_s")
+        );
         assert!(parse("h\n1,2").is_err());
     }
 }
