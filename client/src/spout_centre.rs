@@ -239,24 +239,36 @@ pub fn swing_markdown(swings: &[Swing]) -> String {
          | H/H0 | samples | from (s) | to (s) | mean centre (mm) | swing σ_c (mm) | τ (s) | halves' expected shift (mm) | window for {bar} mm (s) |\n\
          |---|---|---|---|---|---|---|---|---|\n",
     );
-    let opt =
-        |v: Option<f64>, digits: usize| v.map_or("–".to_string(), |v| format!("{v:.digits$}"));
     for w in swings {
-        let _ = writeln!(
-            s,
-            "| {:.2} | {} | {:.3} | {:.3} | {:+.2} | {:.2} | {} | {} | {} |",
-            w.ratio,
-            w.samples,
-            w.first,
-            w.last,
-            w.mean_mm,
-            w.sd_mm,
-            opt(w.time_scale_s, 2),
-            opt(w.halves_lean_sd_mm, 2),
-            opt(w.window_for_bar_s, 0)
-        );
+        let _ = writeln!(s, "| {} |", swing_cells(w, false).join(" | "));
     }
     s
+}
+
+/// One height's swing as table cells: rounded for reading (markdown) or to
+/// four or six decimals (`csv`, where a missing value is an empty cell).
+fn swing_cells(w: &Swing, csv: bool) -> [String; 9] {
+    let opt = |v: Option<f64>, digits: usize| match v {
+        Some(v) => format!("{v:.digits$}"),
+        None if csv => String::new(),
+        None => "–".to_string(),
+    };
+    let (time, mm, window) = if csv { (6, 4, 4) } else { (3, 2, 0) };
+    [
+        format!("{:.2}", w.ratio),
+        w.samples.to_string(),
+        format!("{:.time$}", w.first),
+        format!("{:.time$}", w.last),
+        if csv {
+            format!("{:.4}", w.mean_mm)
+        } else {
+            format!("{:+.2}", w.mean_mm)
+        },
+        format!("{:.mm$}", w.sd_mm),
+        opt(w.time_scale_s, mm),
+        opt(w.halves_lean_sd_mm, mm),
+        opt(w.window_for_bar_s, window),
+    ]
 }
 
 /// The swing as CSV.
@@ -265,21 +277,8 @@ pub fn swing_csv(swings: &[Swing]) -> String {
         "h_over_h0,samples,first_s,last_s,mean_centre_mm,swing_sd_mm,time_scale_s,\
          halves_lean_sd_mm,window_for_{LEAN_BAR_MM}mm_s\n",
     );
-    let opt = |v: Option<f64>| v.map_or(String::new(), |v| format!("{v:.4}"));
     for w in swings {
-        let _ = writeln!(
-            s,
-            "{:.2},{},{:.6},{:.6},{:.4},{:.4},{},{},{}",
-            w.ratio,
-            w.samples,
-            w.first,
-            w.last,
-            w.mean_mm,
-            w.sd_mm,
-            opt(w.time_scale_s),
-            opt(w.halves_lean_sd_mm),
-            opt(w.window_for_bar_s)
-        );
+        let _ = writeln!(s, "{}", swing_cells(w, true).join(","));
     }
     s
 }
