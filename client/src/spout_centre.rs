@@ -188,9 +188,15 @@ pub fn integral_time_scale(series: &[Option<f64>], dt: f64) -> Option<f64> {
 /// σ (mm) and integral time scale τ (s) over a span D ≫ τ has the variance
 /// σ²·2τ/D, so two halves of D = T/2 differ with a standard
 /// deviation σ·√(8τ/T) (the averaging-time rule of Tennekes and Lumley,
-/// 1972, §6.4). The window for a difference δ is T = 8σ²τ/δ².
+/// 1972, §6.4). The window for a difference δ is [`window_for_shift`].
 pub fn halves_lean_sd(sd_mm: f64, time_scale_s: f64, window_s: f64) -> Option<f64> {
     (window_s > 0.0).then(|| sd_mm * (8.0 * time_scale_s / window_s).sqrt())
+}
+
+/// The window whose halves' expected difference ([`halves_lean_sd`]) is
+/// `shift_mm`, s: T = 8σ²τ/δ².
+pub fn window_for_shift(sd_mm: f64, time_scale_s: f64, shift_mm: f64) -> f64 {
+    8.0 * sd_mm * sd_mm * time_scale_s / shift_mm.powi(2)
 }
 
 /// The swing per height of a record (heights with fewer than two centres
@@ -209,8 +215,7 @@ pub fn swings(record: &Record) -> Vec<Swing> {
             let time_scale_s = integral_time_scale(&values, dt);
             let halves_lean_sd_mm =
                 time_scale_s.and_then(|tau| halves_lean_sd(sd, tau, last - first));
-            let window_for_bar_s =
-                time_scale_s.map(|tau| 8.0 * sd * sd * tau / LEAN_BAR_MM.powi(2));
+            let window_for_bar_s = time_scale_s.map(|tau| window_for_shift(sd, tau, LEAN_BAR_MM));
             Some(Swing {
                 ratio: hundredths as f64 / 100.0,
                 first,
