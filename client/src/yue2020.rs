@@ -714,7 +714,7 @@ impl ConvergenceWatch {
                 line,
                 " {:.2} peak {} profile {};",
                 r.ratio,
-                pct(r.halves_peak),
+                pct(r.halves_peak()),
                 pct(r.halves_profile)
             );
         }
@@ -1308,9 +1308,11 @@ pub struct HeightComparison {
     /// Mean speed over |x| > 40 mm, m/s.
     pub annulus_measured: Option<f64>,
     pub annulus_simulated: Option<f64>,
-    /// Halves of the window: relative difference of the peak speeds and
-    /// the relative L1 difference of the profiles, −.
-    pub halves_peak: Option<f64>,
+    /// Peak speed of the first and the second half of the window, m/s.
+    pub peak_halves: [Option<f64>; 2],
+    /// Half-width at half peak of the first and the second half, mm.
+    pub half_width_halves: [Option<f64>; 2],
+    /// Halves of the window: the relative L1 difference of the profiles, −.
     pub halves_profile: Option<f64>,
     /// The same for the [`symmetrised`] profiles of the halves, −: how much
     /// of `halves_profile` is the spout leaning to one side, then the other.
@@ -1324,6 +1326,14 @@ fn relative(a: Option<f64>, b: Option<f64>) -> Option<f64> {
     }
 }
 
+/// (first − second) / their mean, −: how far two halves' figures differ.
+fn halves_difference([a, b]: [Option<f64>; 2]) -> Option<f64> {
+    match (a, b) {
+        (Some(a), Some(b)) if a + b > 0.0 => Some((a - b) / (0.5 * (a + b))),
+        _ => None,
+    }
+}
+
 impl HeightComparison {
     /// (simulated − measured) / measured peak speed.
     pub fn peak_error(&self) -> Option<f64> {
@@ -1333,10 +1343,29 @@ impl HeightComparison {
     pub fn half_width_error(&self) -> Option<f64> {
         relative(self.half_width_simulated, self.half_width_measured)
     }
+    /// Halves of the window: relative difference of the peak speeds, −.
+    pub fn halves_peak(&self) -> Option<f64> {
+        halves_difference(self.peak_halves)
+    }
+    /// Halves of the window: relative difference of the half-widths, −.
+    pub fn halves_half_width(&self) -> Option<f64> {
+        halves_difference(self.half_width_halves)
+    }
+    /// (half − measured) / measured peak speed of the first and the second
+    /// half, −.
+    pub fn peak_error_halves(&self) -> [Option<f64>; 2] {
+        self.peak_halves.map(|p| relative(p, self.peak_measured))
+    }
+    /// (half − measured) / measured half-width of the two halves, −.
+    pub fn half_width_error_halves(&self) -> [Option<f64>; 2] {
+        self.half_width_halves
+            .map(|w| relative(w, self.half_width_measured))
+    }
     /// Whether the two halves of the window agree within 10 %.
     pub fn converged(&self) -> Option<bool> {
         Some(
-            self.halves_peak?.abs() <= HALVES_TOLERANCE && self.halves_profile? <= HALVES_TOLERANCE,
+            self.halves_peak()?.abs() <= HALVES_TOLERANCE
+                && self.halves_profile? <= HALVES_TOLERANCE,
         )
     }
 }
@@ -1354,21 +1383,19 @@ pub fn compare(averages: &Averages, measured: &[Profile]) -> Vec<HeightCompariso
                 &averages.solids_fraction,
                 y,
             );
-            let (halves_peak, halves_profile, halves_symmetrised) = match &averages.halves {
-                Some([a, b]) => {
-                    let (pa, pb) = (half_profile(averages, a, y), half_profile(averages, b, y));
-                    let peaks = (peak(&pa).map(|p| p[1]), peak(&pb).map(|p| p[1]));
-                    let hp = match peaks {
-                        (Some(x), Some(z)) if x + z > 0.0 => Some((x - z) / (0.5 * (x + z))),
-                        _ => None,
-                    };
-                    (
-                        hp,
-                        relative_difference(&pa, &pb),
-                        relative_difference(&symmetrised(&pa), &symmetrised(&pb)),
-                    )
-                }
-                None => (None, None, None),
+            let halves = averages
+                .halves
+                .as_ref()
+                .map(|[a, b]| [half_profile(averages, a, y), half_profile(averages, b, y)]);
+            let (peak_halves, half_width_halves, halves_profile, halves_symmetrised) = match &halves
+            {
+                Some([pa, pb]) => (
+                    [pa, pb].map(|p| peak(p).map(|p| p[1])),
+                    [pa, pb].map(|p| half_width(p)),
+                    relative_difference(pa, pb),
+                    relative_difference(&symmetrised(pa), &symmetrised(pb)),
+                ),
+                None => ([None; 2], [None; 2], None, None),
             };
             HeightComparison {
                 ratio,
@@ -1380,7 +1407,8 @@ pub fn compare(averages: &Averages, measured: &[Profile]) -> Vec<HeightCompariso
                 rms: rms_difference(&simulated, &m.points),
                 annulus_measured: annulus_speed(&m.points),
                 annulus_simulated: annulus_speed(&simulated),
-                halves_peak,
+                peak_halves,
+                half_width_halves,
                 halves_profile,
                 halves_symmetrised,
                 measured: m.points.clone(),
@@ -1470,10 +1498,66 @@ pub fn comparison_markdown(
             opt(r.annulus_measured, 3),
             opt(r.annulus_simulated, 3),
             verdict(r.annulus_simulated.map(|a| a < ANNULUS_LIMIT)),
-            pct(r.halves_peak),
+            pct(r.halves_peak()),
             pct(r.halves_profile),
             verdict(r.converged()),
             pct(r.halves_symmetrised),
+        );
+    }
+    s
+}
+
+/// The targets in each half of the window (markdown; empty without
+/// halves): whether a window half as long, early or late, would change the
+/// verdicts on the peak and the half-width.
+pub fn halves_markdown(
+    rows: &[HeightComparison],
+    layer: Layer,
+    result: &serde_json::Value,
+) -> String {
+    let mut s = String::new();
+    if rows.iter().all(|r| r.peak_halves == [None; 2]) {
+        return s;
+    }
+    let time = |k: usize, end: usize| {
+        result
+            .get(layer.member())
+            .and_then(|a| a.get("halves")?.get(k)?.get("time")?.get(end)?.as_f64())
+    };
+    let _ = writeln!(
+        s,
+        "\nThe targets in each half of the window (first half {} to {} s, second half {} to {} s): \
+         the errors against the measurement of each half's own peak and half-width, and how far \
+         the halves' figures differ.\n",
+        opt(time(0, 0), 3),
+        opt(time(0, 1), 3),
+        opt(time(1, 0), 3),
+        opt(time(1, 1), 3),
+    );
+    let _ = writeln!(
+        s,
+        "| H/H0 | peak, first half (m/s) | error | peak, second half (m/s) | error | halves: peak | \
+         half-width, first half (mm) | error | half-width, second half (mm) | error | \
+         halves: half-width |"
+    );
+    let _ = writeln!(s, "|{}", "---|".repeat(11));
+    for r in rows {
+        let [pe1, pe2] = r.peak_error_halves();
+        let [we1, we2] = r.half_width_error_halves();
+        let _ = writeln!(
+            s,
+            "| {:.2} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} |",
+            r.ratio,
+            opt(r.peak_halves[0], 3),
+            pct(pe1),
+            opt(r.peak_halves[1], 3),
+            pct(pe2),
+            pct(r.halves_peak()),
+            opt(r.half_width_halves[0], 1),
+            pct(we1),
+            opt(r.half_width_halves[1], 1),
+            pct(we2),
+            pct(r.halves_half_width()),
         );
     }
     s
@@ -1677,12 +1761,14 @@ pub fn summary_csv(rows: &[HeightComparison]) -> String {
     let mut s = String::from(
         "h_over_h0,y_m,peak_measured_m_per_s,peak_simulated_m_per_s,peak_error,\
          half_width_measured_mm,half_width_simulated_mm,half_width_error,rms_m_per_s,\
-         annulus_measured_m_per_s,annulus_simulated_m_per_s,halves_peak,halves_profile,converged,halves_symmetrised\n",
+         annulus_measured_m_per_s,annulus_simulated_m_per_s,halves_peak,halves_profile,converged,halves_symmetrised,\
+         peak_first_half_m_per_s,peak_second_half_m_per_s,half_width_first_half_mm,\
+         half_width_second_half_mm,halves_half_width\n",
     );
     for r in rows {
         let _ = writeln!(
             s,
-            "{:.2},{:.4},{},{},{},{},{},{},{},{},{},{},{},{},{}",
+            "{:.2},{:.4},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{}",
             r.ratio,
             r.y,
             f(r.peak_measured),
@@ -1694,10 +1780,15 @@ pub fn summary_csv(rows: &[HeightComparison]) -> String {
             f(r.rms),
             f(r.annulus_measured),
             f(r.annulus_simulated),
-            f(r.halves_peak),
+            f(r.halves_peak()),
             f(r.halves_profile),
             r.converged().map_or(String::new(), |c| c.to_string()),
             f(r.halves_symmetrised),
+            f(r.peak_halves[0]),
+            f(r.peak_halves[1]),
+            f(r.half_width_halves[0]),
+            f(r.half_width_halves[1]),
+            f(r.halves_half_width()),
         );
     }
     s
@@ -1778,6 +1869,7 @@ fn write_comparison(
             comparison_csv(rows),
         )?;
         let mut table = comparison_markdown(rows, layer, result);
+        table.push_str(&halves_markdown(rows, layer, result));
         if let Some(d) = &diagnosis {
             table.push_str(&diagnosis_markdown(d));
             std::fs::write(out.join(format!("diagnosis{suffix}.csv")), diagnosis_csv(d))?;
@@ -2246,7 +2338,8 @@ mod tests {
             rms: None,
             annulus_measured: None,
             annulus_simulated: None,
-            halves_peak: None,
+            peak_halves: [None; 2],
+            half_width_halves: [None; 2],
             halves_profile: None,
             halves_symmetrised: None,
             measured,
@@ -2352,7 +2445,8 @@ mod tests {
     #[test]
     fn heights_converge_on_both_peak_and_profile() {
         let with = |peak: Option<f64>, profile: Option<f64>| HeightComparison {
-            halves_peak: peak,
+            // Halves 1 ± d/2 differ by d relative to their mean.
+            peak_halves: [peak.map(|d| 1.0 + 0.5 * d), peak.map(|d| 1.0 - 0.5 * d)],
             halves_profile: profile,
             ..row(0.3, gaussian(1.0, 8.0), gaussian(1.0, 8.0))
         };

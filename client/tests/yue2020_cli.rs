@@ -64,8 +64,9 @@ fn gauss(x: f64, peak: f64, sigma: f64) -> f64 {
 /// half peak σ√(2 ln 2) = 11.77 mm) on a 0.01 m/s annulus, sampled every
 /// 3.5 mm. Simulated: on a 56 × 40 grid (5 mm cells over 0.28 × 0.4 m), a
 /// spout of peak 0.48 m/s (−20 %) and σ = 13 mm (+30 %), the same at every
-/// height; the second half of the window is 1.2 × the first, so the halves
-/// differ by 2·0.2/2.2 = 18 % and the check must fail.
+/// height; the second half of the window is 1.2 × the first and 1.2 × as
+/// wide (σ = 15.6 mm), so the halves' peaks differ by about 2·0.2/2.2 = 18 %,
+/// their half-widths by 18 %, and the check must fail.
 #[test]
 fn the_comparison_recovers_a_known_peak_half_width_and_convergence() {
     let dir = temp_dir("compare");
@@ -82,12 +83,14 @@ fn the_comparison_recovers_a_known_peak_half_width_and_convergence() {
     }
     let (nx, ny, width, height) = (56usize, 40usize, 0.28, 0.4);
     let dx = width / nx as f64;
-    let speed_at = |i: usize| gauss((i as f64 + 0.5) * dx * 1e3 - 140.0, 0.48, 13.0);
-    let field = |scale: f64| -> Vec<Option<f64>> {
+    let spout_at = |i: usize, sigma: f64| gauss((i as f64 + 0.5) * dx * 1e3 - 140.0, 0.48, sigma);
+    let speed_at = |i: usize| spout_at(i, 13.0);
+    let field_of = |scale: f64, sigma: f64| -> Vec<Option<f64>> {
         (0..ny)
-            .flat_map(|_| (0..nx).map(move |i| Some(scale * speed_at(i))))
+            .flat_map(|_| (0..nx).map(move |i| Some(scale * spout_at(i, sigma))))
             .collect()
     };
+    let field = |scale: f64| field_of(scale, 13.0);
     let cells = nx * ny;
     let averages_scaled = |scale: f64| {
         json!({
@@ -101,7 +104,7 @@ fn the_comparison_recovers_a_known_peak_half_width_and_convergence() {
             "gas_vx": null, "gas_vy": null,
             "halves": [
                 {"samples": 50, "time": [0.0, 0.5], "solids_fraction": vec![0.5; cells], "particle_speed": field(scale / 1.1)},
-                {"samples": 50, "time": [0.5, 1.0], "solids_fraction": vec![0.5; cells], "particle_speed": field(1.2 * scale / 1.1)}
+                {"samples": 50, "time": [0.5, 1.0], "solids_fraction": vec![0.5; cells], "particle_speed": field_of(1.2 * scale / 1.1, 15.6)}
             ]
         })
     };
@@ -130,6 +133,10 @@ fn the_comparison_recovers_a_known_peak_half_width_and_convergence() {
     let rows = read_csv(&out.join("summary.csv")).1;
     assert_eq!(rows.len(), 6);
     let peak_sim = (0..nx).map(speed_at).fold(0.0, f64::max);
+    let peak_halves = [
+        peak_sim / 1.1,
+        1.2 / 1.1 * (0..nx).map(|i| spout_at(i, 15.6)).fold(0.0, f64::max),
+    ];
     let hwhm = |sigma: f64| sigma * (2.0 * 2f64.ln()).sqrt();
     for row in &rows {
         assert!(
@@ -154,8 +161,31 @@ fn the_comparison_recovers_a_known_peak_half_width_and_convergence() {
         );
         assert!((num(row, "annulus_measured_m_per_s") - 0.01).abs() < 2e-3);
         assert!(num(row, "annulus_simulated_m_per_s") < 2e-3);
+        let [p1, p2] = [
+            num(row, "peak_first_half_m_per_s"),
+            num(row, "peak_second_half_m_per_s"),
+        ];
+        assert!((p1 - peak_halves[0]).abs() < 1e-5, "{row:?}");
+        assert!((p2 - peak_halves[1]).abs() < 1e-5, "{row:?}");
+        let expected =
+            (peak_halves[0] - peak_halves[1]) / (0.5 * (peak_halves[0] + peak_halves[1]));
+        assert!((num(row, "halves_peak") - expected).abs() < 1e-5, "{row:?}");
+        assert!((expected + 2.0 * 0.2 / 2.2).abs() < 0.01);
+        // Each half's half-width, as the whole window's, within 3 %.
+        let [w1, w2] = [
+            num(row, "half_width_first_half_mm"),
+            num(row, "half_width_second_half_mm"),
+        ];
         assert!(
-            (num(row, "halves_peak") + 2.0 * 0.2 / 2.2).abs() < 1e-5,
+            (w1 / hwhm(13.0) - 1.0).abs() < 0.03,
+            "first half's half-width {w1}"
+        );
+        assert!(
+            (w2 / hwhm(15.6) - 1.0).abs() < 0.03,
+            "second half's half-width {w2}"
+        );
+        assert!(
+            (num(row, "halves_half_width") - (w1 - w2) / (0.5 * (w1 + w2))).abs() < 1e-5,
             "{row:?}"
         );
         assert_eq!(row["converged"], "false");
@@ -166,6 +196,11 @@ fn the_comparison_recovers_a_known_peak_half_width_and_convergence() {
         );
         assert!(num(row, "rms_m_per_s") > 0.01);
     }
+    let table = std::fs::read_to_string(out.join("comparison.md")).expect("comparison.md");
+    assert!(
+        table.contains("(first half 0.000 to 0.500 s, second half 0.500 to 1.000 s)"),
+        "{table}"
+    );
     let wall = read_csv(&out.join("summary_wall_layer.csv")).1;
     assert_eq!(wall.len(), 6);
     for (row, depth) in wall.iter().zip(&rows) {
