@@ -18,7 +18,9 @@
 //!    the measured profiles — one overlay chart per height, a CSV, and a
 //!    markdown table of peak spout speed, spout half-width at half peak,
 //!    RMS difference, annulus speed (|x| > 40 mm) and the convergence check
-//!    (the two halves of the averaging window); from the running averages
+//!    (the two halves of the averaging window), with a second table of each
+//!    half's own peak and half-width against the measurement (could a
+//!    window half as long change a verdict?); from the running averages
 //!    the run writes (`RUN_DIR/running_profiles.csv`), the peak spout speed
 //!    of each growing window against the whole window's (`running_peak.*`).
 //!
