@@ -84,7 +84,7 @@ pub struct LaceyIndex {
     pub particles_used: usize,
     /// p: jetsam fraction (number or volume) over the counted cells, −.
     pub jetsam_fraction: f64,
-    /// n̄: mean number of particles per counted cell.
+    /// n̄: mean number of particles per counted cell, −.
     pub mean_per_cell: f64,
     /// σ²: count-weighted variance of the cells' jetsam fraction, −.
     pub variance: f64,
@@ -353,12 +353,12 @@ fn least_squares<M: Model>(model: &M, start: &[f64]) -> Result<LeastSquares, Str
 /// Fewest samples a mixing curve is fitted from.
 pub const MIN_FIT_SAMPLES: usize = 10;
 /// The fitted change |Me − M0| must exceed this many residual standard
-/// deviations, else the series is "flat within its noise".
+/// deviations (−), else the series is "flat within its noise".
 pub const MIN_CHANGE_OVER_NOISE: f64 = 3.0;
-/// The series must span at least this many decay times (λ·T ≥ 1: at least
+/// The series must span at least this many decay times, − (λ·T ≥ 1: at least
 /// 63% of the change observed), else Me would be an extrapolation.
 pub const MIN_DECAYS_OBSERVED: f64 = 1.0;
-/// The decay rate's relative standard error must stay below this.
+/// The decay rate's relative standard error, se(λ)/λ, must stay below this, −.
 pub const MAX_RATE_REL_ERR: f64 = 0.5;
 
 /// M(t) = Me − (Me − M0)·exp(−λt), θ = [Me, M0, λ].
@@ -549,7 +549,7 @@ pub struct MixingReport {
 pub const EQUILIBRIUM_MIN_SAMPLES: usize = 20;
 /// Largest change of the fitted Me over the last 20% of the samples, −.
 pub const EQUILIBRIUM_TOLERANCE: f64 = 0.01;
-/// Decay times the series must span, λ·T (3: 95% of the change done).
+/// Decay times the series must span, λ·T, − (3: 95% of the change done).
 pub const EQUILIBRIUM_DECAYS: f64 = 3.0;
 
 /// Whether the mixing curve `series` (`[t, M]`, t in s) has reached its
@@ -649,7 +649,9 @@ impl CorrelationParams {
 }
 
 /// Smallest and largest value of each group in the fitted data (the range
-/// where the correlation is an interpolation).
+/// where the correlation is an interpolation), `[min, max]`; every group is
+/// dimensionless, −: ρ* density ratio, d* diameter ratio, u* = u/u_mf,
+/// `ar` the bed's aspect ratio, `me` the equilibrium Lacey index.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct DataRanges {
     pub rho_star: [f64; 2],
@@ -812,7 +814,8 @@ fn log_linear_start(rows: &[SweepRow], g: f64) -> Option<(f64, Vec<f64>)> {
 /// an interval [min, max] (`None` = unbounded on that side).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct Reach {
-    /// Smallest value that reaches the target (`None`: any small value does).
+    /// Smallest value that reaches the target, in the group's unit (−; `None`:
+    /// any small value does).
     pub min: Option<f64>,
     /// Largest value that reaches the target (`None`: any large value does).
     pub max: Option<f64>,

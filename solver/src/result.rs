@@ -24,9 +24,10 @@ pub enum RunStatus {
 /// A time series with the mean over its second half.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Series {
-    /// `[t, value]` pairs, t in s.
+    /// `[t, value]` pairs, t in s, the value in the unit of the quantity
+    /// (the field's doc where the series is kept).
     pub series: Vec<[f64; 2]>,
-    /// Mean of the values with t ≥ duration/2.
+    /// Mean of the values with t ≥ duration/2, in the values' unit.
     pub mean: f64,
 }
 
