@@ -217,16 +217,15 @@ pub struct FieldAverages {
 }
 
 impl FieldAverages {
-    /// An empty accumulator for a bed `width × height × depth` (m) in the
-    /// given particle model. The depth only sets the cell volume of the
-    /// slab model, but must be finite and > 0 in both.
-    pub fn new(
+    /// Whether [`FieldAverages::new`] accepts `spec` for a bed `width ×
+    /// height × depth` (m), without allocating the accumulator (case
+    /// validation calls this).
+    pub fn check(
         spec: AveragingSpec,
         width: f64,
         height: f64,
         depth: f64,
-        dimension: Dimension,
-    ) -> Result<FieldAverages, AveragingError> {
+    ) -> Result<(), AveragingError> {
         for (axis, got) in ["nx", "ny"].into_iter().zip(spec.cells) {
             if got == 0 || got > MAX_CELLS {
                 return Err(AveragingError::Cells { axis, got });
@@ -240,6 +239,20 @@ impl FieldAverages {
                 return Err(AveragingError::Geometry { field, got });
             }
         }
+        Ok(())
+    }
+
+    /// An empty accumulator for a bed `width × height × depth` (m) in the
+    /// given particle model. The depth only sets the cell volume of the
+    /// slab model, but must be finite and > 0 in both.
+    pub fn new(
+        spec: AveragingSpec,
+        width: f64,
+        height: f64,
+        depth: f64,
+        dimension: Dimension,
+    ) -> Result<FieldAverages, AveragingError> {
+        FieldAverages::check(spec, width, height, depth)?;
         let [nx, ny] = spec.cells;
         let n = nx * ny;
         Ok(FieldAverages {
@@ -703,7 +716,8 @@ impl Averages {
         }
     }
 
-    /// Every cell's value of `field`, row-major with i fastest.
+    /// Every cell's value of `field`, row-major with i fastest, in the
+    /// field's unit ([`Field::unit`]).
     pub fn field(&self, field: Field) -> Vec<Option<f64>> {
         (0..self.ny)
             .flat_map(|j| (0..self.nx).map(move |i| (i, j)))
@@ -711,9 +725,9 @@ impl Averages {
             .collect()
     }
 
-    /// The values of `field` across x (nx values, at `x`) in the row
-    /// holding height `y` (m; see [`Averages::row_at`]); `None` outside
-    /// [0, H].
+    /// The values of `field` across x (nx values, at `x`, in the field's
+    /// unit, [`Field::unit`]) in the row holding height `y` (m; see
+    /// [`Averages::row_at`]); `None` outside [0, H].
     pub fn profile_at_height(&self, y: f64, field: Field) -> Option<Vec<Option<f64>>> {
         let j = self.row_at(y)?;
         Some((0..self.nx).map(|i| self.value(i, j, field)).collect())

@@ -11,10 +11,10 @@ use crate::gas::{self, GasConfig};
 
 /// Standard gravity, m/s².
 pub const GRAVITY: f64 = 9.81;
-/// Largest supported ratio of the largest to the smallest diameter (the
+/// Largest supported ratio of the largest to the smallest diameter, − (the
 /// neighbour search is exact up to it).
 pub const MAX_DIAMETER_RATIO: f64 = 4.0;
-/// Default DEM step as a fraction of the shortest contact duration: t_c/15
+/// Default DEM step as a fraction of the shortest contact duration, −: t_c/15
 /// since 2026-12-24 (t_c/20 before), with the kick-window contact law, the
 /// default law since then. The fidelity study (docs/fidelity.md, "The
 /// six-seed check") with six seeds of its reference (t_c/50), of the
@@ -29,14 +29,15 @@ pub const MAX_DIAMETER_RATIO: f64 = 4.0;
 /// `restitution_at_the_default_step` in solver/tests/dem_analytical.rs);
 /// the linear law would be 6.0% off (docs/dem.md).
 pub const DEFAULT_DT_FRACTION: f64 = 1.0 / 15.0;
-/// Largest DEM step accepted, as a fraction of the shortest contact duration.
+/// Largest DEM step accepted, as a fraction of the shortest contact duration, −.
 pub const MAX_DT_FRACTION: f64 = 1.0 / 5.0;
 /// Relative slack on that limit: the refusal prints t_c/5 to 4 significant
 /// figures (rounding up to 5e-4 relative), and a step computed as t_c/5
 /// elsewhere may differ from `MAX_DT_FRACTION * t_c` in the last bit; both
 /// are accepted. A step more than 0.05% above t_c/5 is refused.
 const DT_LIMIT_SLACK: f64 = 5e-4;
-/// Restitution used while the initial bed settles (extra damping so it comes to rest quickly).
+/// Restitution used while the initial bed settles, − (extra damping so it
+/// comes to rest quickly).
 pub const SETTLE_RESTITUTION: f64 = 0.3;
 /// Longest default coupling interval (gas step), s. The default step is the
 /// largest multiple of the DEM step not above this nor above the step at
@@ -49,11 +50,11 @@ pub const DEFAULT_DT_GAS: f64 = 5e-4;
 /// Inlet Courant number u_jet Δt_gas / min(Δx, Δy) the default gas step
 /// keeps to, −: below the 0.70 of the study's longest step (above).
 pub const DEFAULT_GAS_COURANT: f64 = 0.6;
-/// Default gas cell size, in largest particle diameters (at least), when
+/// Default gas cell size, in largest particle diameters (−; at least), when
 /// nothing else decides it (a uniform inlet; see [`default_cells`]).
 pub const DEFAULT_CELL_DIAMETERS: f64 = 3.0;
 /// Largest spread of a jet over the bottom faces it touches (their total
-/// width over the jet width) that [`default_cells`] accepts at once.
+/// width over the jet width, −) that [`default_cells`] accepts at once.
 pub const MAX_JET_SPREAD: f64 = 1.25;
 
 /// Number of bottom faces a central jet of `jet` (m, 0 < jet ≤ width)
@@ -116,7 +117,74 @@ pub fn default_cells(width: f64, height: f64, d_max: f64, jet: Option<f64>) -> [
     let ny = ((height / dx + 1e-9).floor() as usize).max(2);
     [nx, ny]
 }
-/// Smallest gas cell accepted, in largest particle diameters: below it one
+/// Most particles a run holds, −: about 7.7 GB at the 765 B per particle
+/// the DEM benchmark measures (docs/performance/report.md), and beyond what
+/// the particles' 32-bit slot indices reach comfortably.
+pub const MAX_PARTICLES: usize = 10_000_000;
+/// Most samples a run takes (duration / sample interval), −: each is a
+/// row of every series of the result and a progress event of the service.
+pub const MAX_SAMPLES: f64 = 1e6;
+/// Largest bed width, height or depth in largest particle diameters, −
+/// (0.28 m of 2.5-mm beads is 112; 1 m of 0.1-mm powder 10,000).
+pub const MAX_EXTENT_DIAMETERS: f64 = 1e5;
+/// Largest bed volume in cubes of the largest diameter (slab; the area in
+/// squares in disk mode), −: the neighbour search's cell grid has at most
+/// this many cells (2^26; its index, 4 B a cell, then takes 256 MiB).
+pub const MAX_NEIGHBOUR_CELLS: f64 = 67_108_864.0;
+/// Most sites a layer of the initial lattice may have, −: the placement
+/// builds a layer at a time (16 B a site; 2^22 sites is 64 MiB).
+pub const MAX_LAYER_SITES: f64 = 4_194_304.0;
+
+/// The checks on the bed's size against the particles' (`d_max`, m) that
+/// keep what the run allocates bounded: [`MAX_EXTENT_DIAMETERS`],
+/// [`MAX_NEIGHBOUR_CELLS`], [`MAX_LAYER_SITES`].
+fn bed_size_checks(c: &mut Checks, case: &Case, d_max: f64) {
+    let bed = &case.bed;
+    let slab = case.physics.dimension == Dimension::Slab;
+    let mut finite = true;
+    for (field, extent) in [
+        ("bed.width", bed.width),
+        ("bed.height", bed.height),
+        ("bed.depth", bed.depth),
+    ] {
+        if !(extent.is_finite() && extent > 0.0) {
+            finite = false;
+            continue;
+        }
+        if (field != "bed.depth" || slab) && extent / d_max > MAX_EXTENT_DIAMETERS {
+            c.push(
+                field,
+                format!(
+                    "{extent} m is {:.3e} particle diameters ({d_max} m); at most \
+                     {MAX_EXTENT_DIAMETERS:e} are supported",
+                    extent / d_max
+                ),
+                extent,
+                format!("<= {:e}", MAX_EXTENT_DIAMETERS * d_max),
+            );
+            finite = false;
+        }
+    }
+    if !finite {
+        return;
+    }
+    let depth = if slab { bed.depth / d_max } else { 1.0 };
+    let cells = (bed.width / d_max) * (bed.height / d_max) * depth;
+    if cells > MAX_NEIGHBOUR_CELLS {
+        c.push(
+            "bed",
+            format!(
+                "the bed is {cells:.3e} particle diameters cubed; at most \
+                 {MAX_NEIGHBOUR_CELLS:e} are supported (the neighbour search's cell grid): \
+                 make the bed smaller or the particles larger"
+            ),
+            format!("{} × {} × {} m", bed.width, bed.height, bed.depth),
+            format!("<= {MAX_NEIGHBOUR_CELLS:e} d_max³"),
+        );
+    }
+}
+
+/// Smallest gas cell accepted, in largest particle diameters (−): below it one
 /// particle fills most of a cell and the porosity is meaningless.
 pub const MIN_CELL_DIAMETERS: f64 = 1.5;
 /// Inlet turbulence intensity of the k–ε model, −.
@@ -361,9 +429,28 @@ impl Scene {
                 }
             }
         }
+        let total = case
+            .species
+            .iter()
+            .fold(0usize, |n, s| n.saturating_add(s.count));
+        if total > MAX_PARTICLES {
+            c.push(
+                "species",
+                format!(
+                    "{total} particles in all; a run holds at most {MAX_PARTICLES} (about \
+                     {} GB at the measured 765 B per particle)",
+                    MAX_PARTICLES * 765 / 1_000_000_000
+                ),
+                total,
+                format!("<= {MAX_PARTICLES}"),
+            );
+        }
         let diameters: Vec<f64> = case.species.iter().map(|s| s.diameter).collect();
         let d_min = diameters.iter().cloned().fold(f64::INFINITY, f64::min);
         let d_max = diameters.iter().cloned().fold(0.0, f64::max);
+        if d_max.is_finite() && d_max > 0.0 {
+            bed_size_checks(&mut c, case, d_max);
+        }
         if d_min > 0.0 && d_max / d_min > MAX_DIAMETER_RATIO {
             let i = diameters.iter().position(|&d| d == d_max).unwrap_or(0);
             c.push(
@@ -432,6 +519,20 @@ impl Scene {
                 format!("<= run.duration = {}", run.duration),
             );
         }
+        if run.sample_interval > 0.0 && run.duration / run.sample_interval > MAX_SAMPLES {
+            c.push(
+                "run.sample_interval",
+                format!(
+                    "{} s over {} s is {:.3e} samples; a run takes at most {MAX_SAMPLES:e} \
+                     (each is a row of every series and a progress event)",
+                    run.sample_interval,
+                    run.duration,
+                    run.duration / run.sample_interval
+                ),
+                run.sample_interval,
+                format!(">= {:e}", run.duration / MAX_SAMPLES),
+            );
+        }
         for (axis, &n) in ["nx", "ny"].iter().zip(case.mixing.cells.iter()) {
             if n == 0 || n > 1000 {
                 c.push(
@@ -442,7 +543,6 @@ impl Scene {
                 );
             }
         }
-        let total: usize = case.species.iter().map(|s| s.count).sum();
         if case.mixing.min_particles < 2 || case.mixing.min_particles > total.max(2) {
             c.push(
                 "mixing.min_particles",
@@ -476,9 +576,8 @@ impl Scene {
         }
 
         if let Some(spec) = case.averaging
-            && let Err(e) = crate::averaging::FieldAverages::new(
-                spec, bed.width, bed.height, bed.depth, dimension,
-            )
+            && let Err(e) =
+                crate::averaging::FieldAverages::check(spec, bed.width, bed.height, bed.depth)
         {
             use crate::averaging::AveragingError;
             let field = match &e {
@@ -750,14 +849,30 @@ impl Scene {
             }
         }
         // Every particle needs a site of the initial lattice.
-        let capacity_check = placement::capacity(
-            &species,
-            case.initial,
-            dimension,
-            bed.width,
-            bed.height,
-            bed.depth,
-        );
+        let layer_sites =
+            placement::largest_layer_sites(&species, case.initial, dimension, bed.width, bed.depth);
+        let capacity_check = if layer_sites > MAX_LAYER_SITES {
+            c.push(
+                "bed.width",
+                format!(
+                    "a layer of the initial lattice across the bed's floor would hold \
+                     {layer_sites:.3e} particles; at most {MAX_LAYER_SITES:e} are supported: \
+                     make the bed narrower or shallower, or the particles larger"
+                ),
+                bed.width,
+                format!("<= {MAX_LAYER_SITES:e} lattice sites a layer"),
+            );
+            Ok(())
+        } else {
+            placement::capacity(
+                &species,
+                case.initial,
+                dimension,
+                bed.width,
+                bed.height,
+                bed.depth,
+            )
+        };
         if let Err((needed_height, available)) = capacity_check {
             let total: usize = species.iter().map(|s| s.count).sum();
             c.push(

@@ -237,6 +237,13 @@ fn invalid_cases_name_their_field() {
             "mixing.cells.nx",
             with(&["mixing"], json!({"cells": [0, 10]})),
         ),
+        (
+            "run.sample_interval",
+            with(
+                &["run"],
+                json!({"duration": 1e3, "sample_interval": 1e-4, "seed": 1}),
+            ),
+        ),
     ];
     assert!(cases.len() >= 10);
     for (field, case) in cases {
@@ -250,6 +257,58 @@ fn invalid_cases_name_their_field() {
             "expected an error on {field}, got {fields:?} ({err})"
         );
     }
+}
+
+/// Sizes no run could hold are refused by validation, naming the field,
+/// before anything is built for them: a count of 10^12, two counts whose
+/// sum overflows 64 bits, a bed 10 km across, a bed of 10^10 particle
+/// volumes, a floor of 4.4 million lattice sites. (Validation used to build
+/// the lattice's member list and sites to check that a bed fits: these
+/// would have aborted the process on allocation.)
+#[test]
+fn sizes_no_run_could_hold_are_refused_before_anything_is_built() {
+    let fields_of = |case: Value| -> Vec<String> {
+        error_of(case)
+            .field_errors()
+            .into_iter()
+            .map(|e| e.field)
+            .collect()
+    };
+    let huge = with(&["species", "0", "count"], json!(1_000_000_000_000u64));
+    assert!(fields_of(huge).contains(&"species".to_string()));
+    let mut overflow = base_case();
+    overflow["species"] = json!([
+        {"name": "a", "diameter": 0.002, "density": 2500.0, "count": 1u64 << 63},
+        {"name": "b", "diameter": 0.003, "density": 2500.0, "count": 1u64 << 63}
+    ]);
+    assert!(fields_of(overflow).contains(&"species".to_string()));
+    let mut wide = base_case();
+    wide["bed"]["width"] = json!(1e4);
+    wide["bed"]["depth"] = json!(1e4);
+    let fields = fields_of(wide);
+    assert!(
+        fields.contains(&"bed.width".to_string()) && fields.contains(&"bed.depth".to_string()),
+        "{fields:?}"
+    );
+    // 5e4 × 5e4 × 5 diameters: each extent allowed, the volume not.
+    let mut big = base_case();
+    big["bed"]["width"] = json!(100.0);
+    big["bed"]["height"] = json!(100.0);
+    let fields = fields_of(big);
+    assert_eq!(fields, vec!["bed".to_string()]);
+    // 2200 × 2200 diameters of floor, 10 tall: 4.39e6 sites a layer.
+    let mut floor = base_case();
+    floor["bed"]["width"] = json!(4.4);
+    floor["bed"]["depth"] = json!(4.4);
+    floor["bed"]["height"] = json!(0.02);
+    let fields = fields_of(floor);
+    assert_eq!(fields, vec!["bed.width".to_string()]);
+    // Just inside every limit, the same bed 2100 diameters across is valid.
+    let mut inside = base_case();
+    inside["bed"]["width"] = json!(4.2);
+    inside["bed"]["depth"] = json!(4.2);
+    inside["bed"]["height"] = json!(0.02);
+    common::scene(inside);
 }
 
 #[test]

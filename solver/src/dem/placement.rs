@@ -25,35 +25,39 @@ struct Block {
     members: Vec<u8>,
 }
 
-fn blocks(species: &[SpeciesProps], layout: InitialLayout) -> Vec<Block> {
+/// The blocks of layers, bottom first, each as its diameter (m) and the
+/// species it holds: one block per species for a segregated bed (heaviest
+/// particle mass first, the jetsam at the bottom; ties keep the case's
+/// order), one block of every species at d_max for a mixed one.
+fn block_species(species: &[SpeciesProps], layout: InitialLayout) -> Vec<(f64, Vec<usize>)> {
     match layout {
         InitialLayout::Segregated => {
             let mut order: Vec<usize> = (0..species.len()).collect();
-            // Heaviest particles first (bottom); ties keep the case's order.
             order.sort_by(|&a, &b| species[b].mass.total_cmp(&species[a].mass));
             order
                 .into_iter()
-                .map(|s| Block {
-                    spacing: SPACING * species[s].diameter,
-                    diameter: species[s].diameter,
-                    members: vec![s as u8; species[s].count],
-                })
+                .map(|s| (species[s].diameter, vec![s]))
                 .collect()
         }
         InitialLayout::Mixed => {
             let d_max = species.iter().map(|s| s.diameter).fold(0.0, f64::max);
-            let members = species
-                .iter()
-                .enumerate()
-                .flat_map(|(i, s)| std::iter::repeat_n(i as u8, s.count))
-                .collect();
-            vec![Block {
-                spacing: SPACING * d_max,
-                diameter: d_max,
-                members,
-            }]
+            vec![(d_max, (0..species.len()).collect())]
         }
     }
+}
+
+fn blocks(species: &[SpeciesProps], layout: InitialLayout) -> Vec<Block> {
+    block_species(species, layout)
+        .into_iter()
+        .map(|(diameter, members)| Block {
+            spacing: SPACING * diameter,
+            diameter,
+            members: members
+                .into_iter()
+                .flat_map(|i| std::iter::repeat_n(i as u8, species[i].count))
+                .collect(),
+        })
+        .collect()
 }
 
 /// Site centres (x, z) of lattice layer `layer`. Odd layers are shifted by
@@ -67,19 +71,11 @@ fn layer_sites(
     width: f64,
     depth: f64,
 ) -> Vec<(f64, f64)> {
-    let odd = layer % 2 == 1;
-    let count = |extent: f64| -> usize {
-        let n = ((extent / spacing).floor() as usize).max(1);
-        if odd && n > 1 { n - 1 } else { n }
-    };
-    let nx = count(width);
+    let [nx, nz] = layer_shape(layer, spacing, dim, width, depth);
     let x0 = 0.5 * (width - nx as f64 * spacing) + 0.5 * spacing;
-    let (nz, z0) = match dim {
-        Dimension::Slab => {
-            let nz = count(depth);
-            (nz, 0.5 * (depth - nz as f64 * spacing) + 0.5 * spacing)
-        }
-        Dimension::Disk => (1, 0.0),
+    let z0 = match dim {
+        Dimension::Slab => 0.5 * (depth - nz as f64 * spacing) + 0.5 * spacing,
+        Dimension::Disk => 0.0,
     };
     let mut sites = Vec::with_capacity(nx * nz);
     for iz in 0..nz {
@@ -90,18 +86,74 @@ fn layer_sites(
     sites
 }
 
-/// Number of lattice layers `count` particles need.
-fn layers_needed(count: usize, spacing: f64, dim: Dimension, width: f64, depth: f64) -> usize {
-    let mut left = count;
-    let mut layers = 0;
-    while left > 0 {
-        left = left.saturating_sub(layer_sites(layers, spacing, dim, width, depth).len());
-        layers += 1;
+/// Sites across x and z of lattice layer `layer` (the layout of
+/// [`layer_sites`], without building it).
+fn layer_shape(layer: usize, spacing: f64, dim: Dimension, width: f64, depth: f64) -> [usize; 2] {
+    let odd = layer % 2 == 1;
+    let count = |extent: f64| -> usize {
+        let n = ((extent / spacing).floor() as usize).max(1);
+        if odd && n > 1 { n - 1 } else { n }
+    };
+    match dim {
+        Dimension::Slab => [count(width), count(depth)],
+        Dimension::Disk => [count(width), 1],
     }
-    layers
 }
 
-/// Checks that the lattice fits in the bed: `Err((needed height, bed height))` if not.
+/// Number of lattice layers `count` particles need: whole pairs of an even
+/// and an odd layer, then one or two layers for the rest.
+fn layers_needed(count: usize, spacing: f64, dim: Dimension, width: f64, depth: f64) -> usize {
+    let sites = |layer| {
+        let [nx, nz] = layer_shape(layer, spacing, dim, width, depth);
+        nx.saturating_mul(nz)
+    };
+    let (even, odd) = (sites(0), sites(1));
+    let pair = even.saturating_add(odd);
+    let rest = match count % pair {
+        0 => 0,
+        r if r <= even => 1,
+        _ => 2,
+    };
+    (count / pair).saturating_mul(2).saturating_add(rest)
+}
+
+/// Spacing (m) and particle count of each block of layers, bottom first.
+fn block_sizes(species: &[SpeciesProps], layout: InitialLayout) -> Vec<(f64, usize)> {
+    block_species(species, layout)
+        .into_iter()
+        .map(|(diameter, members)| {
+            let count = members
+                .iter()
+                .fold(0usize, |n, &i| n.saturating_add(species[i].count));
+            (SPACING * diameter, count)
+        })
+        .collect()
+}
+
+/// Sites of the largest lattice layer the initial bed would lay (the
+/// bottom layer of the block with the finest spacing), −; computed in f64,
+/// so a bed of any size gives a finite answer without building the layer.
+pub fn largest_layer_sites(
+    species: &[SpeciesProps],
+    layout: InitialLayout,
+    dim: Dimension,
+    width: f64,
+    depth: f64,
+) -> f64 {
+    block_sizes(species, layout)
+        .into_iter()
+        .map(|(s, _)| {
+            let across = |extent: f64| (extent / s).floor().max(1.0);
+            match dim {
+                Dimension::Slab => across(width) * across(depth),
+                Dimension::Disk => across(width),
+            }
+        })
+        .fold(0.0, f64::max)
+}
+
+/// Checks that the lattice fits in the bed: `Err((needed height, bed height))`
+/// (m) if not. Builds no lattice: the cost does not grow with the counts.
 pub fn capacity(
     species: &[SpeciesProps],
     layout: InitialLayout,
@@ -111,9 +163,9 @@ pub fn capacity(
     depth: f64,
 ) -> Result<(), (f64, f64)> {
     let mut y = 0.0;
-    for b in blocks(species, layout) {
-        let layers = layers_needed(b.members.len(), b.spacing, dim, width, depth);
-        y += layers as f64 * b.spacing;
+    for (spacing, count) in block_sizes(species, layout) {
+        let layers = layers_needed(count, spacing, dim, width, depth);
+        y += layers as f64 * spacing;
     }
     if y <= height {
         Ok(())
@@ -180,4 +232,61 @@ pub fn place(
         y_base += layers as f64 * s;
     }
     particles
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn species(diameter: f64, count: usize) -> SpeciesProps {
+        SpeciesProps {
+            name: format!("d{diameter}"),
+            diameter,
+            density: 2500.0,
+            count,
+            mass: 1.0,
+            inertia: 1.0,
+        }
+    }
+
+    /// The closed form counts the layers the lattice itself lays: filling
+    /// layer after layer (`layer_sites`) needs the same number, in both
+    /// models and for counts that end on, just past and within a layer.
+    #[test]
+    fn layers_needed_is_the_count_of_built_layers() {
+        for dim in [Dimension::Slab, Dimension::Disk] {
+            for (width, depth, spacing) in [(0.15, 0.015, 2.1e-3), (0.01, 0.0021, 2.1e-3)] {
+                for count in [0, 1, 7, 70, 71, 139, 140, 141, 1000, 12345] {
+                    let (mut left, mut built): (usize, usize) = (count, 0);
+                    while left > 0 {
+                        left = left
+                            .saturating_sub(layer_sites(built, spacing, dim, width, depth).len());
+                        built += 1;
+                    }
+                    assert_eq!(
+                        layers_needed(count, spacing, dim, width, depth),
+                        built,
+                        "{dim:?} {width} × {depth} m, {count} particles"
+                    );
+                }
+            }
+        }
+    }
+
+    /// A count no machine could hold is refused by arithmetic alone: no
+    /// list of its members or of its layers' sites is built.
+    #[test]
+    fn capacity_of_a_huge_count_builds_nothing() {
+        let s = [species(2e-3, usize::MAX / 2), species(1e-3, usize::MAX / 2)];
+        for layout in [InitialLayout::Segregated, InitialLayout::Mixed] {
+            let got = capacity(&s, layout, Dimension::Slab, 0.1, 0.5, 0.01);
+            let (needed, height) = got.expect_err("cannot fit");
+            assert!(needed > 1e10 && height == 0.5, "{needed} {height}");
+        }
+        let sites = largest_layer_sites(&s, InitialLayout::Segregated, Dimension::Slab, 1e4, 1e4);
+        assert!(
+            (sites / (1e7f64 / 1.05).floor().powi(2) - 1.0).abs() < 1e-12,
+            "{sites}"
+        );
+    }
 }
