@@ -525,6 +525,38 @@ async fn bad_requests_are_refused_with_their_field() {
             Some("species"),
         ),
         (
+            "a count no machine holds",
+            with(&|c| c["species"][0]["count"] = json!(1_000_000_000_000u64)),
+            422,
+            "limit_exceeded",
+            Some("species"),
+        ),
+        (
+            "counts whose sum overflows",
+            with(&|c| {
+                let mut second = c["species"][0].clone();
+                second["name"] = json!("second");
+                c["species"][0]["count"] = json!(1u64 << 63);
+                second["count"] = json!(1u64 << 63);
+                if let Some(species) = c["species"].as_array_mut() {
+                    species.push(second);
+                }
+            }),
+            422,
+            "limit_exceeded",
+            Some("species"),
+        ),
+        (
+            "a bed 10 km across",
+            with(&|c| {
+                c["bed"]["width"] = json!(1e4);
+                c["bed"]["depth"] = json!(1e4);
+            }),
+            422,
+            "invalid_case",
+            Some("bed.width"),
+        ),
+        (
             "duration limit",
             with(&|c| c["run"]["duration"] = json!(2.0)),
             422,

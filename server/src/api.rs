@@ -21,6 +21,7 @@ use spout_solver::Case;
 use tokio::sync::broadcast::error::RecvError;
 use tokio::sync::{mpsc, watch};
 use tokio_stream::wrappers::ReceiverStream;
+use tower_http::catch_panic::CatchPanicLayer;
 
 use crate::artifacts;
 use crate::error::ApiError;
@@ -66,7 +67,25 @@ pub fn router(state: AppState) -> Router {
         .method_not_allowed_fallback(wrong_method)
         .layer(DefaultBodyLimit::max(MAX_BODY))
         .layer(middleware::from_fn(log_request))
+        .layer(CatchPanicLayer::custom(panic_response))
         .with_state(state)
+}
+
+/// A handler that panicked answers 500 in the API's error shape (and the
+/// panic is logged), instead of a dropped connection.
+fn panic_response(panic: Box<dyn std::any::Any + Send + 'static>) -> Response {
+    let what = panic
+        .downcast_ref::<String>()
+        .map(String::as_str)
+        .or_else(|| panic.downcast_ref::<&str>().copied())
+        .unwrap_or("(no message)");
+    tracing::error!(panic = what, "a request handler panicked");
+    ApiError::new(
+        StatusCode::INTERNAL_SERVER_ERROR,
+        "internal",
+        "the server failed on this request (logged); the store is unchanged",
+    )
+    .into_response()
 }
 
 /// Logs every request: method, path, job id (if any), status and latency.
@@ -208,8 +227,12 @@ async fn submit(
     })?;
     check_is_object(text)?;
     let case = Case::from_json(text).map_err(ApiError::from_case)?;
-    let scene = case.validate().map_err(ApiError::from_case)?;
-    let particles = scene.particle_count();
+    // The server's own limit first (a sum that cannot overflow), so that
+    // validation only ever sees counts this server would run.
+    let particles = case
+        .species
+        .iter()
+        .fold(0usize, |n, s| n.saturating_add(s.count));
     if particles > state.limits.max_particles {
         return Err(ApiError::new(
             StatusCode::UNPROCESSABLE_ENTITY,
@@ -222,6 +245,15 @@ async fn submit(
         )
         .with_field("species"));
     }
+    // Validation does arithmetic over the bed and its lattice: off the
+    // async workers, so that one large case cannot stall the others.
+    let (case, scene) = tokio::task::spawn_blocking(move || {
+        let scene = case.validate();
+        (case, scene)
+    })
+    .await
+    .map_err(ApiError::internal)?;
+    let scene = scene.map_err(ApiError::from_case)?;
     if scene.duration > state.limits.max_duration {
         return Err(ApiError::new(
             StatusCode::UNPROCESSABLE_ENTITY,
@@ -515,5 +547,47 @@ async fn stream_events(
             _ = tx.closed() => return,
             _ = tokio::time::sleep(Duration::from_secs(2)) => {}
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use tower::ServiceExt;
+
+    /// A handler that panics answers 500 with the API's JSON error body
+    /// (the layer `router` installs), and the next request is served.
+    #[tokio::test]
+    async fn a_panicking_handler_answers_json_500() {
+        let app = Router::new()
+            .route(
+                "/boom",
+                get(|| async {
+                    if std::hint::black_box(true) {
+                        panic!("boom");
+                    }
+                    "unreachable"
+                }),
+            )
+            .route("/fine", get(|| async { "fine" }))
+            .layer(CatchPanicLayer::custom(panic_response));
+        let boom = Request::builder()
+            .uri("/boom")
+            .body(axum::body::Body::empty())
+            .expect("request");
+        let response = app.clone().oneshot(boom).await.expect("a response");
+        assert_eq!(response.status(), StatusCode::INTERNAL_SERVER_ERROR);
+        let body = axum::body::to_bytes(response.into_body(), 1 << 16)
+            .await
+            .expect("body");
+        let error: Value = serde_json::from_slice(&body).expect("JSON");
+        assert_eq!(error["error"]["code"], "internal", "{error}");
+        assert!(error["error"]["message"].is_string(), "{error}");
+        let fine = Request::builder()
+            .uri("/fine")
+            .body(axum::body::Body::empty())
+            .expect("request");
+        let response = app.oneshot(fine).await.expect("a response");
+        assert_eq!(response.status(), StatusCode::OK);
     }
 }

@@ -305,7 +305,7 @@ async fn run_job(inner: &Arc<Inner>, job: Job) {
     let threads = inner.config.threads_per_job;
     let dir = job_dir(&inner.config.data_dir, &id);
     let spawned = std::thread::Builder::new()
-        .name(format!("spout-job-{}", &id[..8.min(id.len())]))
+        .name(format!("spout-job-{}", id.get(..8).unwrap_or(&id)))
         .spawn(move || {
             let finished = solve(&case_json, threads, observer, dir);
             let _ = tx.send(Report::Done(finished));
