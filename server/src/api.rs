@@ -83,7 +83,7 @@ fn panic_response(panic: Box<dyn std::any::Any + Send + 'static>) -> Response {
     ApiError::new(
         StatusCode::INTERNAL_SERVER_ERROR,
         "internal",
-        "the server failed on this request (logged); the store is unchanged",
+        "the server failed on this request (a bug; logged)",
     )
     .into_response()
 }
