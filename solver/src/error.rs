@@ -83,6 +83,12 @@ impl CaseError {
 
 /// A run stopped by a runtime guard. Every variant says which particle, when
 /// and what to change; the state is never continued past a NaN.
+///
+/// Fields, wherever they occur: `particle` and `other` the particles'
+/// stable ids; `t` the simulated time, s; `step` the DEM step count; `x`,
+/// `y`, `z` a position, m; `dt_gas` the gas step, s; `cell` the gas cell's
+/// row-major index; `overlap_ratio` (of the smaller diameter), `courant`,
+/// `limit`, `porosity` and `floor` dimensionless, −.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum SimError {
     /// A position, velocity or force became NaN or infinite.

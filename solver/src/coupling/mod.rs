@@ -89,9 +89,11 @@ pub const MAX_COURANT: f64 = 5.0;
 pub enum CouplingFailure {
     /// The gas solver failed.
     Gas(GasError),
-    /// The gas step is too long for the flow: Courant number above [`MAX_COURANT`].
+    /// The gas step is too long for the flow: Courant number (−) above
+    /// [`MAX_COURANT`] with the gas step `dt_gas`, s.
     GasStepTooLong { courant: f64, dt_gas: f64 },
-    /// A cell's raw porosity fell to the floor.
+    /// A cell's raw porosity (−) fell to the floor; `cell` its row-major
+    /// index, `x`, `y` its centre, m.
     PorosityFloor {
         cell: usize,
         x: f64,

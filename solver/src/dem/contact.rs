@@ -4,8 +4,8 @@
 use nalgebra::Vector3;
 use wide::f64x4;
 
-/// Damping ratio ζ of a linear spring–dashpot that rebounds with restitution
-/// `e` (−): ζ = −ln e / √(π² + ln² e) (e.g. Tsuji et al. 1992; Schäfer et al. 1996).
+/// Damping ratio ζ (−) of a linear spring–dashpot that rebounds with
+/// restitution `e` (−): ζ = −ln e / √(π² + ln² e) (e.g. Tsuji et al. 1992; Schäfer et al. 1996).
 pub fn damping_ratio(e: f64) -> f64 {
     let ln_e = e.ln();
     -ln_e / (std::f64::consts::PI.powi(2) + ln_e * ln_e).sqrt()

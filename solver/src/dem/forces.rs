@@ -24,7 +24,7 @@ use crate::dem::neighbours::{Accumulator, NeighbourList, ROW_BLOCK, RowBlock};
 use crate::dem::particles::{ContactBody, Particles, WALLS};
 use crate::scene::ContactTable;
 
-/// Largest overlap accepted, as a fraction of the smaller diameter.
+/// Largest overlap accepted, as a fraction of the smaller diameter, −.
 pub const MAX_OVERLAP: f64 = 0.1;
 /// Marks a wall as the "other body" of an overlap.
 pub const WALL: u32 = u32::MAX;
@@ -32,7 +32,8 @@ pub const WALL: u32 = u32::MAX;
 /// contacts that opened.
 const RUN: usize = 8;
 
-/// The deepest overlap beyond [`MAX_OVERLAP`], if any: (slot, other slot or [`WALL`], ratio).
+/// The deepest overlap beyond [`MAX_OVERLAP`], if any: (slot, other slot or
+/// [`WALL`], overlap over the smaller diameter, −).
 pub type OverlapViolation = Option<(u32, u32, f64)>;
 
 pub(crate) fn worst(a: OverlapViolation, b: OverlapViolation) -> OverlapViolation {
@@ -393,7 +394,9 @@ pub struct Assembly<'a, M: ContactModel> {
     pub model: &'a M,
     pub table: &'a ContactTable,
     pub walls: &'a [Wall],
+    /// Gravitational acceleration, m/s².
     pub gravity: Vector3<f64>,
+    /// DEM time step, s.
     pub dt: f64,
     /// Background viscous damping rate 1/τ, 1/s: adds −m v/τ and −I ω/τ
     /// (settling only; zero during a run).

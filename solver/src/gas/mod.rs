@@ -61,6 +61,10 @@ pub struct GasConfig {
 }
 
 /// Why the gas solver refused a configuration or stopped.
+///
+/// Fields, wherever they occur: `max_speed` and `limit` gas speeds, m/s;
+/// `courant` dimensionless, −; `dt` the gas step, s; `step` the gas step
+/// count.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum GasError {
     /// The configuration is unusable.

@@ -26,26 +26,29 @@ use super::GasSolver;
 use super::boundary::Top;
 use super::linsys::{E, N, P, S, W};
 
-/// C_μ of the standard k–ε model.
+// C_MU … Y_STAR_LAM: the standard k–ε and wall-function constants of
+// Launder & Spalding (1974), dimensionless (−).
+
+/// C_μ of the standard k–ε model, −.
 pub const C_MU: f64 = 0.09;
-/// C₁ (C_ε1).
+/// C₁ (C_ε1), −.
 pub const C1: f64 = 1.44;
-/// C₂ (C_ε2).
+/// C₂ (C_ε2), −.
 pub const C2: f64 = 1.92;
-/// Turbulent Prandtl number of k.
+/// Turbulent Prandtl number of k, −.
 pub const SIGMA_K: f64 = 1.0;
-/// Turbulent Prandtl number of ε.
+/// Turbulent Prandtl number of ε, −.
 pub const SIGMA_E: f64 = 1.3;
-/// Von Kármán constant of the wall function.
+/// Von Kármán constant of the wall function, −.
 pub const KAPPA: f64 = 0.41;
-/// Wall-function roughness constant E (smooth wall).
+/// Wall-function roughness constant E (smooth wall), −.
 pub const E_WALL: f64 = 9.793;
-/// y* above which the log law applies.
+/// y* above which the log law applies, −.
 pub const Y_STAR_LAM: f64 = 11.225;
-/// Upper bound of μ_t/μ (guards the first steps of a k–ε start).
+/// Upper bound of μ_t/μ, − (guards the first steps of a k–ε start).
 pub const MAX_VISCOSITY_RATIO: f64 = 1.0e5;
 const FLOOR: f64 = 1e-14;
-/// Under-relaxation of the k and ε_d updates (damps the two-step cycle of
+/// Under-relaxation of the k and ε_d updates, − (damps the two-step cycle of
 /// the wall-function feedback k → τ_w → U_P → P_k; steady states unchanged).
 pub const RELAX: f64 = 0.5;
 
