@@ -118,8 +118,8 @@ pub fn default_cells(width: f64, height: f64, d_max: f64, jet: Option<f64>) -> [
     [nx, ny]
 }
 /// Most particles a run holds, −: about 7.7 GB at the 765 B per particle
-/// the DEM benchmark measures (docs/performance/report.md), and beyond what
-/// the particles' 32-bit slot indices reach comfortably.
+/// the DEM benchmark measures (docs/performance/report.md); well inside the
+/// particles' 32-bit slot indices.
 pub const MAX_PARTICLES: usize = 10_000_000;
 /// Most samples a run takes (duration / sample interval), −: each is a
 /// row of every series of the result and a progress event of the service.
