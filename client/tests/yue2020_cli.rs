@@ -149,16 +149,12 @@ fn the_comparison_recovers_a_known_peak_half_width_and_convergence() {
         );
         // Linear interpolation of the half-peak crossings on 3.5 mm and 5 mm
         // spacings: within 3 % of the exact half-widths.
-        let hw_m = num(row, "half_width_measured_mm");
-        let hw_s = num(row, "half_width_simulated_mm");
-        assert!(
-            (hw_m / hwhm(10.0) - 1.0).abs() < 0.03,
-            "measured half-width {hw_m}"
-        );
-        assert!(
-            (hw_s / hwhm(13.0) - 1.0).abs() < 0.03,
-            "simulated half-width {hw_s}"
-        );
+        let near_hwhm = |column: &str, sigma: f64| {
+            let got = num(row, column);
+            assert!((got / hwhm(sigma) - 1.0).abs() < 0.03, "{column} {got}");
+        };
+        near_hwhm("half_width_measured_mm", 10.0);
+        near_hwhm("half_width_simulated_mm", 13.0);
         assert!((num(row, "annulus_measured_m_per_s") - 0.01).abs() < 2e-3);
         assert!(num(row, "annulus_simulated_m_per_s") < 2e-3);
         let [p1, p2] = [
@@ -172,18 +168,12 @@ fn the_comparison_recovers_a_known_peak_half_width_and_convergence() {
         assert!((num(row, "halves_peak") - expected).abs() < 1e-5, "{row:?}");
         assert!((expected + 2.0 * 0.2 / 2.2).abs() < 0.01);
         // Each half's half-width, as the whole window's, within 3 %.
+        near_hwhm("half_width_first_half_mm", 13.0);
+        near_hwhm("half_width_second_half_mm", 15.6);
         let [w1, w2] = [
             num(row, "half_width_first_half_mm"),
             num(row, "half_width_second_half_mm"),
         ];
-        assert!(
-            (w1 / hwhm(13.0) - 1.0).abs() < 0.03,
-            "first half's half-width {w1}"
-        );
-        assert!(
-            (w2 / hwhm(15.6) - 1.0).abs() < 0.03,
-            "second half's half-width {w2}"
-        );
         assert!(
             (num(row, "halves_half_width") - (w1 - w2) / (0.5 * (w1 + w2))).abs() < 1e-5,
             "{row:?}"

@@ -282,33 +282,26 @@ fn sizes_no_run_could_hold_are_refused_before_anything_is_built() {
         {"name": "b", "diameter": 0.003, "density": 2500.0, "count": 1u64 << 63}
     ]);
     assert!(fields_of(overflow).contains(&"species".to_string()));
-    let mut wide = base_case();
-    wide["bed"]["width"] = json!(1e4);
-    wide["bed"]["depth"] = json!(1e4);
-    let fields = fields_of(wide);
+    let bed = |width: f64, height: f64, depth: f64| {
+        let mut case = base_case();
+        case["bed"] = json!({"width": width, "height": height, "depth": depth,
+                             "inlet": {"kind": "uniform"}});
+        case
+    };
+    let fields = fields_of(bed(1e4, 0.1, 1e4));
     assert!(
         fields.contains(&"bed.width".to_string()) && fields.contains(&"bed.depth".to_string()),
         "{fields:?}"
     );
     // 5e4 × 5e4 × 5 diameters: each extent allowed, the volume not.
-    let mut big = base_case();
-    big["bed"]["width"] = json!(100.0);
-    big["bed"]["height"] = json!(100.0);
-    let fields = fields_of(big);
-    assert_eq!(fields, vec!["bed".to_string()]);
+    assert_eq!(fields_of(bed(100.0, 100.0, 0.01)), vec!["bed".to_string()]);
     // 2200 × 2200 diameters of floor, 10 tall: 4.39e6 sites a layer.
-    let mut floor = base_case();
-    floor["bed"]["width"] = json!(4.4);
-    floor["bed"]["depth"] = json!(4.4);
-    floor["bed"]["height"] = json!(0.02);
-    let fields = fields_of(floor);
-    assert_eq!(fields, vec!["bed.width".to_string()]);
+    assert_eq!(
+        fields_of(bed(4.4, 0.02, 4.4)),
+        vec!["bed.width".to_string()]
+    );
     // Just inside every limit, the same bed 2100 diameters across is valid.
-    let mut inside = base_case();
-    inside["bed"]["width"] = json!(4.2);
-    inside["bed"]["depth"] = json!(4.2);
-    inside["bed"]["height"] = json!(0.02);
-    common::scene(inside);
+    common::scene(bed(4.2, 0.02, 4.2));
 }
 
 #[test]
