@@ -709,6 +709,17 @@ async fn bad_requests_are_refused_with_their_field() {
     assert_eq!(response.status().as_u16(), 400);
     let error: Value = response.json().await.expect("json");
     assert_eq!(error["error"]["field"], "Last-Event-ID");
+    // Bytes that are not visible ASCII are refused too, not read as "none".
+    let not_ascii = reqwest::header::HeaderValue::from_bytes(&[0xC3, 0xA9]).expect("obs-text");
+    let response = http
+        .get(format!("{base}/v1/jobs/{id}/events"))
+        .header("Last-Event-ID", not_ascii)
+        .send()
+        .await
+        .expect("events");
+    assert_eq!(response.status().as_u16(), 400);
+    let error: Value = response.json().await.expect("json");
+    assert_eq!(error["error"]["code"], "invalid_last_event_id");
     let response = http
         .delete(format!("{base}/v1/jobs"))
         .send()

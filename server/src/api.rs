@@ -452,17 +452,25 @@ fn last_event_id(headers: &HeaderMap) -> Result<i64, ApiError> {
     let Some(value) = headers.get("last-event-id") else {
         return Ok(0);
     };
-    let text = value.to_str().unwrap_or("").trim();
+    let invalid = |got: String| {
+        ApiError::bad_request(
+            "invalid_last_event_id",
+            format!("Last-Event-ID must be a non-negative integer, got {got}"),
+        )
+        .with_field("Last-Event-ID")
+    };
+    // Bytes outside visible ASCII are no id (not "none": replaying the
+    // whole stream would hide the client's bug).
+    let text = value
+        .to_str()
+        .map_err(|_| invalid(format!("the bytes {:?}", value.as_bytes())))?
+        .trim();
     if text.is_empty() {
         return Ok(0);
     }
     match text.parse::<i64>() {
         Ok(n) if n >= 0 => Ok(n),
-        _ => Err(ApiError::bad_request(
-            "invalid_last_event_id",
-            format!("Last-Event-ID must be a non-negative integer, got {text:?}"),
-        )
-        .with_field("Last-Event-ID")),
+        _ => Err(invalid(format!("{text:?}"))),
     }
 }
 
