@@ -700,26 +700,24 @@ async fn bad_requests_are_refused_with_their_field() {
     assert_eq!(got, 404, "{error}");
     assert!(error["error"]["code"].is_string());
 
-    let response = http
-        .get(format!("{base}/v1/jobs/{id}/events"))
-        .header("Last-Event-ID", "seven")
-        .send()
-        .await
-        .expect("events");
-    assert_eq!(response.status().as_u16(), 400);
-    let error: Value = response.json().await.expect("json");
-    assert_eq!(error["error"]["field"], "Last-Event-ID");
-    // Bytes that are not visible ASCII are refused too, not read as "none".
+    // Not an integer, or bytes that are not visible ASCII (refused too, not
+    // read as "none").
     let not_ascii = reqwest::header::HeaderValue::from_bytes(&[0xC3, 0xA9]).expect("obs-text");
-    let response = http
-        .get(format!("{base}/v1/jobs/{id}/events"))
-        .header("Last-Event-ID", not_ascii)
-        .send()
-        .await
-        .expect("events");
-    assert_eq!(response.status().as_u16(), 400);
-    let error: Value = response.json().await.expect("json");
-    assert_eq!(error["error"]["code"], "invalid_last_event_id");
+    for last_event_id in [
+        reqwest::header::HeaderValue::from_static("seven"),
+        not_ascii,
+    ] {
+        let response = http
+            .get(format!("{base}/v1/jobs/{id}/events"))
+            .header("Last-Event-ID", last_event_id.clone())
+            .send()
+            .await
+            .expect("events");
+        assert_eq!(response.status().as_u16(), 400, "{last_event_id:?}");
+        let error: Value = response.json().await.expect("json");
+        assert_eq!(error["error"]["code"], "invalid_last_event_id", "{error}");
+        assert_eq!(error["error"]["field"], "Last-Event-ID", "{error}");
+    }
     let response = http
         .delete(format!("{base}/v1/jobs"))
         .send()
