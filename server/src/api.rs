@@ -229,10 +229,7 @@ async fn submit(
     let case = Case::from_json(text).map_err(ApiError::from_case)?;
     // The server's own limit first (a sum that cannot overflow), so that
     // validation only ever sees counts this server would run.
-    let particles = case
-        .species
-        .iter()
-        .fold(0usize, |n, s| n.saturating_add(s.count));
+    let particles = case.particle_count();
     if particles > state.limits.max_particles {
         return Err(ApiError::new(
             StatusCode::UNPROCESSABLE_ENTITY,

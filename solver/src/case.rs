@@ -471,6 +471,14 @@ impl Case {
         Case::from_json(&value.to_string())
     }
 
+    /// Number of particles over every species, saturating at `usize::MAX`
+    /// (a case not yet validated may name counts whose sum overflows).
+    pub fn particle_count(&self) -> usize {
+        self.species
+            .iter()
+            .fold(0usize, |n, s| n.saturating_add(s.count))
+    }
+
     /// Checks the physics and resolves every default into a [`Scene`](crate::scene::Scene).
     /// Collects every violation, each naming its field, value and limit.
     pub fn validate(&self) -> Result<crate::scene::Scene, CaseError> {

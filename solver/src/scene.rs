@@ -429,10 +429,7 @@ impl Scene {
                 }
             }
         }
-        let total = case
-            .species
-            .iter()
-            .fold(0usize, |n, s| n.saturating_add(s.count));
+        let total = case.particle_count();
         if total > MAX_PARTICLES {
             c.push(
                 "species",
@@ -874,7 +871,6 @@ impl Scene {
             )
         };
         if let Err((needed_height, available)) = capacity_check {
-            let total: usize = species.iter().map(|s| s.count).sum();
             c.push(
                 "species",
                 format!(

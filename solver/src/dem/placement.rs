@@ -100,13 +100,16 @@ fn layer_shape(layer: usize, spacing: f64, dim: Dimension, width: f64, depth: f6
     }
 }
 
+/// Sites of lattice layer `layer` (saturating), from [`layer_shape`].
+fn layer_site_count(layer: usize, spacing: f64, dim: Dimension, width: f64, depth: f64) -> usize {
+    let [nx, nz] = layer_shape(layer, spacing, dim, width, depth);
+    nx.saturating_mul(nz)
+}
+
 /// Number of lattice layers `count` particles need: whole pairs of an even
 /// and an odd layer, then one or two layers for the rest.
 fn layers_needed(count: usize, spacing: f64, dim: Dimension, width: f64, depth: f64) -> usize {
-    let sites = |layer| {
-        let [nx, nz] = layer_shape(layer, spacing, dim, width, depth);
-        nx.saturating_mul(nz)
-    };
+    let sites = |layer| layer_site_count(layer, spacing, dim, width, depth);
     let (even, odd) = (sites(0), sites(1));
     let pair = even.saturating_add(odd);
     let rest = match count % pair {
@@ -131,8 +134,9 @@ fn block_sizes(species: &[SpeciesProps], layout: InitialLayout) -> Vec<(f64, usi
 }
 
 /// Sites of the largest lattice layer the initial bed would lay (the
-/// bottom layer of the block with the finest spacing), −; computed in f64,
-/// so a bed of any size gives a finite answer without building the layer.
+/// bottom layer of the block with the finest spacing), −, from
+/// [`layer_shape`] without building the layer; saturating, so a bed of any
+/// size gives a finite answer.
 pub fn largest_layer_sites(
     species: &[SpeciesProps],
     layout: InitialLayout,
@@ -142,13 +146,7 @@ pub fn largest_layer_sites(
 ) -> f64 {
     block_sizes(species, layout)
         .into_iter()
-        .map(|(s, _)| {
-            let across = |extent: f64| (extent / s).floor().max(1.0);
-            match dim {
-                Dimension::Slab => across(width) * across(depth),
-                Dimension::Disk => across(width),
-            }
-        })
+        .map(|(spacing, _)| layer_site_count(0, spacing, dim, width, depth) as f64)
         .fold(0.0, f64::max)
 }
 
