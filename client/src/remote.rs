@@ -189,7 +189,18 @@ async fn dispatch(command: RemoteCommand) -> Result<()> {
                     str_of(job, "name")
                 );
             }
-            if jobs.is_empty() {
+            let unreadable = listing["unreadable"]
+                .as_array()
+                .cloned()
+                .unwrap_or_default();
+            for row in &unreadable {
+                eprintln!(
+                    "job {}: its stored row cannot be read ({})",
+                    str_of(row, "id"),
+                    str_of(row, "error")
+                );
+            }
+            if jobs.is_empty() && unreadable.is_empty() {
                 eprintln!("no jobs");
             }
             Ok(())

@@ -319,9 +319,10 @@ async fn list(
         },
         None => 100,
     };
-    let jobs = state.store.list(status, limit).await?;
+    let listing = state.store.list(status, limit).await?;
     Ok(Json(json!({
-        "jobs": jobs.iter().map(job_view).collect::<Vec<_>>(),
+        "jobs": listing.jobs.iter().map(job_view).collect::<Vec<_>>(),
+        "unreadable": listing.unreadable,
     })))
 }
 

@@ -87,8 +87,20 @@ impl ApiError {
 }
 
 impl From<crate::store::StoreError> for ApiError {
+    /// A row the store cannot read is a 500 `corrupt_job` (it names the
+    /// column); every other store failure a 500 `internal`.
     fn from(err: crate::store::StoreError) -> ApiError {
-        ApiError::internal(err)
+        match err {
+            crate::store::StoreError::Corrupt(_) => {
+                tracing::error!(error = %err, "unreadable job row");
+                ApiError::new(
+                    StatusCode::INTERNAL_SERVER_ERROR,
+                    "corrupt_job",
+                    err.to_string(),
+                )
+            }
+            err => ApiError::internal(err),
+        }
     }
 }
 

@@ -72,7 +72,9 @@ pub fn document() -> Value {
                     ],
                     "responses": {
                         "200": {"description": "The jobs.", "content": {"application/json": {"schema": {
-                            "type": "object", "properties": {"jobs": {"type": "array", "items": {"$ref": "#/components/schemas/Job"}}}}}}},
+                            "type": "object", "properties": {"jobs": {"type": "array", "items": {"$ref": "#/components/schemas/Job"}},
+                                "unreadable": {"type": "array", "description": "Rows in the page that cannot be read (edited from outside the service); normally empty.",
+                                    "items": {"type": "object", "properties": {"id": {"type": "string"}, "error": {"type": "string", "description": "The column that failed, and why."}}}}}}}}},
                         "400": error_response("Unknown status, bad limit or unknown parameter.")
                     }
                 }
@@ -80,7 +82,8 @@ pub fn document() -> Value {
             "/v1/jobs/{id}": {"get": {
                 "summary": "One job: status, times, latest progress, error.",
                 "parameters": [id_param()],
-                "responses": {"200": job_response("The job."), "404": error_response("Unknown job (code unknown_job).")}
+                "responses": {"200": job_response("The job."), "404": error_response("Unknown job (code unknown_job)."),
+                    "500": error_response("The job's stored row cannot be read (code corrupt_job; edited from outside the service).")}
             }},
             "/v1/jobs/{id}/cancel": {"post": {
                 "summary": "Cancel a job. A queued job is cancelled at once; a running one stops within max(one sample interval of wall time, 2 s) once settling is over.",

@@ -117,6 +117,23 @@ pub struct Job {
     pub last_event: i64,
 }
 
+/// A page of jobs.
+#[derive(Debug, Clone, Default)]
+pub struct Listing {
+    /// The readable jobs, newest first.
+    pub jobs: Vec<Job>,
+    /// Rows in the page that could not be read (written from outside the service).
+    pub unreadable: Vec<Unreadable>,
+}
+
+/// A job row that could not be read.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Unreadable {
+    pub id: String,
+    /// Which column failed, and why.
+    pub error: String,
+}
+
 /// A job to enqueue.
 #[derive(Debug, Clone)]
 pub struct NewJob {
@@ -258,8 +275,9 @@ impl Store {
         fetch_job(&mut *conn, id).await
     }
 
-    /// Jobs, newest first, optionally of one status.
-    pub async fn list(&self, status: Option<JobStatus>, limit: i64) -> StoreResult<Vec<Job>> {
+    /// Jobs, newest first, optionally of one status; rows that cannot be read
+    /// are named apart instead of failing the whole listing.
+    pub async fn list(&self, status: Option<JobStatus>, limit: i64) -> StoreResult<Listing> {
         let rows = match status {
             Some(status) => {
                 sqlx::query(&format!(
@@ -279,7 +297,19 @@ impl Store {
                 .await?
             }
         };
-        rows.iter().map(job_from_row).collect()
+        let mut listing = Listing::default();
+        for row in &rows {
+            match job_from_row(row) {
+                Ok(job) => listing.jobs.push(job),
+                Err(StoreError::Corrupt(error)) => {
+                    let id = row.try_get::<String, _>("id").unwrap_or_default();
+                    tracing::error!(job = %id, %error, "unreadable job row left out of a listing");
+                    listing.unreadable.push(Unreadable { id, error });
+                }
+                Err(e) => return Err(e),
+            }
+        }
+        Ok(listing)
     }
 
     /// Number of jobs in the table.
@@ -311,29 +341,47 @@ impl Store {
     }
 
     /// Claims the oldest queued job atomically: it becomes `running` with one
-    /// more attempt. `None` when the queue is empty.
+    /// more attempt and no progress yet. `None` when the queue is empty.
+    ///
+    /// A claimed row that cannot be read (a column of the wrong type, written
+    /// from outside the service) fails its job with `corrupt_job` in the same
+    /// transaction and the claim moves on to the next job, so one bad row
+    /// never stalls the queue behind it.
     pub async fn claim_next(&self) -> StoreResult<Option<Job>> {
-        let mut tx = self.write.begin().await?;
-        let at = now();
-        let row = sqlx::query(
-            "UPDATE jobs SET status = 'running', started_at = ?, attempts = attempts + 1 \
-             WHERE seq = (SELECT seq FROM jobs WHERE status = 'queued' ORDER BY seq LIMIT 1) \
-             AND status = 'queued' RETURNING id, attempts",
-        )
-        .bind(&at)
-        .fetch_optional(&mut *tx)
-        .await?;
-        let Some(row) = row else {
-            return Ok(None);
-        };
-        let id: String = row.try_get("id")?;
-        let attempts: i64 = row.try_get("attempts")?;
-        let data = status_data(JobStatus::Running, attempts, None, &at, None);
-        append_event(&mut tx, &id, "status", &data, &at).await?;
-        let job = fetch_job(&mut *tx, &id).await?;
-        tx.commit().await?;
-        self.notify(&id);
-        Ok(job)
+        loop {
+            let mut tx = self.write.begin().await?;
+            let at = now();
+            let row = sqlx::query(
+                "UPDATE jobs SET status = 'running', started_at = ?, attempts = attempts + 1, \
+                 progress_json = NULL \
+                 WHERE seq = (SELECT seq FROM jobs WHERE status = 'queued' ORDER BY seq LIMIT 1) \
+                 AND status = 'queued' RETURNING id, attempts",
+            )
+            .bind(&at)
+            .fetch_optional(&mut *tx)
+            .await?;
+            let Some(row) = row else {
+                return Ok(None);
+            };
+            let id: String = column(&row, "id")?;
+            let attempts: i64 = column(&row, "attempts")?;
+            let data = status_data(JobStatus::Running, attempts, None, &at, None);
+            append_event(&mut tx, &id, "status", &data, &at).await?;
+            match fetch_job(&mut *tx, &id).await {
+                Ok(job) => {
+                    tx.commit().await?;
+                    self.notify(&id);
+                    return Ok(job);
+                }
+                Err(StoreError::Corrupt(message)) => {
+                    fail_unreadable(&mut tx, &id, &message, &at).await?;
+                    tx.commit().await?;
+                    self.notify(&id);
+                    tracing::error!(job = %id, error = %message, "unreadable job row: failed");
+                }
+                Err(e) => return Err(e),
+            }
+        }
     }
 
     /// Records a progress sample of attempt `attempt` (ignored if the job is
@@ -436,13 +484,22 @@ impl Store {
     pub async fn requeue(&self, id: &str, attempt: Option<i64>, reason: &str) -> StoreResult<bool> {
         let mut tx = self.write.begin().await?;
         let at = now();
-        let Some(job) = fetch_job(&mut *tx, id).await? else {
+        // Only the columns the decision needs: a running row whose progress
+        // does not parse is still re-queued (and its progress cleared).
+        let Some(row) =
+            sqlx::query("SELECT status, attempts, cancel_requested FROM jobs WHERE id = ?")
+                .bind(id)
+                .fetch_optional(&mut *tx)
+                .await?
+        else {
             return Ok(false);
         };
-        if job.status != JobStatus::Running || attempt.is_some_and(|a| a != job.attempts) {
+        let attempts: i64 = column(&row, "attempts")?;
+        let running = column::<String>(&row, "status")? == JobStatus::Running.as_str();
+        if !running || attempt.is_some_and(|a| a != attempts) {
             return Ok(false);
         }
-        let status = if job.cancel_requested {
+        let status = if column::<i64>(&row, "cancel_requested")? != 0 {
             JobStatus::Cancelled
         } else {
             JobStatus::Queued
@@ -456,7 +513,7 @@ impl Store {
         .bind(id)
         .execute(&mut *tx)
         .await?;
-        let data = status_data(status, job.attempts, None, &at, Some(reason));
+        let data = status_data(status, attempts, None, &at, Some(reason));
         append_event(&mut tx, id, "status", &data, &at).await?;
         tx.commit().await?;
         self.notify(id);
@@ -473,12 +530,24 @@ impl Store {
             .collect()
     }
 
-    /// Re-queues every job left `running` (by a crash or a shutdown). Returns their ids.
+    /// Re-queues every job left `running` (by a crash or a shutdown). Returns
+    /// their ids. A running row that cannot be read fails its job with
+    /// `corrupt_job` instead of stopping the others' re-queue.
     pub async fn requeue_all_running(&self, reason: &str) -> StoreResult<Vec<String>> {
         let mut ids = Vec::new();
         for id in self.running_ids().await? {
-            if self.requeue(&id, None, reason).await? {
-                ids.push(id);
+            match self.requeue(&id, None, reason).await {
+                Ok(true) => ids.push(id),
+                Ok(false) => {}
+                Err(StoreError::Corrupt(message)) => {
+                    let mut tx = self.write.begin().await?;
+                    let at = now();
+                    fail_unreadable(&mut tx, &id, &message, &at).await?;
+                    tx.commit().await?;
+                    self.notify(&id);
+                    tracing::error!(job = %id, error = %message, "unreadable job row: failed");
+                }
+                Err(e) => return Err(e),
             }
         }
         Ok(ids)
@@ -545,6 +614,52 @@ async fn append_event(
     Ok(seq)
 }
 
+/// Fails a job whose row cannot be read (in the caller's transaction):
+/// status `failed`, code `corrupt_job`, its progress cleared, and a `status`
+/// event saying so.
+async fn fail_unreadable(
+    tx: &mut Transaction<'_, Sqlite>,
+    id: &str,
+    message: &str,
+    at: &str,
+) -> StoreResult<()> {
+    // CAST: an attempts value that is not a number reads as 0.
+    let attempt: i64 =
+        sqlx::query_scalar("SELECT CAST(attempts AS INTEGER) FROM jobs WHERE id = ?")
+            .bind(id)
+            .fetch_optional(&mut **tx)
+            .await?
+            .unwrap_or(0);
+    let error = JobError {
+        code: "corrupt_job".into(),
+        message: format!("the job's stored row cannot be read ({message})"),
+    };
+    sqlx::query(
+        "UPDATE jobs SET status = 'failed', finished_at = ?, progress_json = NULL, \
+         error_code = ?, error_message = ? WHERE id = ?",
+    )
+    .bind(at)
+    .bind(&error.code)
+    .bind(&error.message)
+    .bind(id)
+    .execute(&mut **tx)
+    .await?;
+    let data = status_data(JobStatus::Failed, attempt, Some(&error), at, None);
+    append_event(tx, id, "status", &data, at).await?;
+    Ok(())
+}
+
+/// A column of a job row; a value of the wrong type is a corrupt row.
+fn column<'r, T>(row: &'r SqliteRow, name: &str) -> StoreResult<T>
+where
+    T: sqlx::Decode<'r, Sqlite> + sqlx::Type<Sqlite>,
+{
+    row.try_get(name).map_err(|e| match e {
+        sqlx::Error::ColumnDecode { .. } => StoreError::Corrupt(format!("{name}: {e}")),
+        e => StoreError::Database(e),
+    })
+}
+
 async fn fetch_job<'e, E>(executor: E, id: &str) -> StoreResult<Option<Job>>
 where
     E: sqlx::Executor<'e, Database = Sqlite>,
@@ -557,34 +672,36 @@ where
 }
 
 fn job_from_row(row: &SqliteRow) -> StoreResult<Job> {
-    let status: String = row.try_get("status")?;
-    let status = status.parse().map_err(StoreError::Corrupt)?;
-    let progress: Option<String> = row.try_get("progress_json")?;
+    let status: String = column(row, "status")?;
+    let status = status
+        .parse()
+        .map_err(|e| StoreError::Corrupt(format!("status: {e}")))?;
+    let progress: Option<String> = column(row, "progress_json")?;
     let progress = progress
         .map(|text| serde_json::from_str(&text))
         .transpose()
         .map_err(|e| StoreError::Corrupt(format!("progress_json: {e}")))?;
-    let error_code: Option<String> = row.try_get("error_code")?;
-    let error_message: Option<String> = row.try_get("error_message")?;
+    let error_code: Option<String> = column(row, "error_code")?;
+    let error_message: Option<String> = column(row, "error_message")?;
     let error = error_code.map(|code| JobError {
         code,
         message: error_message.unwrap_or_default(),
     });
     Ok(Job {
-        id: row.try_get("id")?,
-        name: row.try_get("name")?,
+        id: column(row, "id")?,
+        name: column(row, "name")?,
         status,
-        case_json: row.try_get("case_json")?,
-        particles: row.try_get("particles")?,
-        duration: row.try_get("duration")?,
-        sample_interval: row.try_get("sample_interval")?,
-        created_at: row.try_get("created_at")?,
-        started_at: row.try_get("started_at")?,
-        finished_at: row.try_get("finished_at")?,
-        attempts: row.try_get("attempts")?,
-        cancel_requested: row.try_get::<i64, _>("cancel_requested")? != 0,
+        case_json: column(row, "case_json")?,
+        particles: column(row, "particles")?,
+        duration: column(row, "duration")?,
+        sample_interval: column(row, "sample_interval")?,
+        created_at: column(row, "created_at")?,
+        started_at: column(row, "started_at")?,
+        finished_at: column(row, "finished_at")?,
+        attempts: column(row, "attempts")?,
+        cancel_requested: column::<i64>(row, "cancel_requested")? != 0,
         progress,
         error,
-        last_event: row.try_get("last_event")?,
+        last_event: column(row, "last_event")?,
     })
 }

@@ -120,3 +120,101 @@ async fn events_are_dense_and_stale_attempts_are_ignored() {
     assert_eq!(job.last_event, 10);
     let _ = std::fs::remove_dir_all(path.parent().expect("dir"));
 }
+
+/// Writes one column of one job row from outside the service, as a hand edit
+/// or another program would (SQLite keeps a non-numeric text in an INTEGER
+/// or REAL column as text).
+async fn corrupt(path: &std::path::Path, id: &str, column: &str, value: &str) {
+    let pool = sqlx::SqlitePool::connect(&format!("sqlite://{}", path.display()))
+        .await
+        .expect("raw connection");
+    sqlx::query(&format!("UPDATE jobs SET {column} = ? WHERE id = ?"))
+        .bind(value)
+        .bind(id)
+        .execute(&pool)
+        .await
+        .expect("raw update");
+    pool.close().await;
+}
+
+fn status_events(events: &[spout_server::store::JobEvent]) -> Vec<String> {
+    events
+        .iter()
+        .filter(|e| e.kind == "status")
+        .map(|e| {
+            let data: serde_json::Value = serde_json::from_str(&e.data).expect("event json");
+            data["status"].as_str().unwrap_or("?").to_string()
+        })
+        .collect()
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn an_unreadable_row_fails_its_own_job_and_no_other() {
+    let path = temp_db("corrupt");
+    let store = Store::open(&path).await.expect("open");
+    for n in 0..6 {
+        store.insert(&job(n)).await.expect("insert");
+    }
+    let id = |n: usize| job(n).id;
+
+    // The listing names the unreadable row apart instead of failing.
+    corrupt(&path, &id(0), "particles", "lots").await;
+    let listing = store.list(None, 100).await.expect("list");
+    assert_eq!(listing.jobs.len(), 5);
+    assert_eq!(listing.unreadable.len(), 1);
+    assert_eq!(listing.unreadable[0].id, id(0));
+    assert!(
+        listing.unreadable[0].error.starts_with("particles"),
+        "{:?}",
+        listing.unreadable[0]
+    );
+    assert!(
+        store.get(&id(0)).await.is_err(),
+        "one job's read still fails"
+    );
+
+    // The claim fails the unreadable job and hands out the next one; a
+    // queued row's stale progress is cleared by its claim.
+    corrupt(&path, &id(1), "progress_json", "{not json").await;
+    let claimed = store.claim_next().await.expect("claim").expect("a job");
+    assert_eq!(claimed.id, id(1));
+    assert_eq!(claimed.progress, None);
+    assert_eq!(
+        status_events(&store.events_after(&id(0), 0).await.expect("events")),
+        ["queued", "running", "failed"]
+    );
+    let failed = store.list(Some(JobStatus::Failed), 10).await.expect("list");
+    assert!(failed.jobs.is_empty(), "its row is still unreadable");
+    assert_eq!(failed.unreadable.len(), 1);
+    corrupt(&path, &id(0), "particles", "1").await;
+    let job0 = store.get(&id(0)).await.expect("get").expect("job 0");
+    assert_eq!(job0.status, JobStatus::Failed);
+    assert_eq!(
+        job0.error.as_ref().map(|e| e.code.as_str()),
+        Some("corrupt_job")
+    );
+
+    // Left running by a crash: an unparsable progress is re-queued (and
+    // cleared), an unreadable attempt count fails its job, and neither stops
+    // the others from going back to the queue.
+    for n in 2..5 {
+        let claimed = store.claim_next().await.expect("claim").expect("a job");
+        assert_eq!(claimed.id, id(n));
+    }
+    corrupt(&path, &id(1), "progress_json", "{not json").await;
+    corrupt(&path, &id(3), "attempts", "many").await;
+    let requeued = store.requeue_all_running("test").await.expect("requeue");
+    assert_eq!(requeued, [id(1), id(2), id(4)]);
+    let job1 = store.get(&id(1)).await.expect("get").expect("job 1");
+    assert_eq!((job1.status, job1.progress), (JobStatus::Queued, None));
+    assert_eq!(
+        status_events(&store.events_after(&id(3), 0).await.expect("events")),
+        ["queued", "running", "failed"]
+    );
+    let running = store
+        .list(Some(JobStatus::Running), 10)
+        .await
+        .expect("list");
+    assert!(running.jobs.is_empty() && running.unreadable.is_empty());
+    let _ = std::fs::remove_dir_all(path.parent().expect("dir"));
+}
