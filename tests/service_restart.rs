@@ -179,3 +179,122 @@ async fn sigterm_requeues_the_running_job_and_exits_cleanly() {
     }
     drop(second);
 }
+
+/// Writes one column of one job row from outside the service (a hand edit,
+/// another program): SQLite keeps a non-numeric text in an INTEGER or REAL
+/// column as text, which the store cannot read back.
+async fn corrupt(db: &std::path::Path, id: &str, column: &str, value: &str) {
+    let pool = sqlx::SqlitePool::connect(&format!("sqlite://{}", db.display()))
+        .await
+        .expect("raw connection");
+    sqlx::query(&format!("UPDATE jobs SET {column} = ? WHERE id = ?"))
+        .bind(value)
+        .bind(id)
+        .execute(&pool)
+        .await
+        .expect("raw update");
+    pool.close().await;
+}
+
+/// A database with rows edited from outside: the server still starts, every
+/// readable job is served and runs, each unreadable one fails on its own
+/// (`corrupt_job`), and a job that did not succeed lists no artifacts even
+/// when its folder holds files.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn unreadable_rows_fail_their_own_jobs_and_the_server_serves_the_rest() {
+    use spout_server::store::{NewJob, Store};
+    let _serial = SERIAL.lock().await;
+    let dir = TempDir::new("corrupt");
+    let db = dir.path().join("spout.db");
+    let data = dir.path().join("data");
+    let store = Store::open(&db).await.expect("store");
+    let ids: Vec<String> = (0..4)
+        .map(|n| format!("00000000-0000-4000-8000-{n:012}"))
+        .collect();
+    for (n, id) in ids.iter().enumerate() {
+        let case = tiny_case(60, 0.05, 0.01, 40 + n as u64);
+        let new = NewJob {
+            id: id.clone(),
+            name: format!("tiny-{n}"),
+            case_json: case.to_string(),
+            particles: 60,
+            duration: 0.05,
+            sample_interval: 0.01,
+        };
+        store.insert(&new).await.expect("insert");
+    }
+    // Jobs 0 and 1 left running by a crash, 2 and 3 queued.
+    for _ in 0..2 {
+        store.claim_next().await.expect("claim").expect("a job");
+    }
+    store.close().await;
+    corrupt(&db, &ids[0], "progress_json", "{not json").await;
+    corrupt(&db, &ids[1], "attempts", "many").await;
+    corrupt(&db, &ids[2], "duration", "long").await;
+
+    let local = Local::start(|config| {
+        config.db = db.clone();
+        config.data_dir = data.clone();
+    })
+    .await;
+    let (http, url) = (&local.http, local.url.clone());
+    // Job 0 (unparsable progress) was re-queued and runs; so does job 3.
+    for id in [&ids[0], &ids[3]] {
+        let job = wait_for(http, &url, id, Duration::from_secs(120), |j| {
+            j["status"] == "succeeded"
+        })
+        .await;
+        assert!(job["attempts"].as_i64() >= Some(1), "{job}");
+    }
+    // Jobs 1 and 2 failed on their own; their rows still cannot be read.
+    for id in [&ids[1], &ids[2]] {
+        let (status, body) = get(http, &format!("{url}/v1/jobs/{id}")).await;
+        assert_eq!(status, 500, "{body}");
+        assert_eq!(body["error"]["code"], "corrupt_job", "{body}");
+    }
+    let (status, listing) = get(http, &format!("{url}/v1/jobs")).await;
+    assert_eq!(status, 200, "{listing}");
+    let listed: Vec<&str> = listing["jobs"]
+        .as_array()
+        .map(|jobs| jobs.iter().filter_map(|j| j["id"].as_str()).collect())
+        .unwrap_or_default();
+    assert_eq!(listed, [ids[3].as_str(), ids[0].as_str()], "{listing}");
+    let unreadable: Vec<&str> = listing["unreadable"]
+        .as_array()
+        .map(|rows| rows.iter().filter_map(|r| r["id"].as_str()).collect())
+        .unwrap_or_default();
+    assert_eq!(unreadable, [ids[2].as_str(), ids[1].as_str()], "{listing}");
+
+    // Mended by hand, job 2 reads as failed with `corrupt_job`; files put in
+    // its folder are not its artifacts.
+    corrupt(&db, &ids[2], "duration", "0.05").await;
+    let (status, job) = get(http, &format!("{url}/v1/jobs/{}", ids[2])).await;
+    assert_eq!(status, 200, "{job}");
+    assert_eq!(job["status"], "failed", "{job}");
+    assert_eq!(job["error"]["code"], "corrupt_job", "{job}");
+    let folder = data.join("jobs").join(&ids[2]);
+    std::fs::create_dir_all(&folder).expect("folder");
+    std::fs::write(folder.join("result.json"), "{}").expect("stray file");
+    let (status, artifacts) = get(http, &format!("{url}/v1/jobs/{}/artifacts", ids[2])).await;
+    assert_eq!(status, 200, "{artifacts}");
+    assert_eq!(artifacts["artifacts"], serde_json::json!([]), "{artifacts}");
+    let (status, body) = get(
+        http,
+        &format!("{url}/v1/jobs/{}/artifacts/result.json", ids[2]),
+    )
+    .await;
+    assert_eq!(status, 404, "{body}");
+    // The succeeded jobs' artifacts are all there, and no staging folder is left.
+    let (_, artifacts) = get(http, &format!("{url}/v1/jobs/{}/artifacts", ids[3])).await;
+    assert!(
+        artifacts["artifacts"].as_array().map_or(0, Vec::len) >= 4,
+        "{artifacts}"
+    );
+    let staging = std::fs::read_dir(data.join("jobs"))
+        .expect("jobs folder")
+        .filter_map(|e| e.ok()?.file_name().into_string().ok())
+        .filter(|name| name.starts_with('.'))
+        .count();
+    assert_eq!(staging, 0);
+    local.stop().await;
+}

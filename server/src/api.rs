@@ -396,11 +396,17 @@ async fn list_artifacts(
 ) -> Result<Json<Value>, ApiError> {
     let id = job_id(path)?;
     let job = load(&state, &id).await?;
-    let dir = job_dir(&state.data_dir, &job.id);
-    let listed = tokio::task::spawn_blocking(move || artifacts::list(&dir))
-        .await
-        .map_err(ApiError::internal)?
-        .map_err(ApiError::internal)?;
+    // Only a succeeded job has artifacts: its files were published whole
+    // before its status was stored.
+    let listed = if job.status == JobStatus::Succeeded {
+        let dir = job_dir(&state.data_dir, &job.id);
+        tokio::task::spawn_blocking(move || artifacts::list(&dir))
+            .await
+            .map_err(ApiError::internal)?
+            .map_err(ApiError::internal)?
+    } else {
+        Vec::new()
+    };
     let items: Vec<Value> = listed
         .iter()
         .map(|a| {
@@ -429,7 +435,12 @@ async fn artifact(
     let id = job_id(Ok(Path(raw_id)))?;
     let job = load(&state, &id).await?;
     let file = job_dir(&state.data_dir, &job.id).join(&name);
-    match tokio::fs::read(&file).await {
+    let read = if job.status == JobStatus::Succeeded {
+        tokio::fs::read(&file).await
+    } else {
+        Err(std::io::ErrorKind::NotFound.into())
+    };
+    match read {
         Ok(bytes) => Ok((
             [(header::CONTENT_TYPE, artifacts::content_type(&name))],
             bytes,

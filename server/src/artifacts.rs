@@ -74,14 +74,58 @@ pub struct Artifact {
     pub content_type: &'static str,
 }
 
-/// Writes every artifact of a finished run into `dir` (created if missing).
+/// Writes every artifact of a finished run into `dir`, all or nothing: the
+/// files go into a staging folder beside it, which takes the place of `dir`
+/// only once every file is written.
 pub fn write_all(
     dir: &Path,
     result_json: &str,
     result: &RunResult,
     state: &FinalState,
 ) -> io::Result<()> {
-    std::fs::create_dir_all(dir)?;
+    publish(dir, |staging| {
+        write_files(staging, result_json, result, state)
+    })
+}
+
+/// Runs `write` on a fresh staging folder beside `dir` (`.staging-<name>`),
+/// then replaces `dir` (and whatever an earlier attempt left in it) by that
+/// folder. When `write` fails, `dir` is left as it was and the staging
+/// folder is removed.
+fn publish(dir: &Path, write: impl FnOnce(&Path) -> io::Result<()>) -> io::Result<()> {
+    let (Some(parent), Some(name)) = (dir.parent(), dir.file_name()) else {
+        return Err(io::Error::new(
+            io::ErrorKind::InvalidInput,
+            format!("{} names no folder", dir.display()),
+        ));
+    };
+    std::fs::create_dir_all(parent)?;
+    let staging = parent.join(format!(".staging-{}", name.to_string_lossy()));
+    remove_if_present(&staging)?;
+    std::fs::create_dir(&staging)?;
+    let published = write(&staging)
+        .and_then(|()| remove_if_present(dir))
+        .and_then(|()| std::fs::rename(&staging, dir));
+    if published.is_err() {
+        let _ = std::fs::remove_dir_all(&staging);
+    }
+    published
+}
+
+fn remove_if_present(dir: &Path) -> io::Result<()> {
+    match std::fs::remove_dir_all(dir) {
+        Err(e) if e.kind() != io::ErrorKind::NotFound => Err(e),
+        _ => Ok(()),
+    }
+}
+
+/// Writes every artifact file of a finished run into the existing folder `dir`.
+fn write_files(
+    dir: &Path,
+    result_json: &str,
+    result: &RunResult,
+    state: &FinalState,
+) -> io::Result<()> {
     std::fs::write(dir.join(RESULT_JSON), result_json)?;
     std::fs::write(dir.join(PARTICLES_CSV), &state.particles_csv)?;
     std::fs::write(dir.join(PARTICLES_VTK), &state.particles_vtk)?;
@@ -831,5 +875,60 @@ mod tests {
         let t = ticks(0.0, 0.1);
         assert!(t.len() >= 3 && t.len() <= 12, "{t:?}");
         assert!(t[0] >= 0.0 && *t.last().unwrap_or(&0.0) <= 0.1 + 1e-12);
+    }
+
+    fn names(dir: &Path) -> Vec<String> {
+        list(dir)
+            .expect("list")
+            .into_iter()
+            .map(|a| a.name)
+            .collect()
+    }
+
+    #[test]
+    fn artifacts_are_published_whole_or_not_at_all() {
+        let root = std::env::temp_dir().join(format!("spout-publish-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&root);
+        let dir = root.join("jobs").join("a-job");
+        // An earlier attempt's files.
+        publish(&dir, |d| {
+            std::fs::write(d.join("old.csv"), "t\n")?;
+            std::fs::write(d.join("result.json"), "{}")
+        })
+        .expect("first publish");
+        assert_eq!(names(&dir), ["old.csv", "result.json"]);
+        // A write that fails part-way leaves the published folder as it was
+        // and no staging folder behind.
+        let failed = publish(&dir, |d| {
+            std::fs::write(d.join("result.json"), "{\"new\": 1}")?;
+            std::fs::write(d.join("particles.csv"), "x\n")?;
+            Err(io::Error::other("disk full"))
+        });
+        assert!(failed.is_err());
+        assert_eq!(names(&dir), ["old.csv", "result.json"]);
+        assert_eq!(
+            std::fs::read_to_string(dir.join("result.json"))
+                .ok()
+                .as_deref(),
+            Some("{}")
+        );
+        let left: Vec<String> = std::fs::read_dir(root.join("jobs"))
+            .expect("jobs")
+            .filter_map(|e| e.ok()?.file_name().into_string().ok())
+            .collect();
+        assert_eq!(left, ["a-job"], "no staging folder left");
+        // A write that succeeds replaces the earlier attempt's files entirely.
+        publish(&dir, |d| {
+            std::fs::write(d.join("result.json"), "{\"new\": 2}")
+        })
+        .expect("second publish");
+        assert_eq!(names(&dir), ["result.json"]);
+        assert_eq!(
+            std::fs::read_to_string(dir.join("result.json"))
+                .ok()
+                .as_deref(),
+            Some("{\"new\": 2}")
+        );
+        let _ = std::fs::remove_dir_all(&root);
     }
 }

@@ -387,7 +387,11 @@ async fn run_job(inner: &Arc<Inner>, job: Job) {
             result_json: None,
         },
     };
-    match inner.store.finish(&id, attempt, &outcome).await {
+    let stored = retry(FINISH_RETRY_PAUSES, || {
+        inner.store.finish(&id, attempt, &outcome)
+    })
+    .await;
+    match stored {
         Ok(true) => match &outcome.error {
             Some(error) => tracing::warn!(
                 job = %id, attempt, status = %outcome.status, code = %error.code,
@@ -398,6 +402,75 @@ async fn run_job(inner: &Arc<Inner>, job: Job) {
         Ok(false) => {
             tracing::warn!(job = %id, attempt, "job was no longer running; outcome dropped")
         }
-        Err(e) => tracing::error!(job = %id, error = %e, "storing the outcome"),
+        Err(e) => tracing::error!(
+            job = %id, error = %e,
+            "storing the outcome failed after every retry; the job stays running until the \
+             server restarts, which re-queues it"
+        ),
+    }
+}
+
+/// Pauses between the attempts to store a job's outcome: a database that is
+/// busy or briefly unwritable gets about half a minute (each attempt itself
+/// waits up to the store's 10-s busy timeout).
+const FINISH_RETRY_PAUSES: &[Duration] = &[
+    Duration::from_millis(100),
+    Duration::from_millis(300),
+    Duration::from_secs(1),
+    Duration::from_secs(3),
+    Duration::from_secs(8),
+    Duration::from_secs(16),
+];
+
+/// Runs `op` until it succeeds, pausing `pauses[k]` after its k-th failure
+/// (each failure logged); the last failure is returned once the pauses are
+/// used up.
+async fn retry<T, E, F, Fut>(pauses: &[Duration], mut op: F) -> Result<T, E>
+where
+    E: std::fmt::Display,
+    F: FnMut() -> Fut,
+    Fut: std::future::Future<Output = Result<T, E>>,
+{
+    let mut pauses = pauses.iter();
+    loop {
+        match op().await {
+            Ok(value) => return Ok(value),
+            Err(e) => match pauses.next() {
+                Some(pause) => {
+                    tracing::warn!(error = %e, retry_in = ?pause, "storing failed; retrying");
+                    tokio::time::sleep(*pause).await;
+                }
+                None => return Err(e),
+            },
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::sync::atomic::AtomicUsize;
+
+    #[tokio::test]
+    async fn a_failing_store_write_is_retried_until_it_succeeds_or_the_pauses_run_out() {
+        let pauses = [Duration::from_millis(1); 3];
+        let calls = AtomicUsize::new(0);
+        let twice_then_ok = retry(&pauses, || async {
+            match calls.fetch_add(1, Ordering::SeqCst) {
+                0 | 1 => Err("busy"),
+                n => Ok(n),
+            }
+        })
+        .await;
+        assert_eq!(twice_then_ok, Ok(2));
+        assert_eq!(calls.load(Ordering::SeqCst), 3);
+        calls.store(0, Ordering::SeqCst);
+        let never = retry(&pauses, || async {
+            let n = calls.fetch_add(1, Ordering::SeqCst);
+            Err::<(), _>(format!("failure {n}"))
+        })
+        .await;
+        assert_eq!(never, Err("failure 3".to_string()));
+        assert_eq!(calls.load(Ordering::SeqCst), 4, "one try and one per pause");
     }
 }
