@@ -196,13 +196,74 @@ async fn corrupt(db: &std::path::Path, id: &str, column: &str, value: &str) {
     pool.close().await;
 }
 
+/// Queues a case straight into a store (as an earlier server accepted it).
+async fn queue(store: &spout_server::store::Store, id: &str, case: &serde_json::Value) {
+    let new = spout_server::store::NewJob {
+        id: id.to_string(),
+        name: case["name"].as_str().unwrap_or("case").to_string(),
+        case_json: case.to_string(),
+        particles: case["species"][0]["count"].as_i64().unwrap_or(0),
+        duration: case["run"]["duration"].as_f64().unwrap_or(0.0),
+        sample_interval: case["run"]["sample_interval"].as_f64().unwrap_or(0.0),
+    };
+    store.insert(&new).await.expect("insert");
+}
+
+/// Jobs queued under higher limits, then a restart with lower ones: the
+/// worker applies the present limits when it starts a job, so the jobs now
+/// over them fail with `limit_exceeded` naming the field, and the rest run.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_restart_with_lower_limits_fails_the_queued_jobs_over_them() {
+    let _serial = SERIAL.lock().await;
+    let dir = TempDir::new("limits");
+    let db = dir.path().join("spout.db");
+    let data = dir.path().join("data");
+    let store = spout_server::store::Store::open(&db).await.expect("store");
+    let ids: Vec<String> = (0..3)
+        .map(|n| format!("00000000-0000-4000-8000-{n:012}"))
+        .collect();
+    queue(&store, &ids[0], &tiny_case(60, 0.05, 0.01, 50)).await;
+    queue(&store, &ids[1], &tiny_case(120, 0.05, 0.01, 51)).await;
+    queue(&store, &ids[2], &tiny_case(60, 0.3, 0.01, 52)).await;
+    store.close().await;
+    let local = Local::start(|config| {
+        config.db = db.clone();
+        config.data_dir = data.clone();
+        config.max_particles = 100;
+        config.max_duration = 0.2;
+    })
+    .await;
+    let (http, url) = (&local.http, local.url.clone());
+    let terminal = |j: &serde_json::Value| {
+        ["succeeded", "failed", "cancelled"].contains(&j["status"].as_str().unwrap_or(""))
+    };
+    let mut ends = Vec::new();
+    for id in &ids {
+        let job = wait_for(http, &url, id, Duration::from_secs(120), terminal).await;
+        ends.push((
+            job["status"].as_str().unwrap_or("").to_string(),
+            job["error"]["code"].as_str().unwrap_or("").to_string(),
+            job["error"]["message"].as_str().unwrap_or("").to_string(),
+        ));
+    }
+    assert_eq!((ends[0].0.as_str(), ends[0].1.as_str()), ("succeeded", ""));
+    for (end, field) in ends[1..].iter().zip(["species", "run.duration"]) {
+        assert_eq!(
+            (end.0.as_str(), end.1.as_str()),
+            ("failed", "limit_exceeded")
+        );
+        assert!(end.2.starts_with(field), "{end:?}");
+    }
+    local.stop().await;
+}
+
 /// A database with rows edited from outside: the server still starts, every
 /// readable job is served and runs, each unreadable one fails on its own
 /// (`corrupt_job`), and a job that did not succeed lists no artifacts even
 /// when its folder holds files.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn unreadable_rows_fail_their_own_jobs_and_the_server_serves_the_rest() {
-    use spout_server::store::{NewJob, Store};
+    use spout_server::store::Store;
     let _serial = SERIAL.lock().await;
     let dir = TempDir::new("corrupt");
     let db = dir.path().join("spout.db");
@@ -212,16 +273,7 @@ async fn unreadable_rows_fail_their_own_jobs_and_the_server_serves_the_rest() {
         .map(|n| format!("00000000-0000-4000-8000-{n:012}"))
         .collect();
     for (n, id) in ids.iter().enumerate() {
-        let case = tiny_case(60, 0.05, 0.01, 40 + n as u64);
-        let new = NewJob {
-            id: id.clone(),
-            name: format!("tiny-{n}"),
-            case_json: case.to_string(),
-            particles: 60,
-            duration: 0.05,
-            sample_interval: 0.01,
-        };
-        store.insert(&new).await.expect("insert");
+        queue(&store, id, &tiny_case(60, 0.05, 0.01, 40 + n as u64)).await;
     }
     // Jobs 0 and 1 left running by a crash, 2 and 3 queued.
     for _ in 0..2 {

@@ -25,6 +25,7 @@ use tower_http::catch_panic::CatchPanicLayer;
 
 use crate::artifacts;
 use crate::error::ApiError;
+use crate::limits::Limits;
 use crate::store::{CancelOutcome, Job, JobStatus, NewJob, Store};
 use crate::workers::{Workers, job_dir};
 
@@ -32,13 +33,6 @@ use crate::workers::{Workers, job_dir};
 pub const MAX_BODY: usize = 1024 * 1024;
 /// Largest `limit` of `GET /v1/jobs`.
 pub const MAX_LIST: i64 = 1000;
-
-/// Limits a case must respect to be accepted.
-#[derive(Debug, Clone, Copy)]
-pub struct Limits {
-    pub max_particles: usize,
-    pub max_duration: f64,
-}
 
 /// Everything the handlers use.
 #[derive(Clone)]
@@ -229,19 +223,10 @@ async fn submit(
     let case = Case::from_json(text).map_err(ApiError::from_case)?;
     // The server's own limit first (a sum that cannot overflow), so that
     // validation only ever sees counts this server would run.
-    let particles = case.particle_count();
-    if particles > state.limits.max_particles {
-        return Err(ApiError::new(
-            StatusCode::UNPROCESSABLE_ENTITY,
-            "limit_exceeded",
-            format!(
-                "the case has {particles} particles; this server accepts at most {} \
-                 (--max-particles): lower species[].count",
-                state.limits.max_particles
-            ),
-        )
-        .with_field("species"));
-    }
+    let particles = state
+        .limits
+        .check_particles(&case)
+        .map_err(ApiError::over_limit)?;
     // Validation does arithmetic over the bed and its lattice: off the
     // async workers, so that one large case cannot stall the others.
     let (case, scene) = tokio::task::spawn_blocking(move || {
@@ -251,17 +236,10 @@ async fn submit(
     .await
     .map_err(ApiError::internal)?;
     let scene = scene.map_err(ApiError::from_case)?;
-    if scene.duration > state.limits.max_duration {
-        return Err(ApiError::new(
-            StatusCode::UNPROCESSABLE_ENTITY,
-            "limit_exceeded",
-            format!(
-                "run.duration is {} s; this server accepts at most {} s (--max-duration)",
-                scene.duration, state.limits.max_duration
-            ),
-        )
-        .with_field("run.duration"));
-    }
+    state
+        .limits
+        .check_duration(&scene)
+        .map_err(ApiError::over_limit)?;
     let new = NewJob {
         id: uuid::Uuid::new_v4().hyphenated().to_string(),
         name: case.name.clone(),

@@ -62,6 +62,16 @@ impl ApiError {
         )
     }
 
+    /// A case over one of the server's limits: 422 `limit_exceeded`.
+    pub fn over_limit(err: crate::limits::OverLimit) -> ApiError {
+        ApiError::new(
+            StatusCode::UNPROCESSABLE_ENTITY,
+            "limit_exceeded",
+            err.message,
+        )
+        .with_field(err.field)
+    }
+
     /// A case the solver refused: syntax → 400, schema or physics → 422.
     pub fn from_case(err: CaseError) -> ApiError {
         match &err {

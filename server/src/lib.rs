@@ -7,6 +7,7 @@
 pub mod api;
 pub mod artifacts;
 pub mod error;
+pub mod limits;
 pub mod openapi;
 pub mod store;
 pub mod workers;
@@ -18,7 +19,8 @@ use std::time::Duration;
 use tokio::sync::watch;
 use tokio::task::JoinHandle;
 
-use crate::api::{AppState, Limits};
+use crate::api::AppState;
+use crate::limits::Limits;
 use crate::store::{Store, StoreError};
 use crate::workers::{PoolConfig, Workers};
 
@@ -173,12 +175,17 @@ pub async fn start(config: Config) -> Result<Server, ServerError> {
         tracing::warn!(job = %id, "job left running by the previous server: re-queued");
     }
     let threads = config.threads();
+    let limits = Limits {
+        max_particles: config.max_particles,
+        max_duration: config.max_duration,
+    };
     let workers = Workers::start(
         store.clone(),
         PoolConfig {
             workers: config.workers,
             threads_per_job: threads,
             data_dir: config.data_dir.clone(),
+            limits,
         },
     );
     let listener = tokio::net::TcpListener::bind(config.addr)
@@ -195,10 +202,7 @@ pub async fn start(config: Config) -> Result<Server, ServerError> {
     let state = AppState {
         store: store.clone(),
         workers: workers.clone(),
-        limits: Limits {
-            max_particles: config.max_particles,
-            max_duration: config.max_duration,
-        },
+        limits,
         data_dir: config.data_dir.clone(),
         stopping: stopping.clone(),
     };

@@ -21,6 +21,7 @@ use tokio::sync::{Notify, mpsc, watch};
 use tokio::task::JoinHandle;
 
 use crate::artifacts::{self, FinalState};
+use crate::limits::Limits;
 use crate::store::{Job, JobError, JobStatus, Outcome, Store};
 
 /// How the pool runs jobs.
@@ -32,6 +33,9 @@ pub struct PoolConfig {
     pub threads_per_job: usize,
     /// Folder holding one sub-folder of artifacts per job.
     pub data_dir: PathBuf,
+    /// The server's limits, applied again when a job starts (a restart may
+    /// have lowered them since it was queued).
+    pub limits: Limits,
 }
 
 /// The running pool (cheap to clone).
@@ -220,17 +224,42 @@ impl Observer for JobObserver {
     }
 }
 
-fn solve(case_json: &str, threads: usize, mut observer: JobObserver, dir: PathBuf) -> Finished {
+fn solve(
+    case_json: &str,
+    limits: Limits,
+    threads: usize,
+    mut observer: JobObserver,
+    dir: PathBuf,
+) -> Finished {
     let refused = |code: &str, message: String| {
         Finished::Refused(JobError {
             code: code.to_string(),
             message,
         })
     };
-    let scene = match Case::from_json(case_json).and_then(|case| case.validate()) {
+    let over_limit = |e: crate::limits::OverLimit| {
+        refused(
+            "limit_exceeded",
+            format!(
+                "{}: {e} (the limit was lowered since the job was queued)",
+                e.field
+            ),
+        )
+    };
+    let case = match Case::from_json(case_json) {
+        Ok(case) => case,
+        Err(e) => return refused("invalid_case", e.to_string()),
+    };
+    if let Err(e) = limits.check_particles(&case) {
+        return over_limit(e);
+    }
+    let scene = match case.validate() {
         Ok(scene) => scene,
         Err(e) => return refused("invalid_case", e.to_string()),
     };
+    if let Err(e) = limits.check_duration(&scene) {
+        return over_limit(e);
+    }
     let pool = match rayon::ThreadPoolBuilder::new()
         .num_threads(threads.max(1))
         .thread_name(|i| format!("spout-solver-{i}"))
@@ -303,11 +332,12 @@ async fn run_job(inner: &Arc<Inner>, job: Job) {
     };
     let case_json = job.case_json.clone();
     let threads = inner.config.threads_per_job;
+    let limits = inner.config.limits;
     let dir = job_dir(&inner.config.data_dir, &id);
     let spawned = std::thread::Builder::new()
         .name(format!("spout-job-{}", id.get(..8).unwrap_or(&id)))
         .spawn(move || {
-            let finished = solve(&case_json, threads, observer, dir);
+            let finished = solve(&case_json, limits, threads, observer, dir);
             let _ = tx.send(Report::Done(finished));
         });
     let finished = match spawned {
