@@ -295,6 +295,8 @@ pub(crate) struct Api {
     /// restart, and [`Api::get_patiently`] gives up after
     /// [`FIRST_CONTACT_FOR`] instead of [`UNREACHABLE_FOR`].
     answered: std::sync::atomic::AtomicBool,
+    /// How [`Api::watch`] reconnects.
+    watch_patience: WatchPatience,
 }
 
 impl Api {
@@ -319,6 +321,7 @@ impl Api {
             http,
             patient,
             answered: std::sync::atomic::AtomicBool::new(false),
+            watch_patience: WATCH_PATIENCE,
         })
     }
 
@@ -399,9 +402,13 @@ impl Api {
     }
 
     /// Follows a job's events with a progress bar until its terminal status;
-    /// reconnects with Last-Event-ID when the connection drops. Returns the
-    /// terminal status.
+    /// reconnects with Last-Event-ID when the connection drops, stalls (no
+    /// byte, not even the server's keep-alive, for `silence`) or the server
+    /// answers 5xx (a restart behind a proxy), up to `attempts` times in a
+    /// row without an event between. Returns the terminal status. Without a
+    /// terminal on stderr, the notices are plain lines there.
     async fn watch(&self, id: &str) -> Result<String> {
+        let patience = self.watch_patience;
         let tty = std::io::stderr().is_terminal();
         // Without a terminal: one line per tenth of the run instead of a bar.
         let mut printed_tenth = -1i64;
@@ -417,30 +424,72 @@ impl Api {
             .unwrap_or_else(|_| ProgressStyle::default_bar()),
         );
         bar.enable_steady_tick(Duration::from_millis(200));
+        // A line that must be seen: above the bar, or on stderr (a hidden
+        // bar prints nothing).
+        let say = |line: String| {
+            if tty {
+                bar.println(line);
+            } else {
+                eprintln!("{line}");
+            }
+        };
+        let started = std::time::Instant::now();
         let mut last_id: Option<String> = None;
         let mut failures = 0u32;
+        let mut problem = String::new();
         let outcome = loop {
+            if failures > 0 {
+                if failures > patience.attempts {
+                    break Err(anyhow::anyhow!(
+                        "lost the job's event stream {} times in a row at {} (last: {problem})",
+                        patience.attempts,
+                        self.base
+                    ));
+                }
+                if failures == 1 {
+                    say(format!("connection lost ({problem}); reconnecting"));
+                }
+                bar.set_message(format!("reconnecting ({problem})"));
+                tokio::time::sleep(patience.pause).await;
+            }
             let mut request = self.http.get(format!("{}/v1/jobs/{id}/events", self.base));
             if let Some(last) = &last_id {
                 request = request.header("Last-Event-ID", last.as_str());
             }
             let response = match request.send().await {
+                Ok(response) if response.status().is_server_error() => {
+                    problem = format!("the server answered {}", response.status());
+                    failures += 1;
+                    continue;
+                }
                 Ok(response) => self.check(response).await?,
                 Err(e) => {
-                    failures += 1;
-                    if failures > 60 {
-                        break Err(anyhow::Error::new(e).context("the server stayed unreachable"));
+                    let answered = self.answered.load(std::sync::atomic::Ordering::Relaxed);
+                    if !answered && started.elapsed() >= FIRST_CONTACT_FOR {
+                        break Err(anyhow::Error::new(e).context(format!(
+                            "the Spout server at {} never answered (is it running, and is \
+                             --server right?)",
+                            self.base
+                        )));
                     }
-                    bar.set_message(format!("reconnecting ({e})"));
-                    tokio::time::sleep(Duration::from_secs(1)).await;
+                    problem = e.to_string();
+                    failures += 1;
                     continue;
                 }
             };
-            failures = 0;
-            let mut events = eventsource_stream::EventStream::new(response.bytes_stream());
+            let body = stall_limited(Box::pin(response.bytes_stream()), patience.silence);
+            let mut events = Box::pin(eventsource_stream::EventStream::new(body));
             let mut terminal = None;
+            problem = "the stream ended before the job did".to_string();
             while let Some(event) = events.next().await {
-                let Ok(event) = event else { break };
+                let event = match event {
+                    Ok(event) => event,
+                    Err(e) => {
+                        problem = e.to_string();
+                        break;
+                    }
+                };
+                failures = 0;
                 if !event.id.is_empty() {
                     last_id = Some(event.id.clone());
                 }
@@ -459,27 +508,25 @@ impl Api {
                     "status" => {
                         let status = str_of(&data, "status").to_string();
                         match status.as_str() {
-                            "queued" => bar.set_message(match data["reason"].as_str() {
-                                Some(reason) => format!("re-queued: {reason}"),
-                                None => "queued".to_string(),
-                            }),
+                            "queued" => match data["reason"].as_str() {
+                                Some(reason) => say(format!("re-queued: {reason}")),
+                                None => bar.set_message("queued"),
+                            },
                             "running" => {
                                 printed_tenth = -1;
-                                if !tty {
-                                    eprintln!(
-                                        "running (attempt {}): placing and settling the bed",
-                                        data["attempt"]
-                                    );
-                                }
-                                bar.set_position(0);
-                                bar.set_message(format!(
+                                let line = format!(
                                     "running (attempt {}): placing and settling the bed",
                                     data["attempt"]
-                                ));
+                                );
+                                if !tty {
+                                    eprintln!("{line}");
+                                }
+                                bar.set_position(0);
+                                bar.set_message(line);
                             }
                             _ => {
                                 if let Some(error) = data["error"].as_object() {
-                                    bar.println(format!(
+                                    say(format!(
                                         "error: {}: {}",
                                         error.get("code").and_then(Value::as_str).unwrap_or("-"),
                                         error.get("message").and_then(Value::as_str).unwrap_or("-")
@@ -491,12 +538,14 @@ impl Api {
                     }
                     _ => {}
                 }
+                if terminal.is_some() {
+                    break;
+                }
             }
             if let Some(status) = terminal {
                 break Ok(status);
             }
-            bar.set_message("connection lost; reconnecting");
-            tokio::time::sleep(Duration::from_millis(500)).await;
+            failures += 1;
         };
         bar.finish_and_clear();
         outcome
@@ -566,36 +615,53 @@ impl Api {
     }
 
     /// Downloads result.json and every artifact into `out`, each request
-    /// [`Api::get_patiently`].
+    /// [`Api::get_patiently`]. Each file is written under a temporary name
+    /// and renamed into place, and result.json comes last: a folder with a
+    /// result.json holds the whole set, and no file is ever half-written
+    /// under its own name.
     pub(crate) async fn download(&self, id: &str, out: &Path) -> Result<Vec<PathBuf>> {
         let result = self
             .get_patiently(&format!("/v1/jobs/{id}/result"))
             .await
             .context("reading the result")?;
         std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
-        let mut written = vec![out.join("result.json")];
-        std::fs::write(&written[0], &result)?;
         let listing: Value = serde_json::from_slice(
             &self
                 .get_patiently(&format!("/v1/jobs/{id}/artifacts"))
                 .await?,
         )
         .context("reading the server's JSON")?;
+        let mut written = Vec::new();
         for artifact in listing["artifacts"].as_array().cloned().unwrap_or_default() {
-            let name = str_of(&artifact, "name");
-            if name == "result.json" || name.contains('/') || name.starts_with('.') {
+            let Some(name) = artifact["name"].as_str() else {
+                continue;
+            };
+            if name == "result.json" || name.contains(['/', '\\']) || name.starts_with('.') {
                 continue;
             }
             let bytes = self
                 .get_patiently(&format!("/v1/jobs/{id}/artifacts/{name}"))
                 .await
                 .with_context(|| format!("downloading {name}"))?;
-            let path = out.join(name);
-            std::fs::write(&path, &bytes).with_context(|| format!("writing {}", path.display()))?;
-            written.push(path);
+            written.push(write_whole(&out.join(name), &bytes)?);
         }
+        written.insert(0, write_whole(&out.join("result.json"), &result)?);
         Ok(written)
     }
+}
+
+/// Writes `bytes` to `path` through a temporary file beside it, renamed
+/// into place once complete.
+fn write_whole(path: &Path, bytes: &[u8]) -> Result<PathBuf> {
+    let name = path.file_name().map(|n| n.to_string_lossy().into_owned());
+    let partial = path.with_file_name(format!(".{}.partial", name.unwrap_or_default()));
+    std::fs::write(&partial, bytes)
+        .and_then(|()| std::fs::rename(&partial, path))
+        .inspect_err(|_| {
+            let _ = std::fs::remove_file(&partial);
+        })
+        .with_context(|| format!("writing {}", path.display()))?;
+    Ok(path.to_path_buf())
 }
 
 /// Longest pause between two reads of one answer of [`Api::get_patiently`].
@@ -608,6 +674,49 @@ const UNREACHABLE_FOR: Duration = Duration::from_secs(60);
 const FIRST_CONTACT_FOR: Duration = Duration::from_secs(5);
 /// Pause between its attempts.
 const RETRY: Duration = Duration::from_millis(500);
+
+/// How [`Api::watch`] treats a failing event stream.
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct WatchPatience {
+    /// Longest silence on an open stream; the server sends a keep-alive
+    /// comment every 15 s, so a longer one is a dead connection.
+    pub(crate) silence: Duration,
+    /// Pause before asking again.
+    pub(crate) pause: Duration,
+    /// Failed connections in a row (none of them delivering an event) before
+    /// giving up.
+    pub(crate) attempts: u32,
+}
+
+const WATCH_PATIENCE: WatchPatience = WatchPatience {
+    silence: Duration::from_secs(45),
+    pause: Duration::from_secs(1),
+    attempts: 60,
+};
+
+/// The chunks of a response body, ending with an error once `silence`
+/// passes without one.
+fn stall_limited<S, B, E>(
+    body: S,
+    silence: Duration,
+) -> impl futures_util::Stream<Item = Result<B, String>>
+where
+    S: futures_util::Stream<Item = Result<B, E>> + Unpin,
+    E: std::fmt::Display,
+{
+    futures_util::stream::unfold(Some(body), move |body| async move {
+        let mut body = body?;
+        match tokio::time::timeout(silence, body.next()).await {
+            Ok(Some(Ok(chunk))) => Some((Ok(chunk), Some(body))),
+            Ok(Some(Err(e))) => Some((Err(e.to_string()), None)),
+            Ok(None) => None,
+            Err(_) => Some((
+                Err(format!("no byte for {} s", silence.as_secs_f64())),
+                None,
+            )),
+        }
+    })
+}
 
 /// `spout demo`: a local server on the default SQLite database, the demo
 /// case, live progress, then the results and charts in `out`.
@@ -628,10 +737,14 @@ async fn demo(db: PathBuf, data_dir: PathBuf, out: PathBuf, case: Option<PathBuf
         db.display(),
         data_dir.display()
     );
+    let submitted = std::sync::Mutex::new(None::<String>);
     let outcome = async {
         let api = Api::new(&url)?;
         let job = api.submit(case_text).await?;
         let id = str_of(&job, "id").to_string();
+        if let Ok(mut slot) = submitted.lock() {
+            *slot = Some(id.clone());
+        }
         eprintln!(
             "submitted {} ({} particles) as job {id}",
             case.as_ref()
@@ -662,8 +775,22 @@ async fn demo(db: PathBuf, data_dir: PathBuf, out: PathBuf, case: Option<PathBuf
             eprintln!("charts: {}", charts.join(", "));
         }
         Ok(())
-    }
-    .await;
+    };
+    // Ctrl-C cancels the demo's job before the server stops: otherwise the
+    // stop would put it back in the queue, ahead of the next demo's job.
+    let outcome = tokio::select! {
+        outcome = outcome => outcome,
+        _ = tokio::signal::ctrl_c() => {
+            let id = submitted.lock().ok().and_then(|slot| slot.clone());
+            if let Some(id) = id {
+                eprintln!("interrupted: cancelling job {id} and stopping the local server");
+                if let Err(e) = server.store().request_cancel(&id).await {
+                    eprintln!("cancelling job {id}: {e}");
+                }
+            }
+            Err(anyhow::anyhow!("interrupted"))
+        }
+    };
     server.shutdown().await;
     outcome
 }
@@ -761,5 +888,164 @@ mod tests {
         let e = api.get_patiently("/v1/jobs/x").await.expect_err("404");
         assert!(e.to_string().contains("not_found"), "{e}");
         assert!(started.elapsed() < Duration::from_secs(10));
+    }
+
+    /// Answers the n-th connection on `listener` with `answer(n, request)`:
+    /// the raw bytes to write, and whether to keep the connection open
+    /// (silent) afterwards instead of closing it.
+    async fn fake_server(
+        listener: tokio::net::TcpListener,
+        answer: impl Fn(usize, &str) -> (String, bool) + Send + 'static,
+    ) {
+        for n in 0.. {
+            let Ok((mut socket, _)) = listener.accept().await else {
+                return;
+            };
+            let mut request = [0u8; 4096];
+            let read = socket.read(&mut request).await.unwrap_or(0);
+            let text = String::from_utf8_lossy(&request[..read]).to_lowercase();
+            let (bytes, hold) = answer(n, &text);
+            let _ = socket.write_all(bytes.as_bytes()).await;
+            if hold {
+                tokio::spawn(async move {
+                    tokio::time::sleep(Duration::from_secs(30)).await;
+                    drop(socket);
+                });
+            }
+        }
+    }
+
+    const SSE_HEAD: &str =
+        "HTTP/1.1 200 OK\r\ncontent-type: text/event-stream\r\ncache-control: no-cache\r\n\r\n";
+
+    fn quick_watch(api: &mut Api, attempts: u32) {
+        api.watch_patience = WatchPatience {
+            silence: Duration::from_millis(300),
+            pause: Duration::from_millis(50),
+            attempts,
+        };
+    }
+
+    /// A stream that goes silent (no keep-alive) is given up and asked
+    /// again with Last-Event-ID; a 503 on the way (a proxy while the server
+    /// restarts) is one more reconnect, not the end.
+    #[tokio::test]
+    async fn watch_reconnects_after_a_silent_stream_and_a_5xx() {
+        let l = tokio::net::TcpListener::bind("127.0.0.1:0")
+            .await
+            .expect("bind");
+        let port = l.local_addr().expect("addr").port();
+        let resumed = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+        let seen = resumed.clone();
+        tokio::spawn(fake_server(l, move |n, request| {
+            match n {
+            0 => (
+                format!(
+                    "{SSE_HEAD}id: 1\nevent: status\ndata: {{\"status\":\"running\",\"attempt\":1}}\n\n"
+                ),
+                true,
+            ),
+            1 => (
+                "HTTP/1.1 503 Service Unavailable\r\ncontent-length: 0\r\nconnection: close\r\n\r\n"
+                    .to_string(),
+                false,
+            ),
+            _ => {
+                seen.store(
+                    request.contains("last-event-id: 1\r\n"),
+                    std::sync::atomic::Ordering::SeqCst,
+                );
+                (
+                    format!(
+                        "{SSE_HEAD}id: 2\nevent: status\ndata: {{\"status\":\"succeeded\",\"attempt\":1}}\n\n"
+                    ),
+                    false,
+                )
+            }
+        }
+        }));
+        let mut api = Api::new(&format!("http://127.0.0.1:{port}")).expect("url");
+        quick_watch(&mut api, 5);
+        let status = tokio::time::timeout(Duration::from_secs(20), api.watch("x"))
+            .await
+            .expect("watch ends")
+            .expect("watch succeeds");
+        assert_eq!(status, "succeeded");
+        assert!(
+            resumed.load(std::sync::atomic::Ordering::SeqCst),
+            "resumed after event 1"
+        );
+    }
+
+    /// A server that keeps answering 200 and closing the stream at once
+    /// (failing to read its store) is asked `attempts` times, then the
+    /// watch ends with an error instead of looping forever.
+    #[tokio::test]
+    async fn watch_gives_up_on_streams_that_end_without_an_event() {
+        let l = tokio::net::TcpListener::bind("127.0.0.1:0")
+            .await
+            .expect("bind");
+        let port = l.local_addr().expect("addr").port();
+        let connections = std::sync::Arc::new(std::sync::atomic::AtomicUsize::new(0));
+        let count = connections.clone();
+        tokio::spawn(fake_server(l, move |_, _| {
+            count.fetch_add(1, std::sync::atomic::Ordering::SeqCst);
+            (SSE_HEAD.to_string(), false)
+        }));
+        let mut api = Api::new(&format!("http://127.0.0.1:{port}")).expect("url");
+        quick_watch(&mut api, 3);
+        let e = tokio::time::timeout(Duration::from_secs(20), api.watch("x"))
+            .await
+            .expect("watch ends")
+            .expect_err("gives up");
+        assert!(e.to_string().contains("3 times in a row"), "{e}");
+        assert_eq!(connections.load(std::sync::atomic::Ordering::SeqCst), 4);
+    }
+
+    /// An artifact that cannot be had ends the download before result.json
+    /// is written (a folder with a result.json holds the whole set), and
+    /// no temporary file is left behind.
+    #[tokio::test]
+    async fn a_download_that_fails_part_way_writes_no_result_json() {
+        let l = tokio::net::TcpListener::bind("127.0.0.1:0")
+            .await
+            .expect("bind");
+        let port = l.local_addr().expect("addr").port();
+        tokio::spawn(fake_server(l, |_, request| {
+            let json = |status: &str, body: &str| {
+                format!(
+                    "HTTP/1.1 {status}\r\ncontent-type: application/json\r\ncontent-length: {}\r\nconnection: close\r\n\r\n{body}",
+                    body.len()
+                )
+            };
+            let answer = if request.starts_with("get /v1/jobs/x/result ") {
+                json("200 OK", "{}")
+            } else if request.starts_with("get /v1/jobs/x/artifacts ") {
+                json(
+                    "200 OK",
+                    r#"{"artifacts":[{"name":"a.csv"},{"name":"b.svg"}]}"#,
+                )
+            } else if request.starts_with("get /v1/jobs/x/artifacts/a.csv ") {
+                json("200 OK", "t\n")
+            } else {
+                json(
+                    "404 Not Found",
+                    r#"{"error":{"code":"unknown_artifact","message":"gone","field":"name"}}"#,
+                )
+            };
+            (answer, false)
+        }));
+        let api = Api::new(&format!("http://127.0.0.1:{port}")).expect("url");
+        let out = std::env::temp_dir().join(format!("spout-partial-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&out);
+        let e = api.download("x", &out).await.expect_err("b.svg is missing");
+        assert!(format!("{e:#}").contains("b.svg"), "{e:#}");
+        let mut names: Vec<String> = std::fs::read_dir(&out)
+            .expect("out")
+            .filter_map(|e| e.ok()?.file_name().into_string().ok())
+            .collect();
+        names.sort();
+        assert_eq!(names, ["a.csv"]);
+        let _ = std::fs::remove_dir_all(&out);
     }
 }
