@@ -203,3 +203,82 @@ async fn watch_reconnects_across_a_server_restart() {
     server.shutdown().await;
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// Ctrl-C (SIGINT) during `spout demo`: the demo's job is cancelled and the
+/// local server stopped cleanly, so the next demo does not first rerun it.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn ctrl_c_during_demo_cancels_its_job() {
+    use std::io::{BufRead, BufReader};
+    let dir = temp_dir("demo-int");
+    let case = json!({
+        "name": "long",
+        "bed": {"width": 0.03, "height": 0.1, "depth": 0.008},
+        "species": [{"name": "glass", "diameter": 0.002, "density": 2500.0, "count": 150}],
+        "physics": {"gas": false},
+        "run": {"duration": 50.0, "sample_interval": 0.05, "seed": 3}
+    });
+    let case = write_case(&dir, "long.json", &case);
+    let db = dir.join("spout.db");
+    let (db_arg, data, out) = (
+        db.display().to_string(),
+        dir.join("data").display().to_string(),
+        dir.join("out").display().to_string(),
+    );
+    let mut child = Command::new(env!("CARGO_BIN_EXE_spout"))
+        .args([
+            "demo",
+            "--db",
+            &db_arg,
+            "--data-dir",
+            &data,
+            "--out",
+            &out,
+            "--case",
+            &case,
+        ])
+        .stderr(std::process::Stdio::piped())
+        .stdout(std::process::Stdio::null())
+        .spawn()
+        .expect("spout demo starts");
+    let stderr = child.stderr.take().expect("stderr");
+    let (id, rest) = tokio::task::spawn_blocking(move || {
+        let mut lines = BufReader::new(stderr).lines();
+        let mut id = None;
+        for line in lines.by_ref() {
+            let line = line.expect("stderr line");
+            if let Some((_, after)) = line.split_once(" as job ") {
+                id = Some(after.trim().to_string());
+            }
+            if line.starts_with("running (attempt 1)") {
+                break;
+            }
+        }
+        (id, lines)
+    })
+    .await
+    .expect("join");
+    let id = id.expect("the demo names its job");
+    let pid = child.id().to_string();
+    let killed = Command::new("kill")
+        .args(["-INT", &pid])
+        .status()
+        .expect("kill");
+    assert!(killed.success());
+    let (status, tail) = tokio::task::spawn_blocking(move || {
+        let tail: Vec<String> = rest.map_while(Result::ok).collect();
+        (child.wait().expect("wait"), tail.join("\n"))
+    })
+    .await
+    .expect("join");
+    assert!(!status.success(), "an interrupted demo exits non-zero");
+    assert!(tail.contains(&format!("cancelling job {id}")), "{tail}");
+    let store = spout_server::store::Store::open(&db).await.expect("store");
+    let job = store.get(&id).await.expect("get").expect("the job");
+    assert_eq!(
+        job.status,
+        spout_server::store::JobStatus::Cancelled,
+        "{tail}"
+    );
+    store.close().await;
+    let _ = std::fs::remove_dir_all(&dir);
+}
