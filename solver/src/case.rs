@@ -74,9 +74,12 @@ fn default_depth() -> f64 {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Inlet {
-    /// `"jet"`: central orifice (spouted bed); `"uniform"`: whole bottom (fluidized bed).
+    /// `"jet"`: central orifice (spouted bed); `"uniform"`: whole bottom
+    /// (fluidized bed). Default `"jet"`.
+    #[serde(default)]
     pub kind: InletKind,
-    /// Orifice width along x, m (jet only; default 0.01).
+    /// Orifice width along x, m (jet only; default 0.01, filled in by
+    /// validation).
     #[serde(default)]
     pub width: Option<f64>,
     /// Start-up ramp: the gas flow rises linearly from 0 to its value over
@@ -96,10 +99,11 @@ impl Default for Inlet {
 }
 
 /// Kind of gas inlet.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum InletKind {
     /// Central orifice of `inlet.width`: a spouted bed.
+    #[default]
     Jet,
     /// Gas over the whole bottom: a conventional fluidized bed.
     Uniform,

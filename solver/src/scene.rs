@@ -336,6 +336,13 @@ pub struct Scene {
 impl Scene {
     /// Validates `case` and resolves its defaults.
     pub fn from_case(case: &Case) -> Result<Scene, CaseError> {
+        // A jet given without its width has the default one, as a case
+        // without an inlet.
+        let mut case = std::borrow::Cow::Borrowed(case);
+        if case.bed.inlet.kind == InletKind::Jet && case.bed.inlet.width.is_none() {
+            case.to_mut().bed.inlet.width = crate::case::Inlet::default().width;
+        }
+        let case: &Case = &case;
         let mut c = Checks::default();
         let bed = &case.bed;
         c.positive("bed.width", bed.width);
@@ -351,12 +358,8 @@ impl Scene {
         }
         match bed.inlet.kind {
             InletKind::Jet => match bed.inlet.width {
-                None => c.push(
-                    "bed.inlet.width",
-                    "a jet inlet needs its width".into(),
-                    "null",
-                    "> 0",
-                ),
+                // Filled in with the default above.
+                None => {}
                 Some(w) => {
                     c.positive("bed.inlet.width", w);
                     if w.is_finite() && bed.width.is_finite() && w >= bed.width {
@@ -435,8 +438,8 @@ impl Scene {
                 "species",
                 format!(
                     "{total} particles in all; a run holds at most {MAX_PARTICLES} (about \
-                     {} GB at the measured 765 B per particle)",
-                    MAX_PARTICLES * 765 / 1_000_000_000
+                     {:.1} GB at the measured 765 B per particle)",
+                    MAX_PARTICLES as f64 * 765e-9
                 ),
                 total,
                 format!("<= {MAX_PARTICLES}"),
@@ -678,6 +681,15 @@ impl Scene {
         let mixture_umf = fluidization::mixture_umf(&mixture, gas.density, gas.viscosity);
         let mut superficial_velocity = None;
         let mut coupling = None;
+        // The law names are checked with the gas off too: a misspelt law
+        // must not pass unnoticed until the gas is switched on.
+        c.one_of("physics.drag", "drag law", &case.physics.drag, drag::NAMES);
+        c.one_of(
+            "physics.magnus_law",
+            "Magnus lift law",
+            &case.physics.magnus_law,
+            lift::MAGNUS_NAMES,
+        );
         if case.physics.gas {
             let u = match (gas.superficial_velocity, gas.u_over_umf) {
                 (Some(u), _) => Some(u),
@@ -694,13 +706,6 @@ impl Scene {
                     None
                 }
             };
-            c.one_of("physics.drag", "drag law", &case.physics.drag, drag::NAMES);
-            c.one_of(
-                "physics.magnus_law",
-                "Magnus lift law",
-                &case.physics.magnus_law,
-                lift::MAGNUS_NAMES,
-            );
             let min_cell = MIN_CELL_DIAMETERS * d_max;
             let [nx, ny] = case.numerics.cells.unwrap_or_else(|| {
                 let jet = match bed.inlet.kind {

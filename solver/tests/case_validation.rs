@@ -4,7 +4,7 @@ mod common;
 
 use common::base_case;
 use serde_json::{Value, json};
-use spout_solver::case::ContactLaw;
+use spout_solver::case::{ContactLaw, InletKind};
 use spout_solver::{Case, CaseError};
 
 fn error_of(case: Value) -> CaseError {
@@ -149,6 +149,15 @@ fn invalid_cases_name_their_field() {
         (
             "bed.inlet.width",
             with(&["bed", "inlet"], json!({"kind": "jet", "width": 0.2})),
+        ),
+        // Law names are checked with the gas off too.
+        (
+            "physics.drag",
+            with(&["physics", "drag"], json!("beetstra")),
+        ),
+        (
+            "physics.magnus_law",
+            with(&["physics", "magnus_law"], json!("rubinow")),
         ),
         (
             "species[0].diameter",
@@ -374,6 +383,37 @@ fn minimal_case_gets_every_default() {
         "dt = t_c/15"
     );
     assert_eq!(c.contact.law, ContactLaw::KickWindowSpringDashpot);
+    assert_eq!(c.bed.inlet.kind, InletKind::Jet);
+    assert_eq!(c.bed.inlet.width, Some(0.01));
+}
+
+/// An inlet given in part gets the rest of the defaults: a width alone is a
+/// jet of that width, a jet alone is 0.01 m wide.
+#[test]
+fn a_partial_inlet_gets_the_missing_defaults() {
+    let inlet_of = |inlet: Value| {
+        let scene = Case::from_value(with(&["bed", "inlet"], inlet))
+            .and_then(|case| case.validate())
+            .expect("a partial inlet is valid");
+        let inlet = &scene.case.bed.inlet;
+        (inlet.kind, inlet.width, inlet.ramp)
+    };
+    assert_eq!(
+        inlet_of(json!({"width": 0.02})),
+        (InletKind::Jet, Some(0.02), 0.0)
+    );
+    assert_eq!(
+        inlet_of(json!({"kind": "jet"})),
+        (InletKind::Jet, Some(0.01), 0.0)
+    );
+    assert_eq!(
+        inlet_of(json!({"ramp": 0.05})),
+        (InletKind::Jet, Some(0.01), 0.05)
+    );
+    assert_eq!(
+        inlet_of(json!({"kind": "uniform"})),
+        (InletKind::Uniform, None, 0.0)
+    );
 }
 
 /// `contact.law` is always written (a checkpoint's copy of the case says
