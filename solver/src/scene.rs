@@ -134,6 +134,16 @@ pub const MAX_NEIGHBOUR_CELLS: f64 = 67_108_864.0;
 /// Most sites a layer of the initial lattice may have, −: the placement
 /// builds a layer at a time (16 B a site; 2^22 sites is 64 MiB).
 pub const MAX_LAYER_SITES: f64 = 4_194_304.0;
+/// Most gas cells (nx · ny), −: the gas solver, its coupling fields and the
+/// pressure system's stencils hold roughly 100 numbers a cell (about 0.8 kB)
+/// before the sparse factors, so 2^20 cells is about 1 GB; the finest grid
+/// the project runs is 70 × 250 (docs/validation/yue2020-sensitivity).
+pub const MAX_GAS_CELLS: usize = 1 << 20;
+/// Longest settling before the run, s: the bed is settled until it is at
+/// rest or this much time has passed (at the settling step, at least t_c/25).
+pub const SETTLE_MAX_TIME: f64 = 5.0;
+/// Most DEM steps of a run, settling and the run each, −.
+pub const MAX_STEPS: f64 = 1e10;
 
 /// The checks on the bed's size against the particles' (`d_max`, m) that
 /// keep what the run allocates bounded: [`MAX_EXTENT_DIAMETERS`],
@@ -393,7 +403,9 @@ impl Scene {
             if s.name.trim().is_empty() {
                 c.push(&f("name"), "must not be empty".into(), "\"\"", "non-empty");
             }
-            if case.species[..i].iter().any(|o| o.name == s.name) {
+            // Only among a count the rules accept: a hostile list of thousands
+            // is refused for its length without comparing every pair.
+            if case.species.len() <= 8 && case.species[..i].iter().any(|o| o.name == s.name) {
                 c.push(
                     &f("name"),
                     format!("duplicate species name {:?}", s.name),
@@ -403,6 +415,15 @@ impl Scene {
             }
             c.positive(&f("diameter"), s.diameter);
             c.positive(&f("density"), s.density);
+            let mass = s.density * std::f64::consts::PI * s.diameter.powi(3) / 6.0;
+            if s.density.is_finite() && s.diameter.is_finite() && !mass.is_finite() {
+                c.push(
+                    &f("density"),
+                    format!("the particle's mass ρπd³/6 overflows ({mass})"),
+                    s.density,
+                    "a finite mass",
+                );
+            }
             if s.count == 0 {
                 c.push(&f("count"), "must be at least 1".into(), 0, ">= 1");
             }
@@ -662,12 +683,27 @@ impl Scene {
             );
         }
         let steps = run.duration / dt;
-        if steps > 1e10 {
+        if steps > MAX_STEPS {
             c.push(
                 "run.duration",
                 format!("{steps:.3e} DEM steps are more than this solver will run (1e10)"),
                 run.duration,
-                format!("<= {:.3e}", 1e10 * dt),
+                format!("<= {:.3e}", MAX_STEPS * dt),
+            );
+        }
+        // Settling may take SETTLE_MAX_TIME at its own step (at least
+        // t_c/25, `Simulation::dt_for`): bounded as the run is.
+        let settle_steps = SETTLE_MAX_TIME / dt.max(crate::simulation::SETTLE_DT_FRACTION * t_c);
+        if settle_steps > MAX_STEPS {
+            c.push(
+                "contact.stiffness",
+                format!(
+                    "settling the bed could take {settle_steps:.3e} DEM steps ({SETTLE_MAX_TIME} \
+                     s at the contact duration t_c = {t_c:.3e} s), more than this solver will \
+                     run (1e10): lower contact.stiffness"
+                ),
+                k.stiffness,
+                "settling <= 1e10 DEM steps",
             );
         }
         let u_mf: Vec<f64> = species
@@ -691,8 +727,36 @@ impl Scene {
             lift::MAGNUS_NAMES,
         );
         if case.physics.gas {
+            // Particles no denser than the gas float: no minimum fluidization
+            // velocity (Wen-Yu gives a negative or NaN one) and no bed.
+            for (i, s) in species.iter().enumerate() {
+                if s.density <= gas.density {
+                    c.push(
+                        &format!("species[{i}].density"),
+                        format!(
+                            "particles of {} kg/m³ are no denser than the gas ({} kg/m³); \
+                             densities are in kg/m³ (glass is 2500)",
+                            s.density, gas.density
+                        ),
+                        s.density,
+                        format!("> gas.density = {}", gas.density),
+                    );
+                }
+            }
             let u = match (gas.superficial_velocity, gas.u_over_umf) {
                 (Some(u), _) => Some(u),
+                (None, Some(r)) if !(mixture_umf.is_finite() && mixture_umf > 0.0) => {
+                    c.push(
+                        "gas.u_over_umf",
+                        format!(
+                            "the mixture's minimum fluidization velocity is {mixture_umf} m/s; \
+                             give gas.superficial_velocity instead"
+                        ),
+                        r,
+                        "a positive u_mf",
+                    );
+                    None
+                }
                 (None, Some(r)) => Some(r * mixture_umf),
                 (None, None) => {
                     c.push(
@@ -715,7 +779,18 @@ impl Scene {
                 default_cells(bed.width, bed.height, d_max, jet)
             });
             let (dx, dy) = (bed.width / nx as f64, bed.height / ny as f64);
-            if case.numerics.cells.is_none() && (nx > 4096 || ny > 4096) {
+            if nx <= 4096 && ny <= 4096 && nx * ny > MAX_GAS_CELLS {
+                c.push(
+                    "numerics.cells",
+                    format!(
+                        "a gas grid of [{nx}, {ny}] is {} cells, more than {MAX_GAS_CELLS} \
+                         (about 1 GB of gas fields); use fewer cells",
+                        nx * ny
+                    ),
+                    format!("[{nx}, {ny}]"),
+                    format!("nx · ny <= {MAX_GAS_CELLS}"),
+                );
+            } else if case.numerics.cells.is_none() && (nx > 4096 || ny > 4096) {
                 c.push(
                     "numerics.cells",
                     format!(
@@ -921,7 +996,7 @@ impl Scene {
             jetsam,
             mixing: case.mixing.clone(),
             stop_at_equilibrium: run.stop_at_equilibrium,
-            settle_max_time: 5.0,
+            settle_max_time: SETTLE_MAX_TIME,
             settle_speed: 1e-3,
             coupling,
             superficial_velocity,

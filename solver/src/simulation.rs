@@ -31,7 +31,7 @@ use crate::scene::{ContactTable, Scene};
 /// Settling uses a step of t_c/25 (or the run's step if larger): accuracy of
 /// the transient does not matter there, only the state it comes to rest in.
 /// (t_c/10 was tried: a deep bed of 24,500 spheres then never came to rest.)
-const SETTLE_DT_FRACTION: f64 = 1.0 / 25.0;
+pub(crate) const SETTLE_DT_FRACTION: f64 = 1.0 / 25.0;
 /// Time constant of the background damping while settling, s: particles fall
 /// at up to g·τ ≈ 0.2 m/s and any rolling dies out within a few τ.
 const SETTLE_DAMPING_TIME: f64 = 0.02;

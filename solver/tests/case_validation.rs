@@ -313,6 +313,55 @@ fn sizes_no_run_could_hold_are_refused_before_anything_is_built() {
     common::scene(bed(4.2, 0.02, 4.2));
 }
 
+/// Cases that are well formed but could not run sensibly, or would run
+/// without bound, each refused naming the field: particles lighter than
+/// the gas (a density typed in g/cm³), contacts so stiff that settling
+/// alone would take more than 10^10 steps, a particle mass that overflows,
+/// a gas grid of 2^21 cells.
+#[test]
+fn cases_that_cannot_run_sensibly_are_refused_naming_the_field() {
+    let errors_of = |case: Value| -> Vec<(String, String)> {
+        error_of(case)
+            .field_errors()
+            .into_iter()
+            .map(|e| (e.field, e.message))
+            .collect()
+    };
+    let fields_of =
+        |case: Value| -> Vec<String> { errors_of(case).into_iter().map(|(f, _)| f).collect() };
+    // 0.9: a density in g/cm³; with u/u_mf the derived u_mf is negative too.
+    let mut buoyant = gas_on(&["species", "0", "density"], json!(0.9));
+    assert_eq!(fields_of(buoyant.clone()), ["species[0].density"]);
+    buoyant["gas"] = json!({"u_over_umf": 3.0});
+    let fields = fields_of(buoyant);
+    assert!(
+        fields.contains(&"species[0].density".to_string())
+            && fields.contains(&"gas.u_over_umf".to_string()),
+        "{fields:?}"
+    );
+    // k = 1e13 N/m on 2-mm glass: t_c = 2.3e-9 s, settling up to 3.3e10
+    // steps of t_c/25; at 1e11 N/m (t_c = 2.3e-8 s) 5.5e9 steps are accepted.
+    let stiff = with(&["contact", "stiffness"], json!(1e13));
+    assert_eq!(fields_of(stiff), ["contact.stiffness"]);
+    common::scene(with(&["contact", "stiffness"], json!(1e11)));
+    // A 1.6-m sphere of 1e308 kg/m³: its mass is infinite.
+    let mut heavy = base_case();
+    heavy["bed"] = json!({"width": 7.0, "height": 20.0, "depth": 2.0,
+                          "inlet": {"kind": "uniform"}});
+    heavy["species"] = json!([{"name": "boulder", "diameter": 1.6, "density": 1e308, "count": 2}]);
+    heavy["mixing"] = json!({"min_particles": 2});
+    assert_eq!(fields_of(heavy), ["species[0].density"]);
+    // 2048 × 1024 gas cells.
+    let grid = gas_on(&["numerics", "cells"], json!([2048, 1024]));
+    let errors = errors_of(grid);
+    assert!(
+        errors
+            .iter()
+            .any(|(f, m)| f == "numerics.cells" && m.contains("2097152 cells")),
+        "{errors:?}"
+    );
+}
+
 #[test]
 fn a_diameter_ratio_above_four_is_rejected() {
     let mut case = base_case();
