@@ -1,10 +1,13 @@
 # Spout server image. Build from the repository root:
 #   docker build -f deploy/Dockerfile -t spout .
-#   docker run -p 8080:8080 -v spout-data:/var/lib/spout spout
+#   docker run --stop-timeout 30 -p 127.0.0.1:8080:8080 -v spout-data:/var/lib/spout spout
+# The build targets x86-64-v3 (AVX2, FMA; .cargo/config.toml); for an older
+# CPU build with --build-arg RUSTFLAGS="-C target-cpu=x86-64".
 # See deploy/README.md.
 
 # --- build stage: the whole workspace, release profile -----------------------
 FROM rust:1.95-bookworm AS build
+ARG RUSTFLAGS
 WORKDIR /src
 COPY . .
 RUN cargo build --release --locked -p spout-server -p spout \
@@ -27,6 +30,10 @@ USER spout
 WORKDIR /var/lib/spout
 VOLUME ["/var/lib/spout"]
 EXPOSE 8080
-# SIGTERM re-queues running jobs and exits cleanly (docker stop's default).
+# SIGTERM re-queues running jobs and exits cleanly: the server waits up to
+# SPOUT_SHUTDOWN_GRACE (10 s) for its solvers, then up to 5 s for open
+# connections, so give `docker stop` more than its default 10 s before
+# SIGKILL (`docker run --stop-timeout 30`, or `docker stop -t 30`). A kill
+# loses nothing (the next start re-queues the jobs) but is not a clean exit.
 STOPSIGNAL SIGTERM
 ENTRYPOINT ["/usr/local/bin/spout-server"]
