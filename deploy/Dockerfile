@@ -2,15 +2,15 @@
 #   docker build -f deploy/Dockerfile -t spout .
 #   docker run --stop-timeout 30 -p 127.0.0.1:8080:8080 -v spout-data:/var/lib/spout spout
 # The build targets x86-64-v3 (AVX2, FMA; .cargo/config.toml); for an older
-# CPU build with --build-arg RUSTFLAGS="-C target-cpu=x86-64".
+# CPU build with --build-arg TARGET_CPU=x86-64.
 # See deploy/README.md.
 
 # --- build stage: the whole workspace, release profile -----------------------
 FROM rust:1.95-bookworm AS build
-ARG RUSTFLAGS
+ARG TARGET_CPU=x86-64-v3
 WORKDIR /src
 COPY . .
-RUN cargo build --release --locked -p spout-server -p spout \
+RUN RUSTFLAGS="-C target-cpu=${TARGET_CPU}" cargo build --release --locked -p spout-server -p spout \
  && strip target/release/spout-server target/release/spout
 
 # --- runtime stage: two binaries, an unprivileged user, one volume -----------
