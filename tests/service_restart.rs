@@ -350,3 +350,35 @@ async fn unreadable_rows_fail_their_own_jobs_and_the_server_serves_the_rest() {
     assert_eq!(staging, 0);
     local.stop().await;
 }
+
+/// A server dropped without its shutdown (a panicking caller) stops its
+/// solvers at their next poll: the running job goes back to the queue at
+/// once instead of computing on for the rest of its 50 s.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_dropped_server_stops_its_solvers() {
+    let _serial = SERIAL.lock().await;
+    let mut local = Local::start(|_| {}).await;
+    let id = submit(&local.http, &local.url, &tiny_case(150, 50.0, 0.05, 60)).await;
+    wait_for(&local.http, &local.url, &id, Duration::from_secs(60), |j| {
+        j["status"] == "running"
+    })
+    .await;
+    drop(local.server.take());
+    let store = spout_server::store::Store::open(&local.dir.path().join("spout.db"))
+        .await
+        .expect("store");
+    let started = std::time::Instant::now();
+    loop {
+        let job = store.get(&id).await.expect("get").expect("job");
+        if job.status == spout_server::store::JobStatus::Queued {
+            break;
+        }
+        assert!(
+            started.elapsed() < Duration::from_secs(20),
+            "the dropped server's job still {:?}",
+            job.status
+        );
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    }
+    store.close().await;
+}

@@ -97,9 +97,20 @@ pub struct Server {
     store: Store,
     workers: Workers,
     stop_http: watch::Sender<bool>,
-    http: JoinHandle<()>,
+    /// The HTTP task (taken by [`Server::shutdown`]).
+    http: Option<JoinHandle<()>>,
     grace: Duration,
     _lock: DbLock,
+}
+
+/// A server dropped without [`Server::shutdown`] (a panicking test, a
+/// caller's early return) still stops its solvers at their next poll and
+/// stops serving, instead of leaving their threads computing on.
+impl Drop for Server {
+    fn drop(&mut self) {
+        self.workers.raise_stop();
+        self.stop_http.send_replace(true);
+    }
 }
 
 /// An exclusive advisory lock on `<db>.lock`, held while the server runs:
@@ -229,7 +240,7 @@ pub async fn start(config: Config) -> Result<Server, ServerError> {
         store,
         workers,
         stop_http,
-        http,
+        http: Some(http),
         grace: Duration::from_secs_f64(config.shutdown_grace.max(0.0)),
         _lock: lock,
     })
@@ -253,13 +264,14 @@ impl Server {
 
     /// Clean stop: take no more jobs, stop the running ones and re-queue
     /// them, close the event streams, stop serving, close the database.
-    pub async fn shutdown(self) {
+    pub async fn shutdown(mut self) {
         tracing::info!("shutting down: no new jobs; running jobs go back to the queue");
         self.workers.shutdown(self.grace).await;
         self.stop_http.send_replace(true);
-        if tokio::time::timeout(Duration::from_secs(5), self.http)
-            .await
-            .is_err()
+        if let Some(http) = self.http.take()
+            && tokio::time::timeout(Duration::from_secs(5), http)
+                .await
+                .is_err()
         {
             tracing::warn!("open connections did not close within 5 s");
         }

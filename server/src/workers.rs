@@ -109,13 +109,21 @@ impl Workers {
             .unwrap_or_default()
     }
 
+    /// Raises every running solver's stop flag and stops the workers from
+    /// taking jobs, without waiting (what dropping the server does); the
+    /// interrupted jobs are re-queued by their workers if the runtime still
+    /// runs, else by the next start.
+    pub fn raise_stop(&self) {
+        self.inner.stopping.store(true, Ordering::SeqCst);
+        self.inner.stop.send_replace(true);
+        self.inner.wake.notify_waiters();
+    }
+
     /// Stops taking jobs, stops the running ones and re-queues them. Waits up
     /// to `grace` for the solvers to stop; jobs still running after that are
     /// re-queued in the store all the same (their threads end with the process).
     pub async fn shutdown(&self, grace: Duration) {
-        self.inner.stopping.store(true, Ordering::SeqCst);
-        self.inner.stop.send_replace(true);
-        self.inner.wake.notify_waiters();
+        self.raise_stop();
         let tasks = self
             .inner
             .tasks
@@ -220,7 +228,11 @@ impl Observer for JobObserver {
     }
 
     fn cancelled(&mut self) -> bool {
-        self.cancel.load(Ordering::Relaxed) || self.stopping.load(Ordering::Relaxed)
+        // A closed channel: the worker task is gone (its runtime ended), so
+        // nobody would store this run's outcome.
+        self.cancel.load(Ordering::Relaxed)
+            || self.stopping.load(Ordering::Relaxed)
+            || self.tx.is_closed()
     }
 }
 
