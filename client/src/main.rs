@@ -501,10 +501,30 @@ fn pool(threads: Option<usize>) -> Result<rayon::ThreadPool> {
     builder.build().context("starting the solver threads")
 }
 
+/// Makes `out` ready before a run, so that a folder the results cannot be
+/// written to is found before the run, not after it: creates it, checks it
+/// takes a file, and removes a result.json an earlier run left there (a
+/// folder's result.json is always its latest run's; a run that fails
+/// leaves none). Other files in it are left alone.
+fn prepare_out(out: &Path) -> Result<()> {
+    std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
+    let probe = out.join(".spout-write-check");
+    std::fs::write(&probe, b"")
+        .and_then(|()| std::fs::remove_file(&probe))
+        .with_context(|| format!("{} does not take files", out.display()))?;
+    match std::fs::remove_file(out.join("result.json")) {
+        Err(e) if e.kind() != std::io::ErrorKind::NotFound => {
+            Err(e).with_context(|| format!("removing the earlier result.json in {}", out.display()))
+        }
+        _ => Ok(()),
+    }
+}
+
 fn run(path: &Path, out: &Path, threads: Option<usize>, quiet: bool) -> Result<()> {
     let case = read_case(path)?;
     let scene = case.validate().map_err(|e| case_error(path, e))?;
-    std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
+    let pool = pool(threads)?;
+    prepare_out(out)?;
     let bar = if quiet {
         ProgressBar::hidden()
     } else {
@@ -530,7 +550,6 @@ fn run(path: &Path, out: &Path, threads: Option<usize>, quiet: bool) -> Result<(
         bar: bar.clone(),
         lines,
     };
-    let pool = pool(threads)?;
     let (result, state) = pool.install(|| {
         let mut sim = Simulation::new(scene);
         let result = sim.run(&mut observer);

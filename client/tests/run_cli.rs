@@ -93,3 +93,58 @@ fn a_run_without_a_terminal_logs_its_progress_by_tenths() {
     assert!(!stderr.contains("progress:"), "{stderr}");
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// `--out` may be a folder that holds other files (the case itself): the
+/// run adds or overwrites only its own files, leaves no temporary file, and
+/// a run that fails leaves no result.json of an earlier run behind.
+#[test]
+fn a_run_into_a_folder_keeps_its_other_files() {
+    let dir = temp_dir("keep");
+    let case = write_case(&dir);
+    let notes = dir.join("notes.txt");
+    std::fs::write(&notes, "mine").expect("notes");
+    let out = dir.display().to_string();
+    let run = spout(&["run", &case, "--out", &out, "--quiet"]);
+    assert!(
+        run.status.success(),
+        "{}",
+        String::from_utf8_lossy(&run.stderr)
+    );
+    assert_eq!(
+        std::fs::read_to_string(&notes).ok().as_deref(),
+        Some("mine")
+    );
+    assert!(Path::new(&case).is_file(), "the case file is still there");
+    assert!(dir.join("result.json").is_file() && dir.join("bed_height.svg").is_file());
+    let hidden: Vec<String> = std::fs::read_dir(&dir)
+        .expect("dir")
+        .filter_map(|e| e.ok()?.file_name().into_string().ok())
+        .filter(|n| n.starts_with('.'))
+        .collect();
+    assert!(hidden.is_empty(), "{hidden:?}");
+    // A run that stops in the solver (gas at 20 m/s blows a particle out
+    // through the open top) leaves no result.json: the earlier run's is gone.
+    let mut blown: Value =
+        serde_json::from_str(&std::fs::read_to_string(&case).expect("case")).expect("json");
+    blown["physics"]["gas"] = serde_json::json!(true);
+    blown["gas"] = serde_json::json!({"superficial_velocity": 20.0});
+    blown["run"]["duration"] = serde_json::json!(0.5);
+    let blown_case = dir.join("blown.json");
+    std::fs::write(&blown_case, blown.to_string()).expect("blown case");
+    let failed = spout(&[
+        "run",
+        &blown_case.display().to_string(),
+        "--out",
+        &out,
+        "--quiet",
+    ]);
+    let stderr = String::from_utf8_lossy(&failed.stderr);
+    assert!(!failed.status.success(), "{stderr}");
+    assert!(stderr.contains("open top"), "{stderr}");
+    assert!(!dir.join("result.json").exists(), "no stale result.json");
+    assert_eq!(
+        std::fs::read_to_string(&notes).ok().as_deref(),
+        Some("mine")
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}

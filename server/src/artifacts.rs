@@ -7,7 +7,7 @@
 
 use std::fmt::Write as _;
 use std::io;
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 pub mod averages;
 
@@ -74,10 +74,27 @@ pub struct Artifact {
     pub content_type: &'static str,
 }
 
-/// Writes every artifact of a finished run into `dir`, all or nothing: the
-/// files go into a staging folder beside it, which takes the place of `dir`
-/// only once every file is written.
+/// Writes every artifact of a finished run into `dir` (created if missing),
+/// beside whatever else it holds: each file is written under a temporary
+/// name and renamed into place, result.json last, so no file is ever
+/// half-written under its own name. For a user's folder (`spout run --out`,
+/// a sweep's or a study's run folder).
 pub fn write_all(
+    dir: &Path,
+    result_json: &str,
+    result: &RunResult,
+    state: &FinalState,
+) -> io::Result<()> {
+    std::fs::create_dir_all(dir)?;
+    write_files(dir, result_json, result, state)
+}
+
+/// Publishes every artifact of a finished run as the folder `dir`, all or
+/// nothing: the files go into a staging folder beside it, which replaces
+/// `dir` (and whatever an earlier attempt left in it) only once every file
+/// is written. For a folder the caller owns whole: a job's folder of the
+/// service.
+pub fn publish_all(
     dir: &Path,
     result_json: &str,
     result: &RunResult,
@@ -119,48 +136,61 @@ fn remove_if_present(dir: &Path) -> io::Result<()> {
     }
 }
 
-/// Writes every artifact file of a finished run into the existing folder `dir`.
+/// Writes every artifact file of a finished run into the existing folder
+/// `dir`, each whole, result.json last.
 fn write_files(
     dir: &Path,
     result_json: &str,
     result: &RunResult,
     state: &FinalState,
 ) -> io::Result<()> {
-    std::fs::write(dir.join(RESULT_JSON), result_json)?;
-    std::fs::write(dir.join(PARTICLES_CSV), &state.particles_csv)?;
-    std::fs::write(dir.join(PARTICLES_VTK), &state.particles_vtk)?;
-    std::fs::write(dir.join(BED_HEIGHT_CSV), bed_height_csv(result))?;
-    std::fs::write(dir.join(BED_HEIGHT_SVG), bed_height_svg(result))?;
+    write_file(dir.join(PARTICLES_CSV), &state.particles_csv)?;
+    write_file(dir.join(PARTICLES_VTK), &state.particles_vtk)?;
+    write_file(dir.join(BED_HEIGHT_CSV), bed_height_csv(result))?;
+    write_file(dir.join(BED_HEIGHT_SVG), bed_height_svg(result))?;
     if let Some(dp) = &result.pressure_drop {
-        std::fs::write(dir.join(PRESSURE_DROP_CSV), pressure_drop_csv(&dp.series))?;
-        std::fs::write(
+        write_file(dir.join(PRESSURE_DROP_CSV), pressure_drop_csv(&dp.series))?;
+        write_file(
             dir.join(PRESSURE_DROP_SVG),
             pressure_drop_svg(&result.name, &dp.series, dp.mean),
         )?;
     }
     if let Some(averages) = &result.averages {
-        std::fs::write(dir.join(AVERAGES_CSV), averages_csv(averages))?;
-        std::fs::write(dir.join(POROSITY_SVG), porosity_svg(&result.name, averages))?;
-        std::fs::write(
+        write_file(dir.join(AVERAGES_CSV), averages_csv(averages))?;
+        write_file(dir.join(POROSITY_SVG), porosity_svg(&result.name, averages))?;
+        write_file(
             dir.join(PARTICLE_SPEED_SVG),
             particle_speed_svg(&result.name, averages),
         )?;
     }
     if let Some(wall) = &result.wall_layer_averages {
-        std::fs::write(dir.join(WALL_LAYER_AVERAGES_CSV), averages_csv(wall))?;
-        std::fs::write(
+        write_file(dir.join(WALL_LAYER_AVERAGES_CSV), averages_csv(wall))?;
+        write_file(
             dir.join(WALL_LAYER_SPEED_SVG),
             wall_layer_speed_svg(&result.name, wall),
         )?;
     }
     if let Some(mixing) = &result.mixing {
-        std::fs::write(dir.join(MIXING_INDEX_CSV), mixing_index_csv(mixing))?;
-        std::fs::write(
+        write_file(dir.join(MIXING_INDEX_CSV), mixing_index_csv(mixing))?;
+        write_file(
             dir.join(MIXING_INDEX_SVG),
             mixing_index_svg(&result.name, mixing),
         )?;
     }
-    Ok(())
+    // Last: a folder with a result.json holds the whole set.
+    write_file(dir.join(RESULT_JSON), result_json)
+}
+
+/// Writes `bytes` to `path` through a temporary file beside it
+/// (`.<name>.partial`), renamed into place once complete.
+fn write_file(path: PathBuf, bytes: impl AsRef<[u8]>) -> io::Result<()> {
+    let name = path.file_name().map(|n| n.to_string_lossy().into_owned());
+    let partial = path.with_file_name(format!(".{}.partial", name.unwrap_or_default()));
+    let written = std::fs::write(&partial, bytes).and_then(|()| std::fs::rename(&partial, &path));
+    if written.is_err() {
+        let _ = std::fs::remove_file(&partial);
+    }
+    written
 }
 
 /// Checks an artifact name: one plain file name of letters, digits, `.`,

@@ -297,7 +297,7 @@ fn solve(
                 Err(e) => return refused("serialize", e.to_string()),
             };
             if matches!(result.status, RunStatus::Completed | RunStatus::Equilibrium)
-                && let Err(e) = artifacts::write_all(&dir, &result_json, &result, &state)
+                && let Err(e) = artifacts::publish_all(&dir, &result_json, &result, &state)
             {
                 return refused(
                     "artifacts",
