@@ -47,7 +47,8 @@ enum Command {
     Run {
         /// Case file (JSON, case format v1).
         case: PathBuf,
-        /// Output folder (created if missing).
+        /// Output folder (created if missing; its other files are kept, an
+        /// earlier result.json is removed when the run starts).
         #[arg(long, default_value = "out")]
         out: PathBuf,
         /// Solver threads (default: all cores).
