@@ -29,9 +29,10 @@ use spout_solver::{Case, Simulation};
 /// Arguments of `spout study fidelity`.
 #[derive(Args)]
 pub struct FidelityArgs {
-    /// Output folder (created if missing).
-    #[arg(long, default_value = "docs/fidelity")]
-    pub out: PathBuf,
+    /// Output folder (created if missing; default docs/fidelity, or out/fidelity-quick
+    /// with --quick, so that a quick try never overwrites the committed study).
+    #[arg(long)]
+    pub out: Option<PathBuf>,
     /// Reference case, the finest setting (default
     /// examples/fidelity-base.json, or examples/fidelity-quick.json with --quick).
     #[arg(long)]
@@ -838,6 +839,13 @@ fn write(path: &Path, text: &str) -> Result<()> {
 }
 
 pub fn fidelity(args: &FidelityArgs) -> Result<()> {
+    let out = args.out.clone().unwrap_or_else(|| {
+        PathBuf::from(if args.quick {
+            "out/fidelity-quick"
+        } else {
+            "docs/fidelity"
+        })
+    });
     let path = args.case.clone().unwrap_or_else(|| {
         PathBuf::from(if args.quick {
             "examples/fidelity-quick.json"
@@ -881,8 +889,7 @@ pub fn fidelity(args: &FidelityArgs) -> Result<()> {
         }
         settings.retain(|s| s.knob == "reference" || args.only.iter().any(|n| is(s, n)));
     }
-    std::fs::create_dir_all(&args.out)
-        .with_context(|| format!("creating {}", args.out.display()))?;
+    std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
     let title = format!(
         "Fidelity: {} ({} particles, {} s, {seeds} seed(s))",
         base.name,
@@ -890,7 +897,7 @@ pub fn fidelity(args: &FidelityArgs) -> Result<()> {
         base.run.duration
     );
     if args.replot {
-        let runs = read_runs(&args.out.join("fidelity_runs.csv"), &settings)?;
+        let runs = read_runs(&out.join("fidelity_runs.csv"), &settings)?;
         // A rung the runs file does not hold (added to the ladder after
         // those runs) is left out rather than shown as a row of NaN.
         // The reference stays first, run or not (the errors are its).
@@ -900,8 +907,8 @@ pub fn fidelity(args: &FidelityArgs) -> Result<()> {
             .filter(|(s, r)| s.knob == "reference" || !r.is_empty())
             .unzip();
         let rows = summarise(&settings, &runs, ref_tc);
-        write(&args.out.join("fidelity.csv"), &summary_csv(&rows))?;
-        write(&args.out.join("fidelity.svg"), &fidelity_svg(&rows, &title))?;
+        write(&out.join("fidelity.csv"), &summary_csv(&rows))?;
+        write(&out.join("fidelity.svg"), &fidelity_svg(&rows, &title))?;
         eprintln!("replotted {} settings", rows.len());
         return Ok(());
     }
@@ -947,15 +954,12 @@ pub fn fidelity(args: &FidelityArgs) -> Result<()> {
         r.sort_by_key(|o| o.seed);
     }
     let rows = summarise(&settings, &runs, ref_tc);
-    write(&args.out.join("fidelity.csv"), &summary_csv(&rows))?;
-    write(
-        &args.out.join("fidelity_runs.csv"),
-        &runs_csv(&settings, &runs),
-    )?;
-    write(&args.out.join("fidelity.svg"), &fidelity_svg(&rows, &title))?;
+    write(&out.join("fidelity.csv"), &summary_csv(&rows))?;
+    write(&out.join("fidelity_runs.csv"), &runs_csv(&settings, &runs))?;
+    write(&out.join("fidelity.svg"), &fidelity_svg(&rows, &title))?;
     eprintln!(
         "wrote {} ({} settings) in {:.0} s wall",
-        args.out.join("fidelity.csv").display(),
+        out.join("fidelity.csv").display(),
         rows.len(),
         started.elapsed().as_secs_f64()
     );

@@ -535,10 +535,14 @@ fn run(path: &Path, out: &Path, threads: Option<usize>, quiet: bool) -> Result<(
         ProgressStyle::with_template("{spinner} [{elapsed_precise}] {bar:30} {percent:>3}% {msg}")
             .unwrap_or_else(|_| ProgressStyle::default_bar()),
     );
-    bar.set_message(format!(
+    let placing = format!(
         "placing {} particles and settling the bed",
         scene.particle_count()
-    ));
+    );
+    if !quiet && !std::io::IsTerminal::is_terminal(&std::io::stderr()) {
+        eprintln!("progress: {placing}");
+    }
+    bar.set_message(placing);
     bar.enable_steady_tick(std::time::Duration::from_millis(200));
     use std::io::IsTerminal;
     let lines = (!quiet && !std::io::stderr().is_terminal()).then(|| ProgressLines {

@@ -40,9 +40,10 @@ pub enum StudyCommand {
 
 #[derive(Args)]
 pub struct StabilityArgs {
-    /// Output folder (created if missing).
-    #[arg(long, default_value = "docs/stability")]
-    pub out: PathBuf,
+    /// Output folder (created if missing; default docs/stability, or out/stability-quick
+    /// with --quick, so that a quick try never overwrites the committed study).
+    #[arg(long)]
+    pub out: Option<PathBuf>,
     /// A small, fast sample of each map with shorter runs (what the tests run).
     #[arg(long)]
     pub quick: bool,
@@ -847,8 +848,14 @@ fn write(path: &Path, text: &str) -> Result<()> {
 }
 
 fn stability(args: &StabilityArgs) -> Result<()> {
-    std::fs::create_dir_all(&args.out)
-        .with_context(|| format!("creating {}", args.out.display()))?;
+    let out = args.out.clone().unwrap_or_else(|| {
+        PathBuf::from(if args.quick {
+            "out/stability-quick"
+        } else {
+            "docs/stability"
+        })
+    });
+    std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
     // One thread: the small bed runs serially anyway, and the map is deterministic.
     let pool = rayon::ThreadPoolBuilder::new()
         .num_threads(1)
@@ -882,8 +889,8 @@ fn stability(args: &StabilityArgs) -> Result<()> {
                 dem_points.push(p);
             }
         }
-        write(&args.out.join("dem.csv"), &dem_csv(&dem_points))?;
-        write(&args.out.join("dem.svg"), &dem_svg(&dem, &dem_points))?;
+        write(&out.join("dem.csv"), &dem_csv(&dem_points))?;
+        write(&out.join("dem.svg"), &dem_svg(&dem, &dem_points))?;
     }
 
     if want("gas") {
@@ -905,12 +912,9 @@ fn stability(args: &StabilityArgs) -> Result<()> {
                 }
             }
             let name = format!("gas_{}", model.name());
+            write(&out.join(format!("{name}.csv")), &gas_csv(&points, &gas))?;
             write(
-                &args.out.join(format!("{name}.csv")),
-                &gas_csv(&points, &gas),
-            )?;
-            write(
-                &args.out.join(format!("{name}.svg")),
+                &out.join(format!("{name}.svg")),
                 &gas_svg(&gas, model, &points),
             )?;
         }
@@ -940,14 +944,14 @@ fn stability(args: &StabilityArgs) -> Result<()> {
             }
         }
         write(
-            &args.out.join("porosity.csv"),
+            &out.join("porosity.csv"),
             &crate::porosity_map::csv(&porosity, &porosity_points),
         )?;
         write(
-            &args.out.join("porosity.svg"),
+            &out.join("porosity.svg"),
             &crate::porosity_map::svg(&porosity, &porosity_points),
         )?;
     }
-    eprintln!("wrote the maps to {}", args.out.display());
+    eprintln!("wrote the maps to {}", out.display());
     Ok(())
 }

@@ -186,3 +186,35 @@ fn only_runs_the_named_settings_and_the_reference() {
     );
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// Without `--out`, `--quick` writes to out/fidelity-quick (under the
+/// working folder), never over the committed docs/fidelity; the full study
+/// still defaults to docs/fidelity. (`--replot` of an empty folder names the
+/// file it looked for, without running anything.)
+#[test]
+fn a_quick_study_without_out_never_writes_to_docs() {
+    let dir = temp_dir("fidelity-default-out");
+    let case = Path::new(env!("CARGO_MANIFEST_DIR")).join("../examples/fidelity-quick.json");
+    let replot = |quick: bool| {
+        let mut args = vec!["study", "fidelity", "--replot", "--case"];
+        args.push(case.to_str().expect("path"));
+        if quick {
+            args.push("--quick");
+        }
+        let out = std::process::Command::new(env!("CARGO_BIN_EXE_spout"))
+            .args(&args)
+            .current_dir(&dir)
+            .output()
+            .expect("spout runs");
+        assert!(!out.status.success());
+        text(&out.stderr)
+    };
+    let quick = replot(true);
+    assert!(
+        quick.contains("out/fidelity-quick/fidelity_runs.csv"),
+        "{quick}"
+    );
+    let full = replot(false);
+    assert!(full.contains("docs/fidelity/fidelity_runs.csv"), "{full}");
+    let _ = std::fs::remove_dir_all(&dir);
+}

@@ -62,6 +62,13 @@ fn a_run_without_a_terminal_logs_its_progress_by_tenths() {
     assert!(
         stderr
             .lines()
+            .next()
+            .is_some_and(|l| l == "progress: placing 60 particles and settling the bed"),
+        "the first line says settling began:\n{stderr}"
+    );
+    assert!(
+        stderr
+            .lines()
             .any(|l| l.starts_with("progress: settled in")),
         "no settling line:\n{stderr}"
     );
