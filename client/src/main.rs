@@ -502,23 +502,46 @@ fn pool(threads: Option<usize>) -> Result<rayon::ThreadPool> {
     builder.build().context("starting the solver threads")
 }
 
+/// error.json of a run a runtime guard stopped: the error (code, message),
+/// the time it stopped at (s) and the series sampled before it, each as
+/// `[t, value]` pairs: `bed_height` (m), `mixing_index` (−), `pressure_drop`
+/// (Pa).
+fn failure_record(error: &spout_solver::SimError, sim: &Simulation) -> serde_json::Value {
+    let progress = sim.progress();
+    let series = |pick: fn(&spout_solver::simulation::RunProgress) -> &Vec<[f64; 2]>| {
+        progress.map_or(serde_json::json!([]), |p| serde_json::json!(pick(p)))
+    };
+    serde_json::json!({
+        "error": {"code": error.code(), "message": error.to_string()},
+        "stopped_at": sim.time(),
+        "bed_height": series(|p| &p.bed_height),
+        "mixing_index": series(|p| &p.mixing),
+        "pressure_drop": series(|p| &p.pressure),
+    })
+}
+
 /// Makes `out` ready before a run, so that a folder the results cannot be
 /// written to is found before the run, not after it: creates it, checks it
 /// takes a file, and removes a result.json an earlier run left there (a
 /// folder's result.json is always its latest run's; a run that fails
-/// leaves none). Other files in it are left alone.
+/// leaves none, and an error.json instead) and an earlier error.json.
+/// Other files in it are left alone.
 fn prepare_out(out: &Path) -> Result<()> {
     std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
     let probe = out.join(".spout-write-check");
     std::fs::write(&probe, b"")
         .and_then(|()| std::fs::remove_file(&probe))
         .with_context(|| format!("{} does not take files", out.display()))?;
-    match std::fs::remove_file(out.join("result.json")) {
-        Err(e) if e.kind() != std::io::ErrorKind::NotFound => {
-            Err(e).with_context(|| format!("removing the earlier result.json in {}", out.display()))
+    for name in ["result.json", "error.json"] {
+        match std::fs::remove_file(out.join(name)) {
+            Err(e) if e.kind() != std::io::ErrorKind::NotFound => {
+                return Err(e)
+                    .with_context(|| format!("removing the earlier {name} in {}", out.display()));
+            }
+            _ => {}
         }
-        _ => Ok(()),
     }
+    Ok(())
 }
 
 fn run(path: &Path, out: &Path, threads: Option<usize>, quiet: bool) -> Result<()> {
@@ -555,12 +578,20 @@ fn run(path: &Path, out: &Path, threads: Option<usize>, quiet: bool) -> Result<(
         bar: bar.clone(),
         lines,
     };
-    let (result, state) = pool.install(|| {
+    let (result, state, partial) = pool.install(|| {
         let mut sim = Simulation::new(scene);
         let result = sim.run(&mut observer);
-        (result, artifacts::FinalState::capture(&sim))
+        // A failed run keeps what it had sampled.
+        let partial = result.as_ref().err().map(|e| failure_record(e, &sim));
+        (result, artifacts::FinalState::capture(&sim), partial)
     });
     bar.finish_and_clear();
+    if let Some(record) = partial {
+        let path = out.join("error.json");
+        std::fs::write(&path, serde_json::to_string_pretty(&record)? + "\n")
+            .with_context(|| format!("writing {}", path.display()))?;
+        eprintln!("the samples taken before the failure: {}", path.display());
+    }
     let result = result.context("the run stopped")?;
     let json = serde_json::to_string_pretty(&result)?;
     // The same files the service keeps for a job: result.json, the final

@@ -153,5 +153,23 @@ fn a_run_into_a_folder_keeps_its_other_files() {
         std::fs::read_to_string(&notes).ok().as_deref(),
         Some("mine")
     );
+    // Its error.json keeps the error and what was sampled before it.
+    let error: Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("error.json")).expect("error.json"))
+            .expect("error.json parses");
+    assert_eq!(error["error"]["code"], "escaped_top", "{error}");
+    let stopped = error["stopped_at"].as_f64().expect("stopped_at");
+    let heights = error["bed_height"].as_array().expect("bed_height");
+    assert!(heights.len() >= 2, "{error}");
+    assert!(
+        heights
+            .iter()
+            .all(|p| p[0].as_f64().is_some_and(|t| t <= stopped)),
+        "{error}"
+    );
+    // The next run that succeeds leaves no error.json of the failed one.
+    let again = spout(&["run", &case, "--out", &out, "--quiet"]);
+    assert!(again.status.success());
+    assert!(dir.join("result.json").is_file() && !dir.join("error.json").exists());
     let _ = std::fs::remove_dir_all(&dir);
 }

@@ -1068,7 +1068,8 @@ impl Simulation {
     /// simulation while it runs and stays there afterwards
     /// ([`Simulation::progress`]), so an observer can take a
     /// [`Simulation::state`] at any sample and a cancelled run can be
-    /// checkpointed. Called again on a simulation that holds a run's
+    /// checkpointed; after a runtime guard's error it holds the series up to
+    /// the last sample. Called again on a simulation that holds a run's
     /// progress (a restored checkpoint, or a cancelled run), `run` continues
     /// that run up to `run.duration` instead of starting a new one.
     pub fn run(&mut self, observer: &mut dyn Observer) -> Result<RunResult, SimError> {
@@ -1160,7 +1161,12 @@ impl Simulation {
             while span < poll.min(total_steps - done) && !sample_due(self.steps + span) {
                 span += 1;
             }
-            self.step_many(span)?;
+            if let Err(e) = self.step_many(span) {
+                // The series up to the last sample stay readable through
+                // `progress()`: a failed run's caller can keep them.
+                self.progress = Some(pr);
+                return Err(e);
+            }
             done += span;
             let t = self.time();
             if t >= pr.next_sample as f64 * interval - 0.5 * dt || done == total_steps {
