@@ -506,7 +506,10 @@ fn pool(threads: Option<usize>) -> Result<rayon::ThreadPool> {
 /// the time it stopped at (s) and the series sampled before it, each as
 /// `[t, value]` pairs: `bed_height` (m), `mixing_index` (−), `pressure_drop`
 /// (Pa).
-fn failure_record(error: &spout_solver::SimError, sim: &Simulation) -> serde_json::Value {
+pub(crate) fn failure_record(
+    error: &spout_solver::SimError,
+    sim: &Simulation,
+) -> serde_json::Value {
     let progress = sim.progress();
     let series = |pick: fn(&spout_solver::simulation::RunProgress) -> &Vec<[f64; 2]>| {
         progress.map_or(serde_json::json!([]), |p| serde_json::json!(pick(p)))

@@ -515,10 +515,14 @@ fn run_local(case: &Case, pool: &rayon::ThreadPool, dir: &Path) -> Result<RunRec
         .validate()
         .map_err(|e| crate::case_error(Path::new(&case.name), e))?;
     let start = Instant::now();
-    let (result, state) = pool.install(|| {
+    let (result, state, partial) = pool.install(|| {
         let mut sim = Simulation::new(scene);
         let result = sim.run(&mut NoObserver);
-        (result, artifacts::FinalState::capture(&sim))
+        let partial = result
+            .as_ref()
+            .err()
+            .map(|e| crate::failure_record(e, &sim));
+        (result, artifacts::FinalState::capture(&sim), partial)
     });
     let wall_s = start.elapsed().as_secs_f64();
     std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
@@ -536,7 +540,11 @@ fn run_local(case: &Case, pool: &rayon::ThreadPool, dir: &Path) -> Result<RunRec
         }
         Err(err) => {
             let record = RunRecord::failed(err.code(), err.to_string(), wall_s);
-            write_error(dir, err.code(), &err.to_string())?;
+            // The error with the series sampled before it (as spout run).
+            let body = partial.unwrap_or_else(
+                || serde_json::json!({"error": {"code": err.code(), "message": err.to_string()}}),
+            );
+            write_error_json(dir, &body)?;
             Ok(record)
         }
     }
@@ -550,9 +558,15 @@ fn status_name(result: &RunResult) -> String {
 }
 
 fn write_error(dir: &Path, code: &str, message: &str) -> Result<()> {
+    write_error_json(
+        dir,
+        &serde_json::json!({"error": {"code": code, "message": message}}),
+    )
+}
+
+fn write_error_json(dir: &Path, body: &serde_json::Value) -> Result<()> {
     let path = dir.join("error.json");
-    let body = serde_json::json!({"error": {"code": code, "message": message}});
-    std::fs::write(&path, serde_json::to_string_pretty(&body)? + "\n")
+    std::fs::write(&path, serde_json::to_string_pretty(body)? + "\n")
         .with_context(|| format!("writing {}", path.display()))
 }
 
