@@ -17,7 +17,9 @@ pub struct Limits {
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 #[error("{message}")]
 pub struct OverLimit {
+    /// The case field to blame (`species`, `run.duration`).
     pub field: &'static str,
+    /// What is over which limit, for the user.
     pub message: String,
 }
 

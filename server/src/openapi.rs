@@ -91,7 +91,8 @@ pub fn document() -> Value {
                 "responses": {
                     "202": job_response("Cancelled (queued job) or cancel requested (running job: `cancel_requested` is true; follow the events)."),
                     "404": error_response("Unknown job."),
-                    "409": error_response("The job already ended (code already_finished).")
+                    "409": error_response("The job already ended (code already_finished)."),
+                    "500": error_response("The job's stored row cannot be read (code corrupt_job; edited from outside the service).")
                 }
             }},
             "/v1/jobs/{id}/result": {"get": {
@@ -100,18 +101,20 @@ pub fn document() -> Value {
                 "responses": {
                     "200": {"description": "RunResult.", "content": {"application/json": {"schema": {"type": "object"}}}},
                     "404": error_response("Unknown job."),
-                    "409": error_response("Not finished (not_finished) or ended without a result (no_result).")
+                    "409": error_response("Not finished (not_finished) or ended without a result (no_result)."),
+                    "500": error_response("The job's stored row cannot be read (code corrupt_job; edited from outside the service).")
                 }
             }},
             "/v1/jobs/{id}/artifacts": {"get": {
-                "summary": "The job's files (empty until it succeeded).",
+                "summary": "The job's files (empty unless it succeeded).",
                 "parameters": [id_param()],
                 "responses": {
                     "200": {"description": "The artifacts.", "content": {"application/json": {"schema": {
                         "type": "object", "properties": {
                             "job_id": {"type": "string"}, "status": {"$ref": "#/components/schemas/Status"},
                             "artifacts": {"type": "array", "items": {"$ref": "#/components/schemas/Artifact"}}}}}}},
-                    "404": error_response("Unknown job.")
+                    "404": error_response("Unknown job."),
+                    "500": error_response("The job's stored row cannot be read (code corrupt_job; edited from outside the service).")
                 }
             }},
             "/v1/jobs/{id}/artifacts/{name}": {"get": {
@@ -122,7 +125,8 @@ pub fn document() -> Value {
                 "responses": {
                     "200": {"description": "The file (content type by extension)."},
                     "400": error_response("The name is not a plain file name (code invalid_artifact_name, field name)."),
-                    "404": error_response("Unknown job or artifact (code unknown_artifact, field name).")
+                    "404": error_response("Unknown job or artifact (code unknown_artifact, field name)."),
+                    "500": error_response("The job's stored row cannot be read (code corrupt_job; edited from outside the service).")
                 }
             }},
             "/v1/jobs/{id}/events": {"get": {
@@ -133,7 +137,8 @@ pub fn document() -> Value {
                     "200": {"description": "text/event-stream. `event: status` data is StatusEvent, `event: progress` data is Progress.",
                         "content": {"text/event-stream": {"schema": {"type": "string"}}}},
                     "400": error_response("Bad Last-Event-ID (code invalid_last_event_id)."),
-                    "404": error_response("Unknown job.")
+                    "404": error_response("Unknown job."),
+                    "500": error_response("The job's stored row cannot be read (code corrupt_job; edited from outside the service).")
                 }
             }}
         },

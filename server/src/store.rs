@@ -33,6 +33,19 @@ pub enum StoreError {
 
 pub type StoreResult<T> = Result<T, StoreError>;
 
+impl StoreError {
+    /// Whether the failure is a row that cannot be used as stored (a value
+    /// of the wrong type, or an event counter out of step with the job's
+    /// events), rather than the database failing.
+    pub fn is_row_corruption(&self) -> bool {
+        match self {
+            StoreError::Corrupt(_) => true,
+            StoreError::Database(sqlx::Error::Database(e)) => e.is_unique_violation(),
+            _ => false,
+        }
+    }
+}
+
 /// Where a job is in its life.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
 #[serde(rename_all = "snake_case")]
@@ -129,6 +142,7 @@ pub struct Listing {
 /// A job row that could not be read.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct Unreadable {
+    /// The job's id (empty if the id itself cannot be read).
     pub id: String,
     /// Which column failed, and why.
     pub error: String,
@@ -343,10 +357,10 @@ impl Store {
     /// Claims the oldest queued job atomically: it becomes `running` with one
     /// more attempt and no progress yet. `None` when the queue is empty.
     ///
-    /// A claimed row that cannot be read (a column of the wrong type, written
-    /// from outside the service) fails its job with `corrupt_job` in the same
-    /// transaction and the claim moves on to the next job, so one bad row
-    /// never stalls the queue behind it.
+    /// A claimed row that cannot be read (a column of the wrong type or an
+    /// event counter out of step, written from outside the service) is
+    /// failed with `corrupt_job` and the claim moves on to the next job, so
+    /// one bad row never stalls the queue behind it.
     pub async fn claim_next(&self) -> StoreResult<Option<Job>> {
         loop {
             let mut tx = self.write.begin().await?;
@@ -355,7 +369,7 @@ impl Store {
                 "UPDATE jobs SET status = 'running', started_at = ?, attempts = attempts + 1, \
                  progress_json = NULL \
                  WHERE seq = (SELECT seq FROM jobs WHERE status = 'queued' ORDER BY seq LIMIT 1) \
-                 AND status = 'queued' RETURNING id, attempts",
+                 AND status = 'queued' RETURNING seq, id, attempts",
             )
             .bind(&at)
             .fetch_optional(&mut *tx)
@@ -363,21 +377,26 @@ impl Store {
             let Some(row) = row else {
                 return Ok(None);
             };
-            let id: String = column(&row, "id")?;
-            let attempts: i64 = column(&row, "attempts")?;
-            let data = status_data(JobStatus::Running, attempts, None, &at, None);
-            append_event(&mut tx, &id, "status", &data, &at).await?;
-            match fetch_job(&mut *tx, &id).await {
-                Ok(job) => {
+            // INTEGER PRIMARY KEY: always an integer.
+            let seq: i64 = row.try_get("seq")?;
+            let claimed = async {
+                let id: String = column(&row, "id")?;
+                let attempts: i64 = column(&row, "attempts")?;
+                let data = status_data(JobStatus::Running, attempts, None, &at, None);
+                append_event(&mut tx, &id, "status", &data, &at).await?;
+                let job = fetch_job(&mut *tx, &id).await?;
+                Ok::<_, StoreError>((id, job))
+            }
+            .await;
+            match claimed {
+                Ok((id, job)) => {
                     tx.commit().await?;
                     self.notify(&id);
                     return Ok(job);
                 }
-                Err(StoreError::Corrupt(message)) => {
-                    fail_unreadable(&mut tx, &id, &message, &at).await?;
-                    tx.commit().await?;
-                    self.notify(&id);
-                    tracing::error!(job = %id, error = %message, "unreadable job row: failed");
+                Err(e) if e.is_row_corruption() => {
+                    tx.rollback().await?;
+                    self.fail_unreadable(seq, &e.to_string()).await?;
                 }
                 Err(e) => return Err(e),
             }
@@ -534,23 +553,74 @@ impl Store {
     /// their ids. A running row that cannot be read fails its job with
     /// `corrupt_job` instead of stopping the others' re-queue.
     pub async fn requeue_all_running(&self, reason: &str) -> StoreResult<Vec<String>> {
+        let rows = sqlx::query(
+            "SELECT seq, CAST(id AS TEXT) AS id FROM jobs WHERE status = 'running' ORDER BY seq",
+        )
+        .fetch_all(&self.write)
+        .await?;
         let mut ids = Vec::new();
-        for id in self.running_ids().await? {
+        for row in rows {
+            let seq: i64 = row.try_get("seq")?;
+            let id: String = row.try_get("id")?;
             match self.requeue(&id, None, reason).await {
                 Ok(true) => ids.push(id),
                 Ok(false) => {}
-                Err(StoreError::Corrupt(message)) => {
-                    let mut tx = self.write.begin().await?;
-                    let at = now();
-                    fail_unreadable(&mut tx, &id, &message, &at).await?;
-                    tx.commit().await?;
-                    self.notify(&id);
-                    tracing::error!(job = %id, error = %message, "unreadable job row: failed");
+                Err(e) if e.is_row_corruption() => {
+                    self.fail_unreadable(seq, &e.to_string()).await?
                 }
                 Err(e) => return Err(e),
             }
         }
         Ok(ids)
+    }
+
+    /// Fails the job of row `seq`, which cannot be read: status `failed`,
+    /// code `corrupt_job`, its progress cleared, and a `status` event saying
+    /// so when its event counter still works (the row's failure stands
+    /// without it).
+    async fn fail_unreadable(&self, seq: i64, message: &str) -> StoreResult<()> {
+        let mut tx = self.write.begin().await?;
+        let at = now();
+        // CAST: an attempts value that is not a number reads as 0.
+        let found = sqlx::query(
+            "SELECT CAST(id AS TEXT) AS id, CAST(attempts AS INTEGER) AS attempt \
+             FROM jobs WHERE seq = ?",
+        )
+        .bind(seq)
+        .fetch_optional(&mut *tx)
+        .await?;
+        let Some(found) = found else {
+            return Ok(());
+        };
+        let id: String = found.try_get("id")?;
+        let attempt: i64 = found.try_get("attempt")?;
+        let error = JobError {
+            code: "corrupt_job".into(),
+            message: format!("the job's stored row cannot be read ({message})"),
+        };
+        sqlx::query(
+            "UPDATE jobs SET status = 'failed', finished_at = ?, progress_json = NULL, \
+             error_code = ?, error_message = ? WHERE seq = ?",
+        )
+        .bind(&at)
+        .bind(&error.code)
+        .bind(&error.message)
+        .bind(seq)
+        .execute(&mut *tx)
+        .await?;
+        let data = status_data(JobStatus::Failed, attempt, Some(&error), &at, None);
+        let mut event = sqlx::Acquire::begin(&mut *tx).await?;
+        match append_event(&mut event, &id, "status", &data, &at).await {
+            Ok(_) => event.commit().await?,
+            Err(e) => {
+                event.rollback().await?;
+                tracing::warn!(job = %id, error = %e, "no event for the failed unreadable row");
+            }
+        }
+        tx.commit().await?;
+        self.notify(&id);
+        tracing::error!(job = %id, error = %message, "unreadable job row: failed");
+        Ok(())
     }
 
     /// The stored result JSON of a job (succeeded jobs only have one).
@@ -600,7 +670,7 @@ async fn append_event(
     .bind(id)
     .fetch_one(&mut **tx)
     .await?;
-    let seq: i64 = row.try_get("last_event")?;
+    let seq: i64 = column(&row, "last_event")?;
     sqlx::query(
         "INSERT INTO job_events (job_id, seq, kind, data, created_at) VALUES (?, ?, ?, ?, ?)",
     )
@@ -612,41 +682,6 @@ async fn append_event(
     .execute(&mut **tx)
     .await?;
     Ok(seq)
-}
-
-/// Fails a job whose row cannot be read (in the caller's transaction):
-/// status `failed`, code `corrupt_job`, its progress cleared, and a `status`
-/// event saying so.
-async fn fail_unreadable(
-    tx: &mut Transaction<'_, Sqlite>,
-    id: &str,
-    message: &str,
-    at: &str,
-) -> StoreResult<()> {
-    // CAST: an attempts value that is not a number reads as 0.
-    let attempt: i64 =
-        sqlx::query_scalar("SELECT CAST(attempts AS INTEGER) FROM jobs WHERE id = ?")
-            .bind(id)
-            .fetch_optional(&mut **tx)
-            .await?
-            .unwrap_or(0);
-    let error = JobError {
-        code: "corrupt_job".into(),
-        message: format!("the job's stored row cannot be read ({message})"),
-    };
-    sqlx::query(
-        "UPDATE jobs SET status = 'failed', finished_at = ?, progress_json = NULL, \
-         error_code = ?, error_message = ? WHERE id = ?",
-    )
-    .bind(at)
-    .bind(&error.code)
-    .bind(&error.message)
-    .bind(id)
-    .execute(&mut **tx)
-    .await?;
-    let data = status_data(JobStatus::Failed, attempt, Some(&error), at, None);
-    append_event(tx, id, "status", &data, at).await?;
-    Ok(())
 }
 
 /// A column of a job row; a value of the wrong type is a corrupt row.

@@ -179,9 +179,10 @@ async fn an_unreadable_row_fails_its_own_job_and_no_other() {
     let claimed = store.claim_next().await.expect("claim").expect("a job");
     assert_eq!(claimed.id, id(1));
     assert_eq!(claimed.progress, None);
+    // The claim of the unreadable row was rolled back: queued, then failed.
     assert_eq!(
         status_events(&store.events_after(&id(0), 0).await.expect("events")),
-        ["queued", "running", "failed"]
+        ["queued", "failed"]
     );
     let failed = store.list(Some(JobStatus::Failed), 10).await.expect("list");
     assert!(failed.jobs.is_empty(), "its row is still unreadable");
@@ -216,5 +217,33 @@ async fn an_unreadable_row_fails_its_own_job_and_no_other() {
         .await
         .expect("list");
     assert!(running.jobs.is_empty() && running.unreadable.is_empty());
+    let _ = std::fs::remove_dir_all(path.parent().expect("dir"));
+}
+
+/// A job's event counter edited out of step with its events (text, or a
+/// fraction): the event a claim or a re-queue appends cannot be stored, so
+/// the job fails with `corrupt_job` (its failure stored even without an
+/// event) and the others go on.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn an_event_counter_out_of_step_fails_its_job_and_no_other() {
+    let path = temp_db("counter");
+    let store = Store::open(&path).await.expect("open");
+    for n in 0..3 {
+        store.insert(&job(n)).await.expect("insert");
+    }
+    let id = |n: usize| job(n).id;
+    corrupt(&path, &id(0), "last_event", "x").await;
+    let claimed = store.claim_next().await.expect("claim").expect("a job");
+    assert_eq!(claimed.id, id(1));
+    let claimed = store.claim_next().await.expect("claim").expect("a job");
+    assert_eq!(claimed.id, id(2));
+    corrupt(&path, &id(2), "last_event", "2.5").await;
+    let requeued = store.requeue_all_running("test").await.expect("requeue");
+    assert_eq!(requeued, [id(1)]);
+    let failed = store.list(Some(JobStatus::Failed), 10).await.expect("list");
+    let mut unreadable: Vec<&str> = failed.unreadable.iter().map(|u| u.id.as_str()).collect();
+    unreadable.sort();
+    assert_eq!(unreadable, [id(0).as_str(), id(2).as_str()]);
+    assert!(failed.jobs.is_empty());
     let _ = std::fs::remove_dir_all(path.parent().expect("dir"));
 }
