@@ -535,11 +535,17 @@ fn prepare_out(out: &Path) -> Result<()> {
     std::fs::write(&probe, b"")
         .and_then(|()| std::fs::remove_file(&probe))
         .with_context(|| format!("{} does not take files", out.display()))?;
+    clear_run_records(out)
+}
+
+/// Removes the result.json and error.json an earlier run left in `dir`, so
+/// that the ones there after this run are its own.
+pub(crate) fn clear_run_records(dir: &Path) -> Result<()> {
     for name in ["result.json", "error.json"] {
-        match std::fs::remove_file(out.join(name)) {
+        match std::fs::remove_file(dir.join(name)) {
             Err(e) if e.kind() != std::io::ErrorKind::NotFound => {
                 return Err(e)
-                    .with_context(|| format!("removing the earlier {name} in {}", out.display()));
+                    .with_context(|| format!("removing the earlier {name} in {}", dir.display()));
             }
             _ => {}
         }

@@ -403,9 +403,9 @@ impl Api {
 
     /// Follows a job's events with a progress bar until its terminal status;
     /// reconnects with Last-Event-ID when the connection drops, stalls (no
-    /// byte, not even the server's keep-alive, for `silence`) or the server
-    /// answers 5xx (a restart behind a proxy), up to `attempts` times in a
-    /// row without an event between. Returns the terminal status. Without a
+    /// byte, not even the server's keep-alive, for `silence`) or a gateway
+    /// answers 502–504 (a restart behind a proxy), up to `attempts` times in
+    /// a row without an event or a long-lived stream between. Returns the terminal status. Without a
     /// terminal on stderr, the notices are plain lines there.
     async fn watch(&self, id: &str) -> Result<String> {
         let patience = self.watch_patience;
@@ -457,7 +457,11 @@ impl Api {
                 request = request.header("Last-Event-ID", last.as_str());
             }
             let response = match request.send().await {
-                Ok(response) if response.status().is_server_error() => {
+                // A gateway between us and a restarting server: ask again. Any
+                // other error status (a 500 of the server itself) is final.
+                Ok(response) if matches!(response.status().as_u16(), 502..=504) => {
+                    self.answered
+                        .store(true, std::sync::atomic::Ordering::Relaxed);
                     problem = format!("the server answered {}", response.status());
                     failures += 1;
                     continue;
@@ -477,6 +481,7 @@ impl Api {
                     continue;
                 }
             };
+            let connected = std::time::Instant::now();
             let body = stall_limited(Box::pin(response.bytes_stream()), patience.silence);
             let mut events = Box::pin(eventsource_stream::EventStream::new(body));
             let mut terminal = None;
@@ -544,6 +549,12 @@ impl Api {
             }
             if let Some(status) = terminal {
                 break Ok(status);
+            }
+            // A stream that stayed open a while (a quiet job: queued, or
+            // settling a big bed) before a proxy or the server closed it is
+            // not a failing server.
+            if connected.elapsed() >= patience.lived {
+                failures = 0;
             }
             failures += 1;
         };
@@ -625,6 +636,7 @@ impl Api {
             .await
             .context("reading the result")?;
         std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
+        crate::clear_run_records(out)?;
         let listing: Value = serde_json::from_slice(
             &self
                 .get_patiently(&format!("/v1/jobs/{id}/artifacts"))
@@ -683,15 +695,18 @@ pub(crate) struct WatchPatience {
     pub(crate) silence: Duration,
     /// Pause before asking again.
     pub(crate) pause: Duration,
-    /// Failed connections in a row (none of them delivering an event) before
-    /// giving up.
+    /// Failed connections in a row (none of them delivering an event nor
+    /// staying open for `lived`) before giving up.
     pub(crate) attempts: u32,
+    /// How long an open stream must have lived to count as a working one.
+    pub(crate) lived: Duration,
 }
 
 const WATCH_PATIENCE: WatchPatience = WatchPatience {
     silence: Duration::from_secs(45),
     pause: Duration::from_secs(1),
     attempts: 60,
+    lived: Duration::from_secs(10),
 };
 
 /// The chunks of a response body, ending with an error once `silence`
@@ -737,14 +752,28 @@ async fn demo(db: PathBuf, data_dir: PathBuf, out: PathBuf, case: Option<PathBuf
         db.display(),
         data_dir.display()
     );
-    let submitted = std::sync::Mutex::new(None::<String>);
-    let outcome = async {
-        let api = Api::new(&url)?;
-        let job = api.submit(case_text).await?;
-        let id = str_of(&job, "id").to_string();
-        if let Ok(mut slot) = submitted.lock() {
-            *slot = Some(id.clone());
+    // Ctrl-C is caught from here on (the handler is installed now, not at
+    // the first poll), so one that comes during the submit is seen once the
+    // job has its id.
+    #[cfg(unix)]
+    let mut sigint = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::interrupt())
+        .context("catching Ctrl-C")?;
+    let interrupted = async move {
+        #[cfg(unix)]
+        sigint.recv().await;
+        #[cfg(not(unix))]
+        let _ = tokio::signal::ctrl_c().await;
+    };
+    let api = Api::new(&url)?;
+    let job = match api.submit(case_text).await {
+        Ok(job) => job,
+        Err(e) => {
+            server.shutdown().await;
+            return Err(e);
         }
+    };
+    let id = str_of(&job, "id").to_string();
+    let outcome = async {
         eprintln!(
             "submitted {} ({} particles) as job {id}",
             case.as_ref()
@@ -780,13 +809,10 @@ async fn demo(db: PathBuf, data_dir: PathBuf, out: PathBuf, case: Option<PathBuf
     // stop would put it back in the queue, ahead of the next demo's job.
     let outcome = tokio::select! {
         outcome = outcome => outcome,
-        _ = tokio::signal::ctrl_c() => {
-            let id = submitted.lock().ok().and_then(|slot| slot.clone());
-            if let Some(id) = id {
-                eprintln!("interrupted: cancelling job {id} and stopping the local server");
-                if let Err(e) = server.store().request_cancel(&id).await {
-                    eprintln!("cancelling job {id}: {e}");
-                }
+        () = interrupted => {
+            eprintln!("interrupted: cancelling job {id} and stopping the local server");
+            if let Err(e) = api.cancel(&id).await {
+                eprintln!("cancelling job {id}: {e:#}");
             }
             Err(anyhow::anyhow!("interrupted"))
         }
@@ -923,6 +949,7 @@ mod tests {
             silence: Duration::from_millis(300),
             pause: Duration::from_millis(50),
             attempts,
+            lived: Duration::from_secs(10),
         };
     }
 
@@ -1002,9 +1029,30 @@ mod tests {
         assert_eq!(connections.load(std::sync::atomic::Ordering::SeqCst), 4);
     }
 
+    /// A 500 of the server itself (a job whose row cannot be read) is final:
+    /// the watch ends at once with the server's code, not after 60 retries.
+    #[tokio::test]
+    async fn watch_ends_at_once_on_a_500_of_the_server() {
+        let l = tokio::net::TcpListener::bind("127.0.0.1:0")
+            .await
+            .expect("bind");
+        let port = l.local_addr().expect("addr").port();
+        tokio::spawn(serve(
+            l,
+            "500 Internal Server Error",
+            r#"{"error":{"code":"corrupt_job","message":"the row cannot be read","field":null}}"#,
+        ));
+        let mut api = Api::new(&format!("http://127.0.0.1:{port}")).expect("url");
+        quick_watch(&mut api, 60);
+        let started = std::time::Instant::now();
+        let e = api.watch("x").await.expect_err("a 500 ends it");
+        assert!(e.to_string().contains("corrupt_job"), "{e}");
+        assert!(started.elapsed() < Duration::from_secs(2));
+    }
+
     /// An artifact that cannot be had ends the download before result.json
-    /// is written (a folder with a result.json holds the whole set), and
-    /// no temporary file is left behind.
+    /// is written (a folder with a result.json holds the whole set: another
+    /// job's is removed first), and no temporary file is left behind.
     #[tokio::test]
     async fn a_download_that_fails_part_way_writes_no_result_json() {
         let l = tokio::net::TcpListener::bind("127.0.0.1:0")
@@ -1038,6 +1086,9 @@ mod tests {
         let api = Api::new(&format!("http://127.0.0.1:{port}")).expect("url");
         let out = std::env::temp_dir().join(format!("spout-partial-{}", std::process::id()));
         let _ = std::fs::remove_dir_all(&out);
+        // Another job's result.json in the folder goes first.
+        std::fs::create_dir_all(&out).expect("out");
+        std::fs::write(out.join("result.json"), "{\"other\": 1}").expect("old result");
         let e = api.download("x", &out).await.expect_err("b.svg is missing");
         assert!(format!("{e:#}").contains("b.svg"), "{e:#}");
         let mut names: Vec<String> = std::fs::read_dir(&out)

@@ -526,6 +526,7 @@ fn run_local(case: &Case, pool: &rayon::ThreadPool, dir: &Path) -> Result<RunRec
     });
     let wall_s = start.elapsed().as_secs_f64();
     std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+    crate::clear_run_records(dir)?;
     match result {
         Ok(result) => {
             let json = serde_json::to_string_pretty(&result)?;
@@ -576,6 +577,7 @@ async fn collect_remote(api: &Api, id: &str, dir: &Path) -> Result<RunRecord> {
     let status = str_of(&job, "status").to_string();
     std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
     if status != "succeeded" {
+        crate::clear_run_records(dir)?;
         let code = job["error"]["code"].as_str().unwrap_or(&status).to_string();
         let message = job["error"]["message"]
             .as_str()
