@@ -539,16 +539,6 @@ impl Store {
         Ok(true)
     }
 
-    /// Ids of the jobs currently `running`.
-    pub async fn running_ids(&self) -> StoreResult<Vec<String>> {
-        let rows = sqlx::query("SELECT id FROM jobs WHERE status = 'running' ORDER BY seq")
-            .fetch_all(&self.write)
-            .await?;
-        rows.iter()
-            .map(|row| row.try_get("id").map_err(StoreError::from))
-            .collect()
-    }
-
     /// Re-queues every job left `running` (by a crash or a shutdown). Returns
     /// their ids. A running row that cannot be read fails its job with
     /// `corrupt_job` instead of stopping the others' re-queue.
