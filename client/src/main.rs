@@ -48,7 +48,8 @@ enum Command {
         /// Case file (JSON, case format v1).
         case: PathBuf,
         /// Output folder (created if missing; its other files are kept, an
-        /// earlier result.json is removed when the run starts).
+        /// earlier result.json and error.json are removed when the run
+        /// starts; a failed run writes error.json).
         #[arg(long, default_value = "out")]
         out: PathBuf,
         /// Solver threads (default: all cores).
