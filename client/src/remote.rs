@@ -405,8 +405,9 @@ impl Api {
     /// reconnects with Last-Event-ID when the connection drops, stalls (no
     /// byte, not even the server's keep-alive, for `silence`) or a gateway
     /// answers 502–504 (a restart behind a proxy), up to `attempts` times in
-    /// a row without an event or a long-lived stream between. Returns the terminal status. Without a
-    /// terminal on stderr, the notices are plain lines there.
+    /// a row without an event or a long-lived stream between. Returns the
+    /// terminal status. Without a terminal on stderr, the notices are plain
+    /// lines there.
     async fn watch(&self, id: &str) -> Result<String> {
         let patience = self.watch_patience;
         let tty = std::io::stderr().is_terminal();
