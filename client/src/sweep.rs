@@ -898,14 +898,36 @@ pub fn sweep(path: &Path, out: &Path, server: Option<&str>, threads: Option<usiz
         std::fs::write(&file, text).with_context(|| format!("writing {}", file.display()))?;
         Ok(file)
     };
+    // sweep.csv holds the rows of the runs done so far, rewritten after each
+    // (a sweep stopped part-way, by an error or Ctrl-C, keeps them); an
+    // earlier sweep's table goes first.
+    let rows_so_far = |records: &[RunRecord]| {
+        write(
+            "sweep.csv",
+            sweep_csv(&cases[..records.len()], records, spec.me_from),
+        )
+    };
     let mut records = Vec::with_capacity(n);
+    rows_so_far(&records)?;
     match server {
         None => {
             let pool = crate::pool(threads)?;
             for (k, p) in cases.iter().enumerate() {
-                let record = run_local(&p.case, &pool, &run_dir(p))?;
-                progress(k, p, &record);
+                let record = match run_local(&p.case, &pool, &run_dir(p)) {
+                    Ok(record) => record,
+                    Err(e) if records.is_empty() => return Err(e),
+                    Err(e) => {
+                        return Err(e.context(format!(
+                            "the {} run(s) done before are in {}",
+                            records.len(),
+                            out.join("sweep.csv").display()
+                        )));
+                    }
+                };
+                // Stored before it is reported: a line on stderr means its row is in.
                 records.push(record);
+                rows_so_far(&records)?;
+                progress(k, p, &records[k]);
             }
         }
         Some(url) => {
@@ -939,8 +961,9 @@ pub fn sweep(path: &Path, out: &Path, server: Option<&str>, threads: Option<usiz
                 for (k, (p, id)) in cases.iter().zip(&ids).enumerate() {
                     match collect_remote(&api, id, &run_dir(p)).await {
                         Ok(record) => {
-                            progress(k, p, &record);
                             records.push(record);
+                            rows_so_far(&records)?;
+                            progress(k, p, &records[k]);
                         }
                         Err(e) => {
                             // The jobs keep running (their results are not
@@ -960,12 +983,9 @@ pub fn sweep(path: &Path, out: &Path, server: Option<&str>, threads: Option<usiz
                 if records.is_empty() {
                     return Err(e);
                 }
-                // Keep what was collected: the rows so far (the files of
-                // those runs are in runs/ already).
-                let file = write(
-                    "sweep.csv",
-                    sweep_csv(&cases[..records.len()], &records, spec.me_from),
-                )?;
+                // What was collected is kept: the rows so far are in
+                // sweep.csv (the files of those runs are in runs/ already).
+                let file = out.join("sweep.csv");
                 return Err(e.context(format!(
                     "the {} run(s) collected before are in {}",
                     records.len(),

@@ -440,3 +440,47 @@ async fn a_failed_collection_keeps_the_rows_collected_before() {
     );
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// A local sweep stopped part-way (here killed after its first case)
+/// keeps the rows of the runs it finished: sweep.csv is rewritten after each.
+#[test]
+fn a_local_sweep_stopped_part_way_keeps_its_rows() {
+    use std::io::{BufRead, BufReader};
+    let dir = temp_dir("stopped");
+    let mut base = tiny_base();
+    base["run"]["duration"] = json!(0.5);
+    write(&dir, "base.json", &base);
+    let sweep = write(
+        &dir,
+        "sweep.json",
+        &json!({"base": "base.json", "rho_star": [1.5, 2.0, 2.5, 3.0]}),
+    );
+    let out_dir = dir.join("out");
+    let mut child = std::process::Command::new(env!("CARGO_BIN_EXE_spout"))
+        .args([
+            "sweep",
+            &sweep,
+            "--out",
+            out_dir.to_str().expect("utf-8"),
+            "--threads",
+            "1",
+        ])
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .expect("spout sweep starts");
+    let stderr = child.stderr.take().expect("stderr");
+    let mut finished = 0;
+    for line in BufReader::new(stderr).lines() {
+        if line.expect("stderr line").contains("] case ") {
+            finished += 1;
+            break;
+        }
+    }
+    assert_eq!(finished, 1, "the first case finished");
+    child.kill().expect("kill");
+    let _ = child.wait();
+    let csv = read(&out_dir.join("sweep.csv"));
+    let rows = csv.lines().count() - 1;
+    assert!((1..4).contains(&rows), "{csv}");
+    let _ = std::fs::remove_dir_all(&dir);
+}
