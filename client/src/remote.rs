@@ -663,16 +663,10 @@ impl Api {
     }
 }
 
-/// Writes `bytes` to `path` through a temporary file beside it, renamed
-/// into place once complete.
+/// Writes `bytes` to `path` whole ([`spout_server::artifacts::write_file`]:
+/// a temporary file renamed into place); returns the path.
 fn write_whole(path: &Path, bytes: &[u8]) -> Result<PathBuf> {
-    let name = path.file_name().map(|n| n.to_string_lossy().into_owned());
-    let partial = path.with_file_name(format!(".{}.partial", name.unwrap_or_default()));
-    std::fs::write(&partial, bytes)
-        .and_then(|()| std::fs::rename(&partial, path))
-        .inspect_err(|_| {
-            let _ = std::fs::remove_file(&partial);
-        })
+    spout_server::artifacts::write_file(path, bytes)
         .with_context(|| format!("writing {}", path.display()))?;
     Ok(path.to_path_buf())
 }

@@ -7,7 +7,7 @@
 
 use std::fmt::Write as _;
 use std::io;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
 pub mod averages;
 
@@ -182,11 +182,13 @@ fn write_files(
 }
 
 /// Writes `bytes` to `path` through a temporary file beside it
-/// (`.<name>.partial`), renamed into place once complete.
-fn write_file(path: PathBuf, bytes: impl AsRef<[u8]>) -> io::Result<()> {
+/// (`.<name>.partial`), renamed into place once complete: a file is never
+/// half-written under its own name (the client's downloads use it too).
+pub fn write_file(path: impl AsRef<Path>, bytes: impl AsRef<[u8]>) -> io::Result<()> {
+    let path = path.as_ref();
     let name = path.file_name().map(|n| n.to_string_lossy().into_owned());
     let partial = path.with_file_name(format!(".{}.partial", name.unwrap_or_default()));
-    let written = std::fs::write(&partial, bytes).and_then(|()| std::fs::rename(&partial, &path));
+    let written = std::fs::write(&partial, bytes).and_then(|()| std::fs::rename(&partial, path));
     if written.is_err() {
         let _ = std::fs::remove_file(&partial);
     }

@@ -145,6 +145,12 @@ pub const SETTLE_MAX_TIME: f64 = 5.0;
 /// Most DEM steps of a run, settling and the run each, −.
 pub const MAX_STEPS: f64 = 1e10;
 
+/// Mass of a sphere of diameter `d` (m) and density `rho` (kg/m³), kg:
+/// ρπd³/6 (a disk stands for the sphere of its diameter, docs/case-format.md).
+fn sphere_mass(d: f64, rho: f64) -> f64 {
+    rho * std::f64::consts::PI * d.powi(3) / 6.0
+}
+
 /// The checks on the bed's size against the particles' (`d_max`, m) that
 /// keep what the run allocates bounded: [`MAX_EXTENT_DIAMETERS`],
 /// [`MAX_NEIGHBOUR_CELLS`], [`MAX_LAYER_SITES`].
@@ -415,7 +421,7 @@ impl Scene {
             }
             c.positive(&f("diameter"), s.diameter);
             c.positive(&f("density"), s.density);
-            let mass = s.density * std::f64::consts::PI * s.diameter.powi(3) / 6.0;
+            let mass = sphere_mass(s.diameter, s.density);
             if s.density.is_finite() && s.diameter.is_finite() && !mass.is_finite() {
                 c.push(
                     &f("density"),
@@ -627,7 +633,7 @@ impl Scene {
             .iter()
             .map(|s| {
                 let r = 0.5 * s.diameter;
-                let mass = s.density * std::f64::consts::PI * s.diameter.powi(3) / 6.0;
+                let mass = sphere_mass(s.diameter, s.density);
                 let inertia = match dimension {
                     Dimension::Slab => 0.4 * mass * r * r,
                     Dimension::Disk => 0.5 * mass * r * r,
